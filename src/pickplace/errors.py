@@ -1,0 +1,38 @@
+"""The project's exceptions: one root, a few specific kinds the CLI turns into one line."""
+
+from __future__ import annotations
+
+import enum
+
+
+class PickPlaceError(Exception):
+    """Root of every error this package raises on purpose (bad input, unreachable goal, ...)."""
+
+
+class DescriptionError(PickPlaceError):
+    """A robot description file is missing, malformed or physically impossible."""
+
+
+class ConfigError(PickPlaceError):
+    """A command-line value, pattern or other user input is invalid."""
+
+
+class UnreachableReason(enum.Enum):
+    """Why the inverse kinematics found no solution within the joint limits."""
+
+    NON_FINITE = "non-finite input"
+    NOT_A_ROTATION = "not a rotation matrix"
+    TOO_FAR = "beyond radial reach"
+    TOO_CLOSE = "too close to the base axis"
+    TOO_HIGH = "too high"
+    TOO_LOW = "too low"
+    JOINT_LIMITS = "needs a joint outside its limits"
+
+
+class UnreachableError(PickPlaceError):
+    """No joint configuration within the limits reaches the pose; `reason` says why."""
+
+    def __init__(self, reason: UnreachableReason, detail: str) -> None:
+        super().__init__(f"unreachable: {reason.value}: {detail}")
+        self.reason = reason
+        self.detail = detail
