@@ -165,6 +165,154 @@ def cmd_step(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_bus_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("network (Zenoh; without these, everything runs in process)")
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of a peer, e.g. tcp/HOST:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh JSON5 config file for everything else (TLS, ...)",
+    )
+    group.add_argument(
+        "--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)"
+    )
+    group.add_argument(
+        "--name",
+        default="crane",
+        help="robot name in the key expressions pickplace/<name>/... (default: crane)",
+    )
+
+
+def _networked(args: argparse.Namespace) -> bool:
+    return bool(args.listen or args.connect or args.zenoh_config)
+
+
+def _open_zenoh(args: argparse.Namespace):
+    from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+
+    return ZenohBus(
+        ZenohOptions(
+            listen=tuple(args.listen),
+            connect=tuple(args.connect),
+            config_file=args.zenoh_config,
+            multicast_scouting=args.multicast,
+        )
+    )
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    """Run the robot node and the motion server on Zenoh until Ctrl-C or SIGTERM."""
+    import signal
+    import threading
+
+    from pickplace.bus import Keys
+    from pickplace.runtime import run_paced, start_robot_side
+
+    arm = _load_arm(args.robot)
+    keys = Keys(args.name)
+    if not _networked(args):
+        raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
+        signal.signal(signum, lambda *_: stop.set())
+    with _open_zenoh(args) as bus:
+        side = start_robot_side(bus, keys, arm.description)
+        where = ", ".join(args.listen + args.connect) or args.zenoh_config
+        print(
+            f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
+            flush=True,
+        )
+        try:
+            run_paced(side.robot, args.speed, stop)
+        finally:
+            side.close()
+    print("robot stopped", flush=True)
+    return EXIT_OK
+
+
+def cmd_move(args: argparse.Namespace) -> int:
+    """Send one MoveTo goal, print feedback and the result; exit 0 only on SUCCEEDED."""
+    from contextlib import ExitStack
+
+    from pickplace.bus import Keys
+    from pickplace.client import MotionClient
+    from pickplace.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
+    from pickplace.runtime import InProcessSystem
+
+    arm = _load_arm(args.robot)
+    keys = Keys(args.name)
+    position = np.array([args.x, args.y, args.z])
+    if not (np.all(np.isfinite(position)) and math.isfinite(args.yaw)):
+        raise ConfigError("X, Y, Z and --yaw must be finite numbers")
+    goal = MoveToGoal(
+        tolerance=args.tolerance if args.tolerance is not None else arm.description.reach_threshold,
+        timeout=args.timeout,
+        reference=ReferenceKind(args.reference),
+        position=as_vector(position, 3),
+        yaw=args.yaw,
+    )
+    with ExitStack() as stack:
+        if _networked(args):
+            bus = stack.enter_context(_open_zenoh(args))
+        else:
+            bus = stack.enter_context(InProcessSystem(arm.description, args.name)).bus
+        shown = {"last": -math.inf}
+
+        def show(handle, feedback) -> None:
+            if feedback.t - shown["last"] >= 0.2:
+                shown["last"] = feedback.t
+                print(
+                    f"  t = {feedback.t:7.2f} s   distance = {feedback.distance:.4f} m", flush=True
+                )
+
+        client = stack.enter_context(MotionClient(bus, keys, on_feedback=show))
+        if not client.wait_for_server(args.wait):
+            raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
+        handle = client.send(ActionName.MOVE_TO, goal)
+        if not handle.accepted:
+            print(
+                f"pickplace: goal rejected ({handle.code.value}): {handle.reason}", file=sys.stderr
+            )
+            bad_goal = handle.code in (ErrorCode.UNREACHABLE, ErrorCode.INVALID_GOAL)
+            return EXIT_BAD_INPUT if bad_goal else 1
+        print(
+            f"goal {handle.goal_id} accepted: move to ({args.x}, {args.y}, {args.z}) m, "
+            f"yaw {args.yaw} rad",
+            flush=True,
+        )
+        try:
+            # the server ends the goal by its own (simulated) timeout; this is a safety net
+            result = client.wait(handle, args.timeout * 10 + 10)
+        except KeyboardInterrupt:
+            code = client.cancel(handle)
+            print(
+                f"interrupted: cancel answered {code.value if code else 'nothing'}", file=sys.stderr
+            )
+            client.wait(handle, 2.0)
+            return 130
+        if result is None:
+            print("pickplace: no result before the deadline", file=sys.stderr)
+            return 1
+        print(
+            f"result: {result.status.value} ({result.code.value}) {result.message}; "
+            f"final error {result.final_error:.4f} m after {result.duration:.2f} s"
+        )
+        return EXIT_OK if result.status is GoalStatus.SUCCEEDED else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -231,6 +379,54 @@ def build_parser() -> argparse.ArgumentParser:
         help="first-order motor torque time constant (default: 0, ideal)",
     )
     step.set_defaults(run=cmd_step)
+
+    robot = sub.add_parser("robot", help="run the robot and motion server as a Zenoh node")
+    _add_robot_option(robot)
+    _add_bus_options(robot)
+    robot.add_argument(
+        "--speed",
+        type=_positive,
+        default=1.0,
+        metavar="N",
+        help="simulate at N times real time (default: 1)",
+    )
+    robot.set_defaults(run=cmd_robot)
+
+    move = sub.add_parser("move", help="move the end effector to X Y Z (tool down)")
+    _add_robot_option(move)
+    _add_bus_options(move)
+    move.add_argument("x", type=float, help="target x [m]")
+    move.add_argument("y", type=float, help="target y [m]")
+    move.add_argument("z", type=float, help="target z [m]")
+    move.add_argument("--yaw", type=float, default=0.0, help="tool yaw about z [rad]")
+    move.add_argument(
+        "--tolerance",
+        type=_positive,
+        default=None,
+        metavar="M",
+        help="success distance [m] (default: the robot's reach threshold)",
+    )
+    move.add_argument(
+        "--timeout",
+        type=_positive,
+        default=10.0,
+        metavar="S",
+        help="simulated seconds before the goal aborts (default: 10)",
+    )
+    move.add_argument(
+        "--reference",
+        choices=[k.value for k in ReferenceKind],
+        default=ReferenceKind.STEP.value,
+        help="step or smooth (default: step)",
+    )
+    move.add_argument(
+        "--wait",
+        type=_positive,
+        default=5.0,
+        metavar="S",
+        help="wall seconds to wait for the robot to appear (default: 5)",
+    )
+    move.set_defaults(run=cmd_move)
     return parser
 
 

@@ -1,0 +1,226 @@
+"""The planner side of the motion actions: send goals, follow feedback, cancel, get results.
+
+Every wait has a deadline. The client holds a liveliness token (so the server can abort its
+goal if it vanishes) and watches the server's: when the server's token goes, or no joint
+state has arrived for `server_timeout` seconds, every unfinished goal ends LOST.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pickplace.bus import Bus, BusError, Closeable, Keys
+from pickplace.messages import (
+    ActionName,
+    CancelCode,
+    CancelRequest,
+    CancelResponse,
+    ErrorCode,
+    Feedback,
+    Goal,
+    GoalRequest,
+    GoalResponse,
+    GoalStatus,
+    JointState,
+    MessageError,
+    Result,
+    ResultRequest,
+    ResultResponse,
+    decode,
+    encode,
+)
+
+REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
+SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
+
+
+@dataclass
+class GoalHandle:
+    """One goal as the client sees it; `result` is set exactly once."""
+
+    goal_id: str
+    action: ActionName
+    goal: Goal
+    accepted: bool = False
+    code: ErrorCode = ErrorCode.NONE
+    reason: str = ""
+    feedback: list[Feedback] = field(default_factory=list)
+    result: Result | None = None
+
+    @property
+    def done(self) -> bool:
+        """True once the goal was rejected or has its terminal result."""
+        return not self.accepted or self.result is not None
+
+
+class MotionClient:
+    """Client of one robot's motion server; use as a context manager."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        keys: Keys,
+        server_timeout: float = SERVER_TIMEOUT,
+        on_feedback: Callable[[GoalHandle, Feedback], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.keys = keys
+        self.client_id = uuid.uuid4().hex
+        self.server_timeout = server_timeout
+        self.on_feedback = on_feedback
+        self.last_state: JointState | None = None
+        self._last_state_wall = time.monotonic()
+        self._server_alive = False
+        self._lock = threading.Lock()
+        self._handles: dict[str, GoalHandle] = {}
+        self._state_listeners: list[Callable[[JointState], None]] = []
+        self._subscriptions: list[Closeable] = [bus.subscribe(keys.joint_state, self._on_state)]
+        for name in ActionName:
+            self._subscriptions.append(
+                bus.subscribe(keys.action(name.value, "feedback"), self._on_feedback)
+            )
+            self._subscriptions.append(
+                bus.subscribe(keys.action(name.value, "result"), self._on_result)
+            )
+        self._subscriptions.append(bus.watch_tokens(keys.server_alive, self._on_server_token))
+        self._subscriptions.append(bus.declare_token(keys.client_alive(self.client_id)))
+
+    def __enter__(self) -> MotionClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Drop the subscriptions and the liveliness token."""
+        for handle in reversed(self._subscriptions):
+            handle.close()
+        self._subscriptions.clear()
+
+    # -- incoming --------------------------------------------------------------------------
+
+    def add_state_listener(self, listener: Callable[[JointState], None]) -> None:
+        """Call `listener(state)` for every joint state received (e.g. a recorder)."""
+        self._state_listeners.append(listener)
+
+    def _on_state(self, data: bytes) -> None:
+        try:
+            state = decode(data, JointState)
+        except MessageError:
+            return
+        self.last_state = state
+        self._last_state_wall = time.monotonic()
+        for listener in self._state_listeners:
+            listener(state)
+
+    def _on_feedback(self, data: bytes) -> None:
+        try:
+            feedback = decode(data, Feedback)
+        except MessageError:
+            return
+        with self._lock:
+            handle = self._handles.get(feedback.goal_id)
+            if handle is None or handle.result is not None:
+                return
+            handle.feedback.append(feedback)
+        if self.on_feedback is not None:
+            self.on_feedback(handle, feedback)
+
+    def _on_result(self, data: bytes) -> None:
+        try:
+            result = decode(data, Result)
+        except MessageError:
+            return
+        self._settle(result)
+
+    def _settle(self, result: Result) -> None:
+        with self._lock:
+            handle = self._handles.get(result.goal_id)
+            if handle is not None and handle.result is None:
+                handle.result = result
+
+    def _on_server_token(self, key: str, alive: bool) -> None:
+        self._server_alive = alive
+        if not alive:
+            self._lose_all("the motion server vanished")
+
+    def _lose_all(self, why: str) -> None:
+        with self._lock:
+            pending = [h for h in self._handles.values() if h.accepted and h.result is None]
+        for handle in pending:
+            self._settle(
+                Result(
+                    handle.goal_id, GoalStatus.LOST, ErrorCode.SERVER_LOST, why, math.nan, math.nan
+                )
+            )
+
+    # -- requests --------------------------------------------------------------------------
+
+    def send(self, action: ActionName, goal: Goal, timeout: float = REQUEST_TIMEOUT) -> GoalHandle:
+        """Send a goal; the handle says whether it was accepted (and if not, why)."""
+        handle = GoalHandle(uuid.uuid4().hex, action, goal)
+        with self._lock:
+            self._handles[handle.goal_id] = handle
+        request = GoalRequest(handle.goal_id, self.client_id, goal)
+        try:
+            reply = decode(
+                self.bus.request(
+                    self.keys.action(action.value, "send_goal"), encode(request), timeout
+                ),
+                GoalResponse,
+            )
+        except (BusError, MessageError) as exc:
+            handle.code, handle.reason = ErrorCode.SERVER_LOST, f"no answer to the goal: {exc}"
+            return handle
+        handle.accepted, handle.code, handle.reason = reply.accepted, reply.code, reply.reason
+        self._last_state_wall = time.monotonic()
+        return handle
+
+    def wait(self, handle: GoalHandle, timeout: float) -> Result | None:
+        """Wait up to `timeout` [s] wall for the result; None if the deadline passed.
+
+        The goal ends LOST here if the robot has been silent for `server_timeout` seconds.
+        """
+        if not handle.accepted:
+            return None
+
+        def finished() -> bool:
+            if handle.result is not None:
+                return True
+            if time.monotonic() - self._last_state_wall > self.server_timeout:
+                self._lose_all(f"no joint state for {self.server_timeout:g} s")
+            return handle.result is not None
+
+        self.bus.wait_until(finished, timeout)
+        return handle.result
+
+    def cancel(self, handle: GoalHandle, timeout: float = REQUEST_TIMEOUT) -> CancelCode | None:
+        """Ask the server to cancel; its answer, or None if it did not answer in time."""
+        key = self.keys.action(handle.action.value, "cancel")
+        try:
+            reply = self.bus.request(key, encode(CancelRequest(handle.goal_id)), timeout)
+            return decode(reply, CancelResponse).code
+        except (BusError, MessageError):
+            return None
+
+    def fetch_result(
+        self, action: ActionName, goal_id: str, timeout: float = REQUEST_TIMEOUT
+    ) -> ResultResponse | None:
+        """Fetch a result from the server (e.g. after a reconnect); None if no answer."""
+        key = self.keys.action(action.value, "get_result")
+        try:
+            reply = self.bus.request(key, encode(ResultRequest(goal_id)), timeout)
+            return decode(reply, ResultResponse)
+        except (BusError, MessageError):
+            return None
+
+    def wait_for_server(self, timeout: float) -> bool:
+        """Wait until the server's token and a joint state have been seen."""
+        return self.bus.wait_until(
+            lambda: self._server_alive and self.last_state is not None, timeout
+        )

@@ -1,0 +1,93 @@
+"""Putting nodes together: everything in one process, or the robot side standalone.
+
+In process, the robot ticks whenever a client waits (`LocalBus` spinner): as fast as the
+simulation goes, deterministic. Standalone, a loop ticks it at `speed` times real time on a
+Zenoh bus until stopped (Ctrl-C or `stop.set()`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+from pickplace.bus import Bus, Keys, LocalBus
+from pickplace.description import RobotDescription
+from pickplace.errors import ConfigError
+from pickplace.motion_server import MotionServer
+from pickplace.plant import PlantOptions
+from pickplace.robot_node import RobotNode
+
+DEFAULT_ROBOT_NAME = "crane"
+
+
+@dataclass(frozen=True)
+class RobotSide:
+    """The robot node and its motion server on one bus."""
+
+    robot: RobotNode
+    server: MotionServer
+
+    def close(self) -> None:
+        """Stop both nodes (the bus stays open)."""
+        self.server.close()
+        self.robot.close()
+
+
+def start_robot_side(
+    bus: Bus,
+    keys: Keys,
+    description: RobotDescription,
+    plant_options: PlantOptions | None = None,
+) -> RobotSide:
+    """Create the robot node and the motion server on `bus` and publish the first state."""
+    robot = RobotNode(bus, keys, description, plant_options=plant_options)
+    server = MotionServer(bus, keys, description)
+    robot.publish_state()
+    return RobotSide(robot, server)
+
+
+class InProcessSystem:
+    """Robot, motion server and a local bus in this process; a context manager."""
+
+    def __init__(
+        self,
+        description: RobotDescription,
+        robot_name: str = DEFAULT_ROBOT_NAME,
+        plant_options: PlantOptions | None = None,
+    ) -> None:
+        self.bus = LocalBus()
+        self.keys = Keys(robot_name)
+        self.side = start_robot_side(self.bus, self.keys, description, plant_options)
+        self._spinner = self.bus.add_spinner(self.side.robot.tick)
+
+    def __enter__(self) -> InProcessSystem:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the nodes and the bus."""
+        self._spinner.close()
+        self.side.close()
+        self.bus.close()
+
+
+def run_paced(robot: RobotNode, speed: float, stop: threading.Event) -> None:
+    """Tick `robot` at `speed` times real time until `stop` is set.
+
+    Ticks follow a fixed schedule from the start; when the loop falls behind it ticks without
+    sleeping until it is back on schedule, so simulated time keeps its pace on average.
+    """
+    if not speed > 0:
+        raise ConfigError(f"speed must be > 0, got {speed}")
+    period = robot.description.dt / speed  # [s] wall per tick
+    start = time.monotonic()
+    k = 0
+    while not stop.is_set():
+        robot.tick()
+        k += 1
+        delay = start + k * period - time.monotonic()
+        if delay > 0:
+            stop.wait(delay)
