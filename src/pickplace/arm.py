@@ -91,8 +91,11 @@ class Arm:
         """Carry a point mass [kg] at the end effector (0 to drop it); only link 6 changes."""
         if not (np.isfinite(mass) and mass >= 0.0):
             raise ValueError(f"payload mass must be finite and >= 0, got {mass}")
-        point = pin.Inertia(float(mass), self._ee_in_last, np.zeros((3, 3)))
-        self.model.inertias[self._last_joint] = self._last_inertia + point
+        if mass == 0.0:  # restore bit for bit: adding a zero mass can round the com by an ulp
+            self.model.inertias[self._last_joint] = self._last_inertia.copy()
+        else:
+            point = pin.Inertia(float(mass), self._ee_in_last, np.zeros((3, 3)))
+            self.model.inertias[self._last_joint] = self._last_inertia + point
         self._payload_mass = float(mass)
 
     # -- kinematics ------------------------------------------------------------------------

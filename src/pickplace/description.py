@@ -22,10 +22,11 @@ from pickplace.errors import DescriptionError
 
 N_JOINTS = 6
 
-_TOP_KEYS = {"name", "control", "payload", "rest", "joint"}
-_CONTROL_KEYS = {"rate_hz", "reach_threshold"}
-_PAYLOAD_KEYS = {"mass"}
-_REST_KEYS = {"q"}
+# Tuples, not sets: missing keys are reported in this order, the same in every process.
+_TOP_KEYS = ("name", "control", "payload", "rest", "joint")
+_CONTROL_KEYS = ("rate_hz", "reach_threshold")
+_PAYLOAD_KEYS = ("mass",)
+_REST_KEYS = ("q",)
 _JOINT_REQUIRED = (
     "name",
     "d",
@@ -40,6 +41,7 @@ _JOINT_REQUIRED = (
     "torque_limit",
     "velocity_limit",
     "acceleration_limit",
+    "stop_acceleration",
 )
 _JOINT_OPTIONAL = ("lower", "upper")
 
@@ -69,6 +71,7 @@ class JointDescription:
     torque_limit: float  # [N m] |tau| saturation
     velocity_limit: float  # [rad/s] smooth-reference speed limit
     acceleration_limit: float  # [rad/s^2] smooth-reference acceleration limit
+    stop_acceleration: float  # [rad/s^2] braking when a goal is canceled or aborted
 
     @property
     def limited(self) -> bool:
@@ -142,6 +145,8 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise DescriptionError(f"{path}: cannot read robot description: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise DescriptionError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -290,4 +295,5 @@ class _Reader:
             torque_limit=num("torque_limit", positive=True),
             velocity_limit=num("velocity_limit", positive=True),
             acceleration_limit=num("acceleration_limit", positive=True),
+            stop_acceleration=num("stop_acceleration", positive=True),
         )

@@ -105,10 +105,16 @@ class CraneIK:
         if self.unlimited[index]:
             return float(wrap_to_pi(angle))
         lo, hi = self.lower[index], self.upper[index]
-        for candidate in (angle, angle - 2 * math.pi, angle + 2 * math.pi):
-            if lo - LIMIT_TOLERANCE <= candidate <= hi + LIMIT_TOLERANCE:
-                return min(max(candidate, lo), hi)
-        return None
+        if not lo - LIMIT_TOLERANCE <= angle <= hi + LIMIT_TOLERANCE:
+            # the one equivalent angle (angle + 2 pi k) that can fit: the first above lo, or
+            # the last below hi when only hi is finite (limits may lie several turns from 0)
+            if math.isfinite(lo):
+                angle += 2 * math.pi * math.ceil((lo - LIMIT_TOLERANCE - angle) / (2 * math.pi))
+            else:
+                angle += 2 * math.pi * math.floor((hi + LIMIT_TOLERANCE - angle) / (2 * math.pi))
+            if not lo - LIMIT_TOLERANCE <= angle <= hi + LIMIT_TOLERANCE:
+                return None
+        return min(max(angle, lo), hi)
 
     def position_solutions(self, p: np.ndarray, q1_hint: float = 0.0) -> list[np.ndarray]:
         """(q1, q2, q3) arrays within the limits that put the wrist centre at `p` [m] (3,).
@@ -122,20 +128,20 @@ class CraneIK:
         rho = math.hypot(p[0], p[1])
         h = self.s1 * (p[2] - self.d1)
         heading = math.atan2(p[1], p[0]) if rho > SINGULAR else q1_hint
-        raw: list[tuple[float, float, float]] = []
-        # ee in front of joint 1 (a1 + r = rho) or behind it (a1 + r = -rho)
-        for r, q1 in ((rho - self.a1, heading), (-rho - self.a1, heading + math.pi)):
-            raw.extend((q1, q2, q3) for q2, q3 in self._planar(r, h))
-        if not raw:
-            raise self._out_of_reach(p, rho, h)
+        # ee in front of joint 1 (a1 + r = rho) or reaching behind it (a1 + r = -rho)
+        front = [(heading, q2, q3) for q2, q3 in self._planar(rho - self.a1, h)]
+        behind = [(heading + math.pi, q2, q3) for q2, q3 in self._planar(-rho - self.a1, h)]
         solutions = []
-        for q in raw:
+        for q in front + behind:
             fitted = [self._fit(i, angle) for i, angle in enumerate(q)]
             if all(f is not None for f in fitted):
                 solutions.append(np.array(fitted))
-        if not solutions:
-            raise self._limits_error(p, raw)
-        return solutions
+        if solutions:
+            return solutions
+        # explain through the front branch, the way a user pictures the arm reaching
+        if not front:
+            raise self._out_of_reach(p, rho, h)
+        raise self._limits_error(p, front)
 
     def _out_of_reach(self, p: np.ndarray, rho: float, h: float) -> UnreachableError:
         reach, inner = self.a2 + self.a3, abs(self.a2 - self.a3)
