@@ -49,6 +49,18 @@ class Reference:
         """The reference at time t [s]."""
         raise NotImplementedError
 
+    def sample_tick(self, t: float, dt: float) -> ReferenceSample:
+        """The reference at t, with qdd the mean acceleration over the tick [t, t + dt].
+
+        The controller holds its torque for the whole tick, so the acceleration to feed
+        forward is the tick's mean, (qd*(t + dt) - qd*(t)) / dt, not the value at t: a
+        brake shorter than a tick, or a quintic's changing acceleration, is then followed
+        without the lag a point sample leaves.
+        """
+        now = self.sample(t)
+        mean = (self.sample(t + dt).qd - now.qd) / dt
+        return ReferenceSample(now.q, now.qd, mean)
+
 
 class StepReference(Reference):
     """q* = target from t0 on, with zero velocity and acceleration (seed section 3)."""
@@ -60,6 +72,10 @@ class StepReference(Reference):
 
     def sample(self, t: float) -> ReferenceSample:
         """The target, whatever t is."""
+        return self._sample
+
+    def sample_tick(self, t: float, dt: float) -> ReferenceSample:
+        """The target (constant, so no mean acceleration to compute)."""
         return self._sample
 
 
@@ -92,6 +108,32 @@ class SmoothReference(Reference):
         ds = 30.0 * u * u * (1.0 - u) ** 2 / self.duration
         dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / self.duration**2
         return ReferenceSample(self.start + s * self.delta, ds * self.delta, dds * self.delta)
+
+
+class StopReference(Reference):
+    """Brake each joint from velocity `qd0` at its stop acceleration, then hold still.
+
+    Used when a goal is canceled or aborted: the arm stops as fast as the description allows
+    and stays where it stopped, instead of springing back to where the cancel found it.
+    """
+
+    def __init__(
+        self, q0: np.ndarray, qd0: np.ndarray, t0: float, deceleration: np.ndarray
+    ) -> None:
+        self.q0 = np.array(q0, dtype=np.float64)
+        self.qd0 = np.array(qd0, dtype=np.float64)
+        self.stop_times = np.abs(self.qd0) / deceleration  # [s] (6,)
+        self.braking = -np.sign(self.qd0) * deceleration  # [rad/s^2] (6,)
+        target = self.q0 + 0.5 * self.qd0 * self.stop_times
+        super().__init__(target, t0)
+        self.duration = float(np.max(self.stop_times))
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Position, velocity and acceleration of the braking profile at time t [s]."""
+        s = np.clip(t - self.t0, 0.0, self.stop_times)  # per-joint time spent braking
+        moving = (t - self.t0) < self.stop_times
+        q = self.q0 + self.qd0 * s + 0.5 * self.braking * s * s
+        return ReferenceSample(q, self.qd0 + self.braking * s, np.where(moving, self.braking, 0.0))
 
 
 def make_reference(

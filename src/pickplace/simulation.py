@@ -16,7 +16,13 @@ from pickplace.controller import ComputedTorqueController, ControlOutput, Gains
 from pickplace.description import RobotDescription
 from pickplace.errors import ConfigError
 from pickplace.plant import Plant, PlantOptions
-from pickplace.reference import Reference, ReferenceKind, StepReference, make_reference
+from pickplace.reference import (
+    Reference,
+    ReferenceKind,
+    StepReference,
+    StopReference,
+    make_reference,
+)
 
 
 class ClosedLoop:
@@ -55,14 +61,16 @@ class ClosedLoop:
         self.controller.reset()
 
     def hold(self) -> None:
-        """Hold the configuration the arm has now (a step reference to the current q)."""
-        self.reference = StepReference(self.plant.q.copy(), self.t)
+        """Brake to a stop as fast as the description allows, then hold there."""
+        self.reference = StopReference(
+            self.plant.q, self.plant.qd, self.t, self.description.column("stop_acceleration")
+        )
         self.controller.reset()
 
     def tick(self) -> ControlOutput:
         """One control period: compute the torque from the current state and apply it."""
         plant = self.plant
-        sample = self.reference.sample(plant.t)
+        sample = self.reference.sample_tick(plant.t, plant.dt)
         self.last_output = self.controller.update(plant.q, plant.qd, sample)
         plant.step(self.last_output.tau)
         return self.last_output
