@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Sequence
 
@@ -313,6 +314,54 @@ def cmd_move(args: argparse.Namespace) -> int:
         return EXIT_OK if result.status is GoalStatus.SUCCEEDED else 1
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    """Validate a pattern for the arm without moving anything."""
+    from pickplace.pattern import load_pattern
+
+    arm = _load_arm(args.robot)
+    pattern = load_pattern(args.pattern, arm)
+    print(
+        f"pattern {pattern.name!r} ({pattern.source}) is valid: {len(pattern.bricks)} bricks, "
+        f"travel height {pattern.travel_height:.3f} m"
+    )
+    for brick in pattern.bricks:
+        after = f" after {', '.join(brick.depends_on)}" if brick.depends_on else ""
+        print(f"  {brick.name:<14} from {brick.start[:3]} to {brick.goal[:3]}{after}")
+    return EXIT_OK
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Run a pattern through the task; write report.json and the figures."""
+    from pickplace.demo import DemoOptions, exit_code, run_demo, summary
+    from pickplace.output import prepare_dir
+    from pickplace.pattern import load_pattern
+
+    arm = _load_arm(args.robot)
+    pattern = load_pattern(args.pattern, arm)
+    if args.listen or args.speed is not None:
+        raise ConfigError(
+            "demo runs the planner only; use --connect to reach a robot "
+            "started with `pickplace robot --listen ... --speed N`"
+        )
+    options = DemoOptions(
+        pattern=pattern,
+        arm=arm,
+        out=prepare_dir(args.out),
+        reference=ReferenceKind(args.reference),
+        figures=not args.no_figures,
+        max_retries=args.retries,
+        robot_name=args.name,
+    )
+    factory = (lambda: _open_zenoh(args)) if _networked(args) else None
+    report = run_demo(options, factory)
+    print(summary(report))
+    written = ["report.json"] + (
+        [] if args.no_figures else ["joints.png", "torques.png", "scene.png", "statechart.png"]
+    )
+    print(f"wrote {', '.join(str(options.out / w) for w in written)}")
+    return exit_code(report, arm.description.reach_threshold)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -427,12 +476,61 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall seconds to wait for the robot to appear (default: 5)",
     )
     move.set_defaults(run=cmd_move)
+
+    check = sub.add_parser("check", help="validate a pattern (no motion)")
+    _add_robot_option(check)
+    check.add_argument("pattern", help="a shipped pattern (row, tower, pyramid) or a TOML file")
+    check.set_defaults(run=cmd_check)
+
+    demo = sub.add_parser("demo", help="pick and place a pattern; write report.json and figures")
+    _add_robot_option(demo)
+    _add_bus_options(demo)
+    demo.add_argument(
+        "--pattern",
+        default="row",
+        help="a shipped pattern (row, tower, pyramid) or a TOML file (default: row)",
+    )
+    demo.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    demo.add_argument(
+        "--reference",
+        choices=[k.value for k in ReferenceKind],
+        default=ReferenceKind.STEP.value,
+        help="step or smooth (default: step)",
+    )
+    demo.add_argument(
+        "--retries",
+        type=int,
+        default=2,
+        metavar="N",
+        help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
+    )
+    demo.add_argument("--no-figures", action="store_true", help="write report.json only")
+    demo.add_argument("--speed", type=_positive, default=None, metavar="N", help=argparse.SUPPRESS)
+    demo.set_defaults(run=cmd_demo)
     return parser
+
+
+_NEGATIVE_LIST = re.compile(r"-[0-9.].*,")  # e.g. "-1.0,0.8,-1.6,..."
+
+
+def _attach_negative_lists(argv: Sequence[str]) -> list[str]:
+    """`--from -1,0.8,...` as `--from=-1,0.8,...`.
+
+    argparse takes an argument that starts with "-" and is not a plain number for an option,
+    so a joint vector whose first angle is negative would otherwise need the `=` form.
+    """
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.match(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: parse, run, and turn a `PickPlaceError` into one line and exit code 2."""
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)

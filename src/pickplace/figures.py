@@ -7,11 +7,17 @@ and `pickplace.output.write_png` writes it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numpy as np
+import pinocchio as pin
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+from pickplace.arm import Arm, dh_placement
+from pickplace.messages import Brick
 from pickplace.simulation import SimulationLog
 
 FIGSIZE = (8.0, 6.0)  # [in]
@@ -68,4 +74,79 @@ def torque_figure(
         _marks(ax, events)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title or "Joint torques (zero-order hold)")
+    return fig
+
+
+def arm_points(arm: Arm, q: np.ndarray) -> np.ndarray:
+    """[m] (K, 3) polyline of the arm at q: each DH link drawn as its d then its a segment."""
+    pin.forwardKinematics(arm.model, arm.data, q)
+    points = [np.zeros(3)]
+    for i, joint in enumerate(arm.description.joints, start=1):
+        frame = arm.data.oMi[i]
+        points.append(frame.translation + frame.rotation[:, 2] * joint.d)
+        points.append(frame.act(dh_placement(joint.d, joint.a, joint.alpha).translation))
+    return np.array(points)
+
+
+def _cube_faces(brick: Brick) -> list[np.ndarray]:
+    half = 0.5 * brick.size
+    c, s = math.cos(brick.yaw), math.sin(brick.yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    corners = np.array(
+        [[x, y, z] for z in (-half, half) for y in (-half, half) for x in (-half, half)]
+    ) @ R.T + np.array(brick.position)
+    faces = [(0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)]
+    return [corners[list(f)] for f in faces]
+
+
+def scene_figure(
+    arm: Arm, q: np.ndarray, bricks: Sequence[Brick], goals: Sequence[Brick], title: str = ""
+) -> Figure:
+    """3D view of the arm at q, the bricks where they are, and goal outlines (seed Fig. 4)."""
+    fig = Figure(figsize=FIGSIZE, dpi=DPI, layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    points = arm_points(arm, q)
+    ax.plot(
+        points[:, 0],
+        points[:, 1],
+        points[:, 2],
+        color="0.25",
+        linewidth=4,
+        solid_capstyle="round",
+        label="arm",
+    )
+    ax.scatter(*points[-1], color="tab:red", s=20, label="end effector")
+    for brick in bricks:
+        ax.add_collection3d(
+            Poly3DCollection(
+                _cube_faces(brick),
+                facecolor="tab:orange",
+                edgecolor="0.3",
+                alpha=0.9,
+                linewidth=0.5,
+            )
+        )
+        ax.text(
+            *(np.array(brick.position) + np.array([0.0, 0.0, 0.6 * brick.size])),
+            brick.name,
+            fontsize=7,
+            ha="center",
+        )
+    for goal in goals:
+        for face in _cube_faces(goal):
+            loop = np.vstack([face, face[:1]])
+            ax.plot(
+                loop[:, 0], loop[:, 1], loop[:, 2], color="tab:green", linewidth=0.6, linestyle="--"
+            )
+    ax.plot([], [], color="tab:green", linestyle="--", label="goal outline")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_xlim(-0.2, 0.6)
+    ax.set_ylim(-0.35, 0.35)
+    ax.set_zlim(0.0, 0.7)
+    ax.set_box_aspect((0.8, 0.7, 0.7))
+    ax.view_init(elev=22, azim=-55)
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(title or "Scene at the end of the task")
     return fig

@@ -7,10 +7,12 @@ import json
 import os
 import tempfile
 from pathlib import Path
-
-from matplotlib.figure import Figure
+from typing import TYPE_CHECKING
 
 from pickplace.errors import ConfigError
+
+if TYPE_CHECKING:  # matplotlib is imported only by whoever draws a figure
+    from matplotlib.figure import Figure
 
 
 def prepare_dir(path: str | Path) -> Path:
