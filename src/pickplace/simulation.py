@@ -6,6 +6,7 @@ Samples are logged at the start of each tick, before the torque is applied.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -56,8 +57,14 @@ class ClosedLoop:
         self.controller.arm.set_payload(mass)
 
     def set_target(self, target: np.ndarray, kind: ReferenceKind = ReferenceKind.STEP) -> None:
-        """Move towards joint target [rad] (6,) from the current state, starting now."""
-        self.reference = make_reference(kind, self.description, self.plant.q, target, self.t)
+        """Move towards joint target [rad] (6,) from the current state, starting now.
+
+        Raises `ConfigError` for a target that is not six finite angles.
+        """
+        goal = np.asarray(target, dtype=np.float64)
+        if goal.shape != (6,) or not np.all(np.isfinite(goal)):
+            raise ConfigError(f"joint target must be 6 finite angles [rad], got {target!r}")
+        self.reference = make_reference(kind, self.description, self.plant.q, goal, self.t)
         self.controller.reset()
 
     def hold(self) -> None:
@@ -115,13 +122,25 @@ def simulate(
     """
     if (targets is None) == (callback is None):
         raise ConfigError("simulate needs exactly one of targets or callback")
-    if callback is not None and (duration is None or duration <= 0):
-        raise ConfigError("simulate with a callback needs a positive duration")
-    goals = (
-        np.array([], dtype=np.float64).reshape(0, 6)
-        if targets is None
-        else np.array(targets, dtype=np.float64).reshape(-1, 6)
-    )
+    if callback is not None and not (
+        duration is not None and math.isfinite(duration) and duration > 0
+    ):
+        raise ConfigError(f"simulate with a callback needs a finite duration > 0, got {duration}")
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise ConfigError(f"simulate: timeout must be a finite number > 0, got {timeout}")
+    if not hold >= 0:  # also rejects NaN; inf means: stay on each target until its timeout
+        raise ConfigError(f"simulate: hold must be >= 0, got {hold}")
+    if targets is None:
+        goals = np.zeros((0, 6))
+    else:
+        try:
+            goals = np.array(targets, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError("simulate: targets must be a sequence of 6-vectors [rad]") from None
+        if goals.ndim != 2 or goals.shape[0] == 0 or goals.shape[1] != 6:
+            raise ConfigError(
+                f"simulate: targets must have shape (K, 6) with K >= 1, got {goals.shape}"
+            )
     if not np.all(np.isfinite(goals)):
         raise ConfigError("simulate: targets must be finite")
     arm = loop.plant.arm

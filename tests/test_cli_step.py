@@ -1,0 +1,118 @@
+"""`pickplace step`: files written, metrics equal to a direct simulation, the printed table,
+and bad input as exit code 2 with one line on stderr and nothing written."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pickplace.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from pickplace.description import load_description
+from pickplace.metrics import step_metrics
+from pickplace.plant import PlantOptions
+from pickplace.reference import ReferenceKind
+from pickplace.simulation import ClosedLoop, simulate
+
+DESC = load_description()
+START = "-1.0,0.8,-1.6,-1.0,-0.8,-1.0"
+TARGET = "1.0,1.3,-0.9,1.0,0.8,1.0"
+
+
+def _vector(text: str) -> np.ndarray:
+    return np.array([float(v) for v in text.split(",")])
+
+
+def test_step_writes_figures_and_metrics(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    code = main(["step", "--from", START, "--to", TARGET, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == EXIT_OK, captured.err
+    assert captured.err == ""
+    assert sorted(p.name for p in out.iterdir()) == ["joints.png", "step.json", "torques.png"]
+    for name in ("joints.png", "torques.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    document = json.loads((out / "step.json").read_text())
+    assert document["reference"] == "step"
+    assert document["from"] == _vector(START).tolist()
+    assert document["to"] == _vector(TARGET).tolist()
+    assert document["duration_s"] == 5.0
+
+    # the same simulation run directly: deterministic, so equal to the last bit (JSON keeps
+    # floats exactly by shortest repr)
+    loop = ClosedLoop(DESC, _vector(START), plant_options=PlantOptions())
+    log = simulate(
+        loop, [_vector(TARGET)], reference=ReferenceKind.STEP, hold=math.inf, timeout=5.0
+    )
+    expected = step_metrics(log, tuple(j.name for j in DESC.joints)).to_json()
+    assert document["reached_time_s"] == expected["reached_time_s"]
+    assert document["joints"] == expected["joints"]
+    assert all(j["rise_time"] is not None for j in document["joints"])
+
+    # the table: a header and one row per joint, with the metrics as printed numbers
+    lines = captured.out.splitlines()
+    rows = [
+        line.split()
+        for line in lines
+        if line.split() and line.split()[0] in {j.name for j in DESC.joints}
+    ]
+    assert [r[0] for r in rows] == ["j1", "j2", "j3", "j4", "j5", "j6"]
+    for row, joint in zip(rows, expected["joints"], strict=True):
+        assert float(row[1]) == pytest.approx(joint["start"], abs=5e-5)  # printed to 4 places
+        assert float(row[2]) == pytest.approx(joint["target"], abs=5e-5)
+        assert float(row[3]) == pytest.approx(joint["rise_time"], abs=5e-4)  # 3 places
+    assert lines[0].split()[0] == "joint"
+    assert any(line.startswith("reached") for line in lines)
+
+
+def test_smooth_reference_option(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "smooth"
+    code = main(
+        ["step", "--to", TARGET, "--reference", "smooth", "--duration", "4", "--out", str(out)]
+    )
+    assert code == EXIT_OK, capsys.readouterr().err
+    document = json.loads((out / "step.json").read_text())
+    assert document["reference"] == "smooth"
+    assert document["from"] == list(DESC.rest_q)  # --from defaults to the rest pose
+    assert document["duration_s"] == 4.0
+
+
+@pytest.mark.parametrize(
+    "args, problem",
+    [
+        (["--to", "1.0,1.3,-0.9"], "--to needs 6"),
+        (["--to", "1.0,nan,-0.9,1.0,0.8,1.0"], "finite"),
+        (["--to", "1.0,1.3,-0.9,1.0,zero,1.0"], "not a number"),
+        (["--to", "1.0,1.7,-0.9,1.0,0.8,1.0"], "j2 = 1.7 rad is outside its limits"),
+        (["--from", "0,0.2,-1,0,0,0", "--to", TARGET], "--from: j2"),
+        (["--to", "1.0,1.3,-0.1,1.0,0.8,1.0"], "j3"),
+    ],
+)
+def test_bad_joint_vectors_exit_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture, args: list[str], problem: str
+) -> None:
+    out = tmp_path / "out"
+    code = main(["step", *args, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("pickplace: error: ") and problem in lines[0]
+    assert list(tmp_path.iterdir()) == []  # nothing written, not even the folder
+
+
+def test_out_pointing_at_a_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    taken = tmp_path / "taken"
+    taken.write_text("keep me\n")
+    code = main(["step", "--to", TARGET, "--out", str(taken)])
+    captured = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and str(taken) in lines[0] and "not a folder" in lines[0]
+    assert [p.name for p in tmp_path.iterdir()] == ["taken"]
+    assert taken.read_text() == "keep me\n"
