@@ -338,11 +338,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     arm = _load_arm(args.robot)
     pattern = load_pattern(args.pattern, arm)
-    if args.listen or args.speed is not None:
+    if _networked(args) and args.speed is not None:
         raise ConfigError(
-            "demo runs the planner only; use --connect to reach a robot "
-            "started with `pickplace robot --listen ... --speed N`"
+            "--speed applies in process; a remote robot runs at the speed "
+            "`pickplace robot --speed N` was started with"
         )
+    if args.retries < 0:
+        raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     options = DemoOptions(
         pattern=pattern,
         arm=arm,
@@ -351,6 +353,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         max_retries=args.retries,
         robot_name=args.name,
+        speed=args.speed,
     )
     factory = (lambda: _open_zenoh(args)) if _networked(args) else None
     report = run_demo(options, factory)
@@ -505,7 +508,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
     )
     demo.add_argument("--no-figures", action="store_true", help="write report.json only")
-    demo.add_argument("--speed", type=_positive, default=None, metavar="N", help=argparse.SUPPRESS)
+    demo.add_argument(
+        "--speed",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="in process, simulate at most N times real time (default: as fast as possible)",
+    )
     demo.set_defaults(run=cmd_demo)
     return parser
 

@@ -92,6 +92,7 @@ class DemoOptions:
     max_retries: int = 2
     robot_name: str = "crane"
     quiet: bool = False
+    speed: float | None = None  # in process: simulate at most this times real time
 
 
 def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:

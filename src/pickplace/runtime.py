@@ -48,18 +48,26 @@ def start_robot_side(
 
 
 class InProcessSystem:
-    """Robot, motion server and a local bus in this process; a context manager."""
+    """Robot, motion server and a local bus in this process; a context manager.
+
+    The robot ticks as fast as it can whenever a client waits, or, with `speed`, no faster
+    than `speed` times real time (to watch it, or to mimic a real robot's pace).
+    """
 
     def __init__(
         self,
         description: RobotDescription,
         robot_name: str = DEFAULT_ROBOT_NAME,
         plant_options: PlantOptions | None = None,
+        speed: float | None = None,
     ) -> None:
+        if speed is not None and not speed > 0:
+            raise ConfigError(f"speed must be > 0, got {speed}")
         self.bus = LocalBus()
         self.keys = Keys(robot_name)
         self.side = start_robot_side(self.bus, self.keys, description, plant_options)
-        self._spinner = self.bus.add_spinner(self.side.robot.tick)
+        tick = self.side.robot.tick if speed is None else _paced(self.side.robot, speed)
+        self._spinner = self.bus.add_spinner(tick)
 
     def __enter__(self) -> InProcessSystem:
         return self
@@ -72,6 +80,21 @@ class InProcessSystem:
         self._spinner.close()
         self.side.close()
         self.bus.close()
+
+
+def _paced(robot: RobotNode, speed: float):
+    """`robot.tick` that sleeps to keep simulated time at `speed` times wall time."""
+    period = robot.description.dt / speed  # [s] wall per tick
+    schedule = {"next": time.monotonic()}
+
+    def tick() -> None:
+        robot.tick()
+        schedule["next"] = max(schedule["next"] + period, time.monotonic() - period)
+        delay = schedule["next"] - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+    return tick
 
 
 def run_paced(robot: RobotNode, speed: float, stop: threading.Event) -> None:

@@ -81,7 +81,10 @@ class ZenohBus(Bus):
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
-                publisher = self._session.declare_publisher(key)
+                # BLOCK, not the default DROP: a result is sent once and must not be lost
+                publisher = self._session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK
+                )
                 self._publishers[key] = publisher
         publisher.put(data)
 
