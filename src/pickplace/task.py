@@ -323,10 +323,18 @@ class TaskRunner:
         self.canceled = True
         state = self.state
         if state not in ("select", "pick", "place"):
+            self._skip_rest("task canceled")  # nothing may stay pending in the report
             return  # SETDOWN finishes and then rests; REST just finishes
         phase = self._phase
         if phase is not None and phase.token is not None:
-            self.port.cancel(phase.token)
+            motion = phase.motions[phase.index]
+            outcome = self.port.cancel(phase.token)
+            if motion.action is ActionName.GRIP:
+                # the gripper may have acted before the cancel reached it (over a network the
+                # CANCELED answer can cross the robot's grip): a set-down with an empty hand
+                # is harmless, a brick left hanging is not
+                released = outcome.succeeded and motion.goal.action is GripAction.OPEN
+                self.holding = not released
         if state != "select" and self.current is not None:
             record = self.records[self.current.name]
             record.status, record.reason = BrickStatus.FAILED, "task canceled"

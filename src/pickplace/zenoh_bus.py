@@ -45,7 +45,8 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
-        if options.listen:
+        if options.listen or options.config_file is None:
+            # a peer without listen endpoints would listen on every interface by default
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))

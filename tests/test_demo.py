@@ -1,0 +1,431 @@
+"""`pickplace demo` end to end: in process, with the robot in another process over Zenoh,
+the report against its schema, the figures, the clearance check and the exit codes.
+
+The Zenoh test starts `pickplace robot` as a subprocess listening on 127.0.0.1 at a port
+chosen free at run time; the planner's session listens on loopback too (a Zenoh peer given
+no listen endpoint would listen on every interface) and multicast scouting stays off.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import math
+import queue
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from pickplace.arm import Arm
+from pickplace.clearance import clearance_violations, joint_limit_violations
+from pickplace.cli import main
+from pickplace.demo import (
+    EXIT_ALL_PLACED,
+    EXIT_SOME_NOT_PLACED,
+    DemoOptions,
+    exit_code,
+    run_demo,
+)
+from pickplace.messages import Brick
+from pickplace.output import write_json
+from pickplace.pattern import load_pattern
+from pickplace.simulation import SimulationLog
+from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+
+REACH = 0.01  # [m] the description's reach threshold, the placement bound of the demo
+ROBOT_SPEED = 4  # simulated seconds per wall second of the robot subprocess
+ROBOT_START_TIMEOUT = 60.0  # [s] wall for the subprocess to import, open Zenoh and say so
+ROBOT_STOP_TIMEOUT = 10.0  # [s] wall for it to stop cleanly after SIGTERM
+FIGURE_SIZES = {  # [px] (width, height)
+    "joints.png": (800, 600),
+    "torques.png": (800, 600),
+    "scene.png": (800, 600),
+    "statechart.png": (1000, 600),
+}
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def arm() -> Arm:
+    return Arm.default()
+
+
+@pytest.fixture(scope="module")
+def demo(arm: Arm, tmp_path_factory) -> Callable[[str], dict]:
+    """demo(name) -> the report of the pattern run in process without figures (cached)."""
+    reports: dict[str, dict] = {}
+
+    def run(name: str) -> dict:
+        if name not in reports:
+            out = tmp_path_factory.mktemp(f"demo-{name}")
+            options = DemoOptions(load_pattern(name, arm), arm, out, figures=False, quiet=True)
+            reports[name] = run_demo(options)
+            assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+            assert json.loads((out / "report.json").read_text()) == reports[name]
+        return reports[name]
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def schema() -> dict:
+    text = (resources.files("pickplace") / "data" / "report.schema.json").read_text("utf-8")
+    document = json.loads(text)
+    jsonschema.Draft202012Validator.check_schema(document)
+    return document
+
+
+def _finite_number(checker, instance) -> bool:
+    # JSON has no NaN or infinity (RFC 8259): a JSON number is finite. Stock jsonschema takes
+    # float("nan") for a "number" and lets it past "minimum" (every comparison is False).
+    base = jsonschema.Draft202012Validator.TYPE_CHECKER
+    return base.is_type(instance, "number") and math.isfinite(instance)
+
+
+JsonValidator = jsonschema.validators.extend(
+    jsonschema.Draft202012Validator,
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine("number", _finite_number),
+)
+
+
+def strict_json(text: str) -> object:
+    """Parse JSON refusing NaN and Infinity, which Python's json module accepts by default."""
+
+    def refuse(constant: str) -> object:
+        raise ValueError(f"{constant} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def validate(report: object, schema: dict) -> None:
+    JsonValidator(schema).validate(report)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk; asserts the signature and chunk order."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE, f"{path.name} is not a PNG"
+    length, kind = struct.unpack(">I4s", data[8:16])
+    assert (length, kind) == (13, b"IHDR"), f"{path.name}: first chunk is {kind!r}"
+    width, height = struct.unpack(">II", data[16:24])
+    assert data[-12:] == b"\x00\x00\x00\x00IEND\xaeB`\x82", f"{path.name} is truncated"
+    return width, height
+
+
+def without_wall_time(report: dict) -> dict:
+    return {k: v for k, v in report.items() if k != "wall_time_s"}
+
+
+# -- in process -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["row", "tower", "pyramid"])
+def test_each_shipped_pattern_completes_in_process(name: str, demo, arm: Arm) -> None:
+    report = demo(name)
+    pattern = load_pattern(name, arm)
+    assert report["pattern"] == name
+    assert [b["name"] for b in report["bricks"]] == [b.name for b in pattern.bricks]
+    for brick in report["bricks"]:
+        assert brick["status"] == "placed", brick
+        assert 0.0 <= brick["placement_error_m"] < REACH, brick
+        assert brick["reason"] == ""
+    assert report["joint_limit_violations"] == 0
+    assert report["clearance_violations"] == 0
+    assert report["canceled"] is False and report["rest_error"] == ""
+    hops = [(t["from"], t["to"]) for t in report["transitions"]]
+    assert hops[-2:] == [("select", "rest"), ("rest", "finished")]
+    assert hops.count(("place", "select")) == len(pattern.bricks)
+    times = [t["t"] for t in report["transitions"]]
+    assert times == sorted(times)
+    assert report["task_time_s"] == pytest.approx(times[-1] - times[0], abs=0.1)
+    assert exit_code(report, arm.description.reach_threshold) == EXIT_ALL_PLACED
+
+
+def test_row_takes_between_10_and_40_simulated_seconds(demo) -> None:
+    assert 10.0 <= demo("row")["task_time_s"] <= 40.0
+
+
+def test_the_reach_threshold_is_the_placement_bound(arm: Arm) -> None:
+    assert arm.description.reach_threshold == REACH
+
+
+def test_cli_demo_exits_0_and_repeats_the_report(tmp_path: Path, demo, capsys) -> None:
+    out = tmp_path / "out"
+    assert main(["demo", "--pattern", "row", "--no-figures", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+    report = strict_json((out / "report.json").read_text(encoding="utf-8"))
+    # deterministic: the same inputs give the same report (wall time aside)
+    assert without_wall_time(report) == without_wall_time(demo("row"))
+    stdout = capsys.readouterr().out
+    assert "task 'row'" in stdout and "report.json" in stdout
+
+
+# -- the same pattern with the robot in another process over Zenoh --------------------------
+
+
+@dataclass
+class RobotProcess:
+    """A `pickplace robot` subprocess and the lines it printed so far."""
+
+    process: subprocess.Popen
+    endpoint: str
+    lines: queue.Queue = field(default_factory=queue.Queue)
+    printed: list[str] = field(default_factory=list)
+
+    def wait_for_line(self, prefix: str, timeout: float) -> str:
+        """The first stdout line starting with `prefix`, within `timeout` [s] wall."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise AssertionError(f"no line {prefix!r} within {timeout:g} s: {self.printed}")
+            try:
+                line = self.lines.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if line is None:
+                raise AssertionError(f"the robot exited before printing {prefix!r}")
+            self.printed.append(line)
+            if line.startswith(prefix):
+                return line
+
+    def drain(self) -> None:
+        with contextlib.suppress(queue.Empty):
+            while (line := self.lines.get_nowait()) is not None:
+                self.printed.append(line)
+
+
+@contextlib.contextmanager
+def robot_process(speed: float, stderr_path: Path) -> Iterator[RobotProcess]:
+    """`pickplace robot --listen tcp/127.0.0.1:<free port>`; stopped (or killed) on exit."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [
+        sys.executable,
+        "-m",
+        "pickplace.cli",
+        "robot",
+        "--listen",
+        endpoint,
+        "--speed",
+        str(speed),
+    ]
+    with stderr_path.open("w", encoding="utf-8") as stderr:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)
+    robot = RobotProcess(process, endpoint)
+
+    def read() -> None:
+        assert process.stdout is not None
+        for line in process.stdout:
+            robot.lines.put(line.rstrip("\n"))
+        robot.lines.put(None)
+
+    reader = threading.Thread(target=read, name="robot-stdout", daemon=True)
+    reader.start()
+    try:
+        robot.wait_for_line("robot 'crane' on", ROBOT_START_TIMEOUT)
+        yield robot
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(timeout=ROBOT_STOP_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(timeout=ROBOT_STOP_TIMEOUT)
+        reader.join(timeout=ROBOT_STOP_TIMEOUT)
+        if process.stdout is not None:
+            process.stdout.close()
+        robot.drain()
+
+
+def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schema) -> None:
+    local = demo("row")
+    out = tmp_path / "zenoh"
+    options = DemoOptions(load_pattern("row", arm), arm, out, figures=False, quiet=True)
+    with robot_process(ROBOT_SPEED, tmp_path / "robot.stderr") as robot:
+        planner = ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(robot.endpoint,))
+        remote = run_demo(options, bus_factory=lambda: ZenohBus(planner))
+    # the robot stopped cleanly on SIGTERM (its Zenoh session closed), not by the kill
+    assert robot.process.returncode == 0, (tmp_path / "robot.stderr").read_text()
+    assert robot.printed[-1] == "robot stopped"
+
+    validate(strict_json((out / "report.json").read_text(encoding="utf-8")), schema)
+    assert [b["status"] for b in remote["bricks"]] == [b["status"] for b in local["bricks"]]
+    for there, here in zip(remote["bricks"], local["bricks"], strict=True):
+        assert abs(there["placement_error_m"] - here["placement_error_m"]) <= 1e-3, (there, here)
+    assert remote["task_time_s"] == pytest.approx(local["task_time_s"], rel=0.05)
+    assert remote["joint_limit_violations"] == 0
+    assert remote["clearance_violations"] == 0
+    # the robot ran at ROBOT_SPEED times real time: the task's wall time shows it
+    assert remote["wall_time_s"] >= 0.8 * remote["task_time_s"] / ROBOT_SPEED
+
+
+# -- report schema and figures --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def with_figures(arm: Arm, tmp_path_factory) -> tuple[Path, dict]:
+    """Row run in process with figures: its output folder and report."""
+    out = tmp_path_factory.mktemp("figures")
+    report = run_demo(DemoOptions(load_pattern("row", arm), arm, out, figures=True, quiet=True))
+    return out, report
+
+
+def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
+    out, report = with_figures
+    document = strict_json((out / "report.json").read_text(encoding="utf-8"))
+    validate(document, schema)
+    assert document == report
+    assert document["schema_version"] == schema["properties"]["schema_version"]["const"]
+    assert set(document) == set(schema["required"])
+
+
+@pytest.mark.parametrize(
+    "spoil",
+    [
+        pytest.param(lambda r: r.pop("task_time_s"), id="missing-top-field"),
+        pytest.param(lambda r: r["bricks"][0].pop("placement_error_m"), id="missing-brick-field"),
+        pytest.param(lambda r: r.__setitem__("task_time_s", math.nan), id="nan-task-time"),
+        pytest.param(
+            lambda r: r["bricks"][1].__setitem__("placement_error_m", math.nan), id="nan-error"
+        ),
+        pytest.param(lambda r: r["transitions"][0].__setitem__("t", math.inf), id="inf-time"),
+        pytest.param(lambda r: r["bricks"][2].__setitem__("status", "pending"), id="pending"),
+        pytest.param(lambda r: r.__setitem__("extra", 1), id="unknown-field"),
+        pytest.param(lambda r: r["peak_torque_nm"].pop(), id="five-torques"),
+    ],
+)
+def test_a_spoiled_report_fails_validation(with_figures, schema, spoil) -> None:
+    _, report = with_figures
+    bad = copy.deepcopy(report)
+    spoil(bad)
+    with pytest.raises(jsonschema.ValidationError):
+        validate(bad, schema)
+
+
+def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
+    _, report = with_figures
+    bad = copy.deepcopy(report)
+    bad["task_time_s"] = math.nan
+    with pytest.raises(ValueError):
+        write_json(tmp_path / "report.json", bad)
+    assert not (tmp_path / "report.json").exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary file left behind either
+    with pytest.raises(ValueError, match="NaN"):
+        strict_json(json.dumps(bad))
+
+
+def test_the_figures_are_pngs_of_the_stated_size(with_figures) -> None:
+    out, _ = with_figures
+    assert sorted(p.name for p in out.iterdir()) == sorted(["report.json", *FIGURE_SIZES])
+    for name, size in FIGURE_SIZES.items():
+        assert png_size(out / name) == size, name
+
+
+# -- clearance on a synthetic log -----------------------------------------------------------
+
+
+def synthetic_log(arm: Arm, ee: np.ndarray, q: np.ndarray | None = None) -> SimulationLog:
+    n = len(ee)
+    q = np.tile(arm.description.rest_q, (n, 1)) if q is None else q
+    return SimulationLog(
+        t=np.arange(n) * 0.02,
+        q=q,
+        qd=np.zeros((n, 6)),
+        q_ref=q.copy(),
+        tau=np.zeros((n, 6)),
+        saturated=np.zeros((n, 6), dtype=bool),
+        ee=np.asarray(ee, dtype=float),
+        target_index=np.full(n, -1, dtype=np.int64),
+        targets=np.zeros((0, 6)),
+        reached_t=np.zeros(0),
+    )
+
+
+def test_clearance_reports_exactly_the_bad_samples(arm: Arm) -> None:
+    bricks = [
+        Brick("b1", 0.05, 0.0, (0.30, -0.25, 0.025)),
+        Brick("b2", 0.05, 0.3, (0.40, -0.25, 0.025)),
+        Brick("b3", 0.05, 0.0, (0.32, -0.13, 0.025)),
+    ]
+    samples = [  # (ee [m], held brick)
+        ((0.35, 0.00, 0.200), ""),  # 0 in free space
+        ((0.35, 0.00, -0.004), ""),  # 1 below the table by 4 mm
+        ((0.40, -0.25, 0.030), ""),  # 2 through resting b2, 20 mm deep
+        ((0.30, -0.25, 0.030), ""),  # 3 inside b1, which is being handled
+        ((0.30, -0.25, 0.030), "b1"),  # 4 inside b1's old place while holding it
+        ((0.38, 0.10, 0.050), ""),  # 5 released here: b1 drops onto the table below
+        ((0.38, 0.10, 0.020), ""),  # 6 through b1 where it now rests, 20 mm deep
+        ((0.30, -0.25, 0.020), ""),  # 7 where b1 was: empty now
+        ((0.32, -0.13, 0.0495), ""),  # 8 0.5 mm into b3: within the 1 mm margin
+    ]
+    log = synthetic_log(arm, np.array([s[0] for s in samples]))
+    held = [s[1] for s in samples]
+    handling = [(0.05, 0.07, "b1")]  # covers sample 3 (t = 0.06 s) only
+    violations = clearance_violations(log, held, bricks, handling, arm)
+    found = [(round(v.t / 0.02), v.what) for v in violations]
+    assert found == [(1, "below the table"), (2, "inside brick b2"), (6, "inside brick b1")]
+    depths = [v.depth for v in violations]
+    np.testing.assert_allclose(depths, [0.004, 0.020, 0.020], rtol=0, atol=1e-12)
+    # without the handling window, sample 3 counts too
+    unhandled = clearance_violations(log, held, bricks, [], arm)
+    assert [round(v.t / 0.02) for v in unhandled] == [1, 2, 3, 6]
+
+
+def test_joint_limit_violations_count_samples(arm: Arm) -> None:
+    description = arm.description
+    first, second = np.flatnonzero(description.limited)[:2]  # joints 2 and 3 of the seed
+    q = np.tile(description.rest_q, (5, 1))
+    q[1, first] = description.upper[first] + 1e-3
+    q[3, first] = description.lower[first] - 1e-3
+    q[3, second] = description.upper[second] + 1e-3  # a sample counts once, however many
+    q[4, 0] = 100.0  # an unlimited joint is never out
+    log = synthetic_log(arm, np.zeros((5, 3)), q)
+    assert joint_limit_violations(log, description) == 2
+
+
+# -- exit codes -----------------------------------------------------------------------------
+
+
+def report_of(*bricks: tuple[str, float | None]) -> dict:
+    return {
+        "bricks": [
+            {"name": f"b{i}", "status": status, "placement_error_m": error}
+            for i, (status, error) in enumerate(bricks)
+        ]
+    }
+
+
+@pytest.mark.parametrize(
+    ("bricks", "expected"),
+    [
+        ((("placed", 0.001), ("placed", 0.009)), EXIT_ALL_PLACED),
+        ((("placed", 0.001), ("failed", None)), EXIT_SOME_NOT_PLACED),
+        ((("placed", 0.001), ("skipped", None)), EXIT_SOME_NOT_PLACED),
+        ((("placed", 0.001), ("placed", REACH)), EXIT_SOME_NOT_PLACED),
+        ((("placed", 0.02),), EXIT_SOME_NOT_PLACED),
+    ],
+)
+def test_exit_code(bricks, expected: int) -> None:
+    assert exit_code(report_of(*bricks), REACH) == expected
+    assert (EXIT_ALL_PLACED, EXIT_SOME_NOT_PLACED) == (0, 1)
