@@ -47,7 +47,7 @@ class Keys:
     """Key expressions of one robot: `pickplace/<robot>/...`, so robots can share a network."""
 
     def __init__(self, robot: str) -> None:
-        if not _NAME.match(robot):
+        if not _NAME.fullmatch(robot):  # match() would let a trailing newline through
             raise ConfigError(f"robot name {robot!r} must be 1-64 letters, digits, '_' or '-'")
         self.robot = robot
         self.root = f"pickplace/{robot}"

@@ -125,10 +125,16 @@ class MotionClient:
             return
         with self._lock:
             handle = self._handles.get(feedback.goal_id)
-            if handle is None or handle.result is not None:
+            if handle is None:
                 return
+            finished = handle.result is not None
+            if finished and handle.result.status is GoalStatus.LOST:
+                return
+            # On Zenoh the feedback and result topics are delivered on different threads, so a
+            # goal's last feedback can arrive just after its result: keep it in the record (the
+            # server sends no feedback once a goal has ended), but report only running goals.
             handle.feedback.append(feedback)
-        if self.on_feedback is not None:
+        if self.on_feedback is not None and not finished:
             self.on_feedback(handle, feedback)
 
     def _on_result(self, data: bytes) -> None:

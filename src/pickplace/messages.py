@@ -355,11 +355,11 @@ def decode(data: bytes, expected: type[M]) -> M:
         raise MessageError(f"packet of {len(data)} bytes exceeds {MAX_BYTES}")
     try:
         raw = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise MessageError(f"not JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # ValueError: bad UTF-8 or JSON, or an integer
+        raise MessageError(f"not JSON: {exc}") from None  # past Python's digit limit
     if not isinstance(raw, dict):
         raise MessageError("packet is not a JSON object")
-    if raw.get("v") != VERSION:
+    if type(raw.get("v")) is not int or raw["v"] != VERSION:  # not true, not 1.0
         raise MessageError(f"unsupported version {raw.get('v')!r}, expected {VERSION}")
     body = {k: v for k, v in raw.items() if k != "v"}
     return _from_json(body, expected, expected.__name__)
@@ -390,14 +390,20 @@ def _decode_float(value: Any, where: str) -> float:
             raise MessageError(f"{where}: not finite")
         return value
     if type(value) is int:
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond the float range
+            raise MessageError(f"{where}: not finite") from None
     raise MessageError(f"{where}: expected a number, got {type(value).__name__}")
 
 
 def _decode_floats(value: Any, where: str) -> tuple[float, ...]:
     if type(value) is not list or not all(type(v) in (float, int) for v in value):
         raise MessageError(f"{where}: expected a list of numbers")
-    floats = tuple(map(float, value))
+    try:
+        floats = tuple(map(float, value))
+    except OverflowError:  # an integer beyond the float range
+        raise MessageError(f"{where}: not finite") from None
     if not all(map(math.isfinite, floats)):
         raise MessageError(f"{where}: not finite")
     return floats

@@ -1,0 +1,325 @@
+"""The bus: publish/subscribe, request/reply, liveliness tokens and waits, on both buses.
+
+Zenoh peers listen on 127.0.0.1 at ports chosen free at run time, multicast scouting off,
+and every session is closed by its context manager.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from nodes_helpers import free_port, loopback_endpoint, zenoh_peer
+
+from pickplace.bus import Bus, BusError, Keys, LocalBus, key_matches
+from pickplace.errors import ConfigError
+from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+
+WAIT = 10.0  # [s] deadline of the waits below (they end far sooner)
+
+
+@contextlib.contextmanager
+def zenoh_pair() -> Iterator[tuple[ZenohBus, ZenohBus]]:
+    """Two peers on loopback, the second connected to the first."""
+    endpoint = loopback_endpoint()
+    with zenoh_peer(endpoint) as a, zenoh_peer(loopback_endpoint(), (endpoint,)) as b:
+        yield a, b
+
+
+@contextlib.contextmanager
+def bus_pair(kind: str) -> Iterator[tuple[Bus, Bus]]:
+    """(a, b): two ends of one bus (the same LocalBus twice, or two Zenoh peers)."""
+    if kind == "local":
+        with LocalBus() as bus:
+            yield bus, bus
+    else:
+        with zenoh_pair() as pair:
+            yield pair
+
+
+def wait_until_subscribed(sender: Bus, receiver: Bus, key: str, seen: list[bytes]) -> None:
+    """Publish pings on `key` until the receiver's subscription (filling `seen`) gets one.
+
+    A Zenoh subscription reaches the remote peer asynchronously; until then its messages
+    are not routed. Pings are b"ping"; the caller filters them out.
+    """
+    deadline = time.monotonic() + WAIT
+    while not seen:
+        assert time.monotonic() < deadline, "the subscription never became active"
+        sender.publish(key, b"ping")
+        receiver.wait_until(lambda: bool(seen), 0.05)
+
+
+def wait_until_served(client: Bus, key: str) -> None:
+    """Send b"ping" requests until the server on `key` answers one (its queryable, too,
+    reaches a remote peer asynchronously)."""
+    deadline = time.monotonic() + WAIT
+    while True:
+        try:
+            client.request(key, b"ping", 0.2)
+            return
+        except BusError:
+            assert time.monotonic() < deadline, f"no server on {key} became reachable"
+
+
+# -- key expressions and names ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("pattern", "key", "matches"),
+    [
+        ("a/b/c", "a/b/c", True),
+        ("a/b/c", "a/b", False),
+        ("a/*/c", "a/b/c", True),
+        ("a/*/c", "a/c", False),  # '*' is exactly one chunk
+        ("a/*/c", "a/b/x/c", False),
+        ("a/*", "a/b", True),
+        ("a/*", "a/b/c", False),
+        ("a/**", "a", True),  # '**' is any number of chunks, none included
+        ("a/**", "a/b/c/d", True),
+        ("a/**/d", "a/d", True),
+        ("a/**/d", "a/b/c/d", True),
+        ("a/**/d", "a/b/c/e", False),
+        ("**", "x/y", True),
+        ("pickplace/crane/alive/client/*", "pickplace/crane/alive/client/abc", True),
+        ("pickplace/crane/alive/client/*", "pickplace/crane/alive/motion_server", False),
+    ],
+)
+def test_key_matches(pattern: str, key: str, matches: bool) -> None:
+    assert key_matches(pattern, key) is matches
+
+
+@pytest.mark.parametrize("name", ["", "a/b", "a*", "two words", "x" * 65, "crane\n", "ü"])
+def test_keys_reject_bad_robot_names(name: str) -> None:
+    with pytest.raises(ConfigError):
+        Keys(name)
+
+
+def test_keys_of_a_robot() -> None:
+    keys = Keys("crane-2_b")
+    assert keys.root == "pickplace/crane-2_b"
+    assert keys.joint_state == "pickplace/crane-2_b/joint_state"
+    assert keys.action("move_to", "send_goal") == "pickplace/crane-2_b/action/move_to/send_goal"
+    assert key_matches(keys.clients_alive, keys.client_alive("0123abcd"))
+    assert not key_matches(keys.clients_alive, keys.server_alive)
+    Keys("x" * 64)  # the longest name allowed
+
+
+# -- publish / subscribe ------------------------------------------------------------------
+
+
+def test_local_callbacks_run_inline_in_registration_order() -> None:
+    with LocalBus() as bus:
+        log: list[tuple[str, bytes]] = []
+        first = bus.subscribe("k", lambda d: log.append(("first", d)))
+        bus.subscribe("k", lambda d: log.append(("second", d)))
+        bus.subscribe("other", lambda d: log.append(("other", d)))
+        for data in (b"1", b"2", b"3"):
+            bus.publish("k", data)
+        assert log == [(name, d) for d in (b"1", b"2", b"3") for name in ("first", "second")]
+        first.close()
+        first.close()  # closing twice is harmless
+        bus.publish("k", b"4")
+        assert log[-1] == ("second", b"4") and len(log) == 7
+        bus.publish("nobody", b"5")  # no subscriber: nothing happens
+
+
+def test_zenoh_delivers_in_order_to_another_peer() -> None:
+    with zenoh_pair() as (a, b):
+        seen: list[bytes] = []
+        b.subscribe("test/seq", seen.append)
+        wait_until_subscribed(a, b, "test/seq", seen)
+        for i in range(200):
+            a.publish("test/seq", str(i).encode())
+        numbers = lambda: [int(d) for d in list(seen) if d != b"ping"]  # noqa: E731
+        assert b.wait_until(lambda: len(numbers()) == 200, WAIT)
+        assert numbers() == list(range(200))
+
+
+def test_zenoh_subscriber_close_stops_delivery() -> None:
+    with zenoh_pair() as (a, b):
+        seen: list[bytes] = []
+        subscription = b.subscribe("test/stop", seen.append)
+        wait_until_subscribed(a, b, "test/stop", seen)
+        subscription.close()
+        # a second subscriber declared after the close, as a witness that messages still flow
+        witness: list[bytes] = []
+        b.subscribe("test/stop", witness.append)
+        wait_until_subscribed(a, b, "test/stop", witness)
+        count = len(seen)
+        a.publish("test/stop", b"after")
+        assert b.wait_until(lambda: b"after" in witness, WAIT)
+        assert len(seen) == count
+
+
+def test_a_failing_zenoh_callback_does_not_stop_delivery() -> None:
+    with zenoh_pair() as (a, b):
+        seen: list[bytes] = []
+
+        def flaky(data: bytes) -> None:
+            seen.append(data)
+            if data == b"boom":
+                raise RuntimeError("callback failure")
+
+        b.subscribe("test/flaky", flaky)
+        wait_until_subscribed(a, b, "test/flaky", seen)
+        a.publish("test/flaky", b"boom")
+        a.publish("test/flaky", b"after")
+        assert b.wait_until(lambda: b"after" in seen, WAIT)
+
+
+# -- request / reply ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["local", "zenoh"])
+def test_request_gets_the_reply(kind: str) -> None:
+    with bus_pair(kind) as (server, client):
+        server.serve("test/echo", lambda data: b"echo:" + data)
+        wait_until_served(client, "test/echo")
+        assert client.request("test/echo", b"hi", 2.0) == b"echo:hi"
+        assert client.request("test/echo", b"", 2.0) == b"echo:"
+
+
+def test_local_request_without_a_server_raises_bus_error() -> None:
+    with LocalBus() as bus:
+        with pytest.raises(BusError):
+            bus.request("test/none", b"x", 1.0)
+        handle = bus.serve("test/one", lambda d: d)
+        with pytest.raises(ConfigError):
+            bus.serve("test/one", lambda d: d)  # one server per key
+        handle.close()
+        with pytest.raises(BusError):
+            bus.request("test/one", b"x", 1.0)
+
+
+def test_zenoh_request_without_a_server_raises_bus_error() -> None:
+    with zenoh_pair() as (_, b):
+        start = time.monotonic()
+        with pytest.raises(BusError):
+            b.request("test/none", b"x", 0.3)
+        assert time.monotonic() - start < 2.0
+
+
+def test_zenoh_request_to_a_silent_server_times_out() -> None:
+    """The server takes the query but answers only after the client's deadline."""
+    with zenoh_pair() as (a, b):
+        release = threading.Event()
+        entered = threading.Event()
+
+        def slow(data: bytes) -> bytes:
+            if data == b"ping":
+                return b"pong"
+            entered.set()
+            release.wait(WAIT)
+            return b"late"
+
+        a.serve("test/slow", slow)
+        wait_until_served(b, "test/slow")
+        timeout = 0.3
+        start = time.monotonic()
+        try:
+            with pytest.raises(BusError, match="no reply"):
+                b.request("test/slow", b"x", timeout)
+            elapsed = time.monotonic() - start
+        finally:
+            release.set()
+        assert entered.is_set()
+        assert timeout * 0.9 <= elapsed < timeout + 1.5
+
+
+# -- liveliness tokens --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["local", "zenoh"])
+def test_tokens_are_watched_with_history_and_deletion(kind: str) -> None:
+    with bus_pair(kind) as (owner, watcher):
+        early = owner.declare_token("test/alive/early")
+        events: list[tuple[str, bool]] = []
+        lock = threading.Lock()
+
+        def record(key: str, alive: bool) -> None:
+            with lock:
+                events.append((key, alive))
+
+        def has(event: tuple[str, bool]) -> bool:
+            with lock:
+                return event in events
+
+        watcher.watch_tokens("test/alive/*", record)
+        # the token that existed before the watch is reported (history)
+        assert watcher.wait_until(lambda: has(("test/alive/early", True)), WAIT)
+        late = owner.declare_token("test/alive/late")
+        assert watcher.wait_until(lambda: has(("test/alive/late", True)), WAIT)
+        owner.declare_token("test/other/x")  # outside the pattern
+        early.close()
+        assert watcher.wait_until(lambda: has(("test/alive/early", False)), WAIT)
+        assert not has(("test/alive/late", False))
+        late.close()
+        assert watcher.wait_until(lambda: has(("test/alive/late", False)), WAIT)
+        assert all(key.startswith("test/alive/") for key, _ in events)
+
+
+def test_local_tokens_are_counted() -> None:
+    with LocalBus() as bus:
+        events: list[tuple[str, bool]] = []
+        bus.watch_tokens("t/**", lambda k, a: events.append((k, a)))
+        one = bus.declare_token("t/x")
+        two = bus.declare_token("t/x")
+        one.close()
+        assert events == [("t/x", True), ("t/x", True)]  # still alive: one holder left
+        two.close()
+        assert events[-1] == ("t/x", False)
+
+
+def test_a_zenoh_token_goes_when_its_session_closes() -> None:
+    endpoint = loopback_endpoint()
+    with zenoh_peer(endpoint) as watcher:
+        events: list[tuple[str, bool]] = []
+        watcher.watch_tokens("test/session/*", lambda k, a: events.append((k, a)))
+        with zenoh_peer(loopback_endpoint(), (endpoint,)) as owner:
+            owner.declare_token("test/session/owner")
+            assert watcher.wait_until(lambda: ("test/session/owner", True) in events, WAIT)
+        assert watcher.wait_until(lambda: ("test/session/owner", False) in events, WAIT)
+
+
+# -- waits and options --------------------------------------------------------------------
+
+
+def test_local_wait_until_drives_the_spinners() -> None:
+    with LocalBus() as bus:
+        ticks = [0]
+        assert not bus.wait_until(lambda: ticks[0] >= 5, 10.0)  # no spinner: returns at once
+        spinner = bus.add_spinner(lambda: ticks.__setitem__(0, ticks[0] + 1))
+        assert bus.wait_until(lambda: ticks[0] >= 5, 10.0)
+        assert ticks[0] == 5
+        start = time.monotonic()
+        assert not bus.wait_until(lambda: False, 0.1)  # spins until the deadline, then gives up
+        assert time.monotonic() - start < 2.0
+        spinner.close()
+        before = ticks[0]
+        assert not bus.wait_until(lambda: ticks[0] > before, 10.0)  # nothing left to spin
+        assert ticks[0] == before
+
+
+def test_zenoh_wait_until_times_out() -> None:
+    with zenoh_peer(loopback_endpoint()) as bus:
+        start = time.monotonic()
+        assert not bus.wait_until(lambda: False, 0.2)
+        assert 0.19 <= time.monotonic() - start < 2.0
+        assert bus.wait_until(lambda: True, 0.0)
+
+
+def test_zenoh_options_default_to_no_multicast_and_check_the_config_file(tmp_path) -> None:
+    assert ZenohOptions().multicast_scouting is False
+    with pytest.raises(ConfigError, match="does not exist"):
+        ZenohBus(ZenohOptions(config_file=str(tmp_path / "missing.json5")))
+
+
+def test_a_listen_endpoint_in_use_is_a_config_error() -> None:
+    """A second session cannot listen on a loopback port the first holds."""
+    port = free_port()
+    with zenoh_peer(loopback_endpoint(port)), pytest.raises(ConfigError):
+        ZenohBus(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",)))
