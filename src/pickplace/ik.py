@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from pickplace.angles import nearest_equivalent, wrap_to_pi
+from pickplace.angles import nearest_equivalent
 from pickplace.description import RobotDescription
 from pickplace.errors import DescriptionError, UnreachableError, UnreachableReason
 
@@ -44,10 +44,11 @@ def validate_pose(T: np.ndarray) -> np.ndarray:
         raise UnreachableError(UnreachableReason.NON_FINITE, "pose contains NaN or inf")
     R = T[:3, :3]
     orthogonality = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if orthogonality > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
+    determinant = float(np.linalg.det(R))
+    if orthogonality > ROTATION_TOLERANCE or determinant < 0:
         raise UnreachableError(
             UnreachableReason.NOT_A_ROTATION,
-            f"R^T R differs from I by {orthogonality:.2g}, det R = {np.linalg.det(R):.3g}",
+            f"R^T R differs from I by {orthogonality:.2g}, det R = {determinant:.3g}",
         )
     if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > ROTATION_TOLERANCE:
         raise UnreachableError(UnreachableReason.NOT_A_ROTATION, "last row is not [0, 0, 0, 1]")
@@ -83,6 +84,10 @@ class CraneIK:
         self.lower = description.lower
         self.upper = description.upper
         self.unlimited = ~description.limited
+        # the same as plain Python values, for the per-angle code
+        self._lower = tuple(float(v) for v in self.lower)
+        self._upper = tuple(float(v) for v in self.upper)
+        self._unlimited = tuple(bool(v) for v in self.unlimited)
 
     # -- position: q1, q2, q3 --------------------------------------------------------------
 
@@ -102,9 +107,9 @@ class CraneIK:
 
     def _fit(self, index: int, angle: float) -> float | None:
         """`angle` as joint `index` takes it (wrapped, or within its limits), else None."""
-        if self.unlimited[index]:
-            return float(wrap_to_pi(angle))
-        lo, hi = self.lower[index], self.upper[index]
+        if self._unlimited[index]:
+            return (angle + math.pi) % (2.0 * math.pi) - math.pi  # plain floats: this is hot
+        lo, hi = self._lower[index], self._upper[index]
         if not lo - LIMIT_TOLERANCE <= angle <= hi + LIMIT_TOLERANCE:
             # the one equivalent angle (angle + 2 pi k) that can fit: the first above lo, or
             # the last below hi when only hi is finite (limits may lie several turns from 0)
@@ -207,8 +212,10 @@ class CraneIK:
 
     def solve(self, T: np.ndarray, q_hint: np.ndarray | None = None) -> list[np.ndarray]:
         """All solutions within the limits for pose `T` (see `Arm.ik`)."""
-        T = validate_pose(T)
-        hint = np.zeros(6) if q_hint is None else q_hint
+        return self._solve(validate_pose(T), np.zeros(6) if q_hint is None else q_hint)
+
+    def _solve(self, T: np.ndarray, hint: np.ndarray) -> list[np.ndarray]:
+        """`solve` for a pose already validated."""
         try:
             arms = self.position_solutions(T[:3, 3], float(hint[0]))
         except UnreachableError as exc:
@@ -216,15 +223,19 @@ class CraneIK:
                 raise
             return []
         solutions: list[np.ndarray] = []
+        seen: list[list[float]] = []
         for q123 in arms:
             W = self.r03(*q123).T @ T[:3, :3] @ self.rx_alpha6_t
             for wrist in self._wrist(W, float(hint[3])):
                 fitted = [self._fit(3 + i, angle) for i, angle in enumerate(wrist)]
                 if any(f is None for f in fitted):
                     continue
-                q = np.concatenate([q123, fitted])
-                if not any(np.allclose(q, s, atol=1e-12) for s in solutions):
-                    solutions.append(q)
+                q = [*q123.tolist(), *fitted]
+                if not any(
+                    max(abs(a - b) for a, b in zip(q, s, strict=True)) <= 1e-12 for s in seen
+                ):
+                    seen.append(q)
+                    solutions.append(np.array(q))
         return solutions
 
     def nearest(self, T: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
@@ -235,7 +246,7 @@ class CraneIK:
                 UnreachableReason.NON_FINITE, "reference configuration must be 6 finite angles"
             )
         T = validate_pose(T)
-        solutions = self.solve(T, q_ref)
+        solutions = self._solve(T, q_ref)
         if not solutions:
             self.position_solutions(T[:3, 3], float(q_ref[0]))  # raises with the reason
             raise UnreachableError(

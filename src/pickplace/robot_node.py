@@ -52,6 +52,7 @@ class RobotNode:
             description, np.array(start, dtype=float), plant_options=plant_options
         )
         self.world = World.of([])
+        self._command_pending: JointCommand | None = None  # the latest one wins
         self._grip_pending: list[GripCommand] = []
         self._grip_seq = 0
         self._lock = threading.Lock()
@@ -70,10 +71,9 @@ class RobotNode:
         except MessageError:
             return  # a malformed command is ignored; the arm keeps its reference
         with self._lock:
-            if command.mode is ReferenceMode.HOLD:
-                self.loop.hold()
-            else:
-                self.loop.set_target(np.array(command.q), command.reference)
+            # applied at the start of the next tick (the arm does not move before it), so
+            # the sender's request handler is not held up by the reference computation
+            self._command_pending = command
 
     def _on_grip_command(self, data: bytes) -> None:
         try:
@@ -135,6 +135,11 @@ class RobotNode:
     def tick(self) -> JointState:
         """One control period: gripper commands, controller and plant, then publish."""
         with self._lock:
+            command, self._command_pending = self._command_pending, None
+            if command is not None and command.mode is ReferenceMode.HOLD:
+                self.loop.hold()
+            elif command is not None:
+                self.loop.set_target(np.array(command.q), command.reference)
             for command in self._grip_pending:
                 self._apply_grip(command)
             self._grip_pending.clear()
