@@ -1,5 +1,5 @@
-"""The plant: RK4 under a zero-order-held torque, and its options (friction, motor lag,
-model error, unknown payload)."""
+"""The plant: 5th-order Runge-Kutta under a zero-order-held torque, and its options (friction,
+motor lag, model error, unknown payload)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from pickplace.arm import Arm
 from pickplace.description import load_description
 from pickplace.errors import ConfigError
-from pickplace.plant import Plant, PlantOptions
+from pickplace.plant import RK_A, RK_B, RK_C, Plant, PlantOptions
 from pickplace.simulation import ClosedLoop, simulate
 
 DESC = load_description()  # immutable: safe to share between tests
@@ -49,7 +49,7 @@ def test_gravity_compensation_holds_the_arm_still() -> None:
     tau = plant.arm.gravity(q0)
     for _ in range(50):
         plant.step(tau)
-    # measured 0 rad: at rest under G(q) every RK4 stage has zero acceleration up to
+    # measured 0 rad: at rest under G(q) every stage has zero acceleration up to
     # rounding (~1e-16 rad/s^2); 1e-12 leaves room for another BLAS
     np.testing.assert_allclose(plant.q, q0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(plant.qd, 0.0, rtol=0, atol=1e-12)
@@ -86,6 +86,46 @@ def test_viscous_friction_slows_a_passive_swing() -> None:
     assert np.all(peak[1:3] < 0.7 * free_peak[1:3])
 
 
+def _stability(z: float) -> float:
+    """|R(z)| of the plant's Runge-Kutta tableau: R(z) = 1 + z b^T (I - z A)^-1 1."""
+    n = len(RK_C)
+    A = np.zeros((n, n))
+    for i, row in enumerate(RK_A):
+        A[i, : len(row)] = row
+    b = np.array(RK_B)
+    return abs(1.0 + z * b @ np.linalg.solve(np.eye(n) - z * A, np.ones(n)))
+
+
+def test_tableau_has_order_5_and_the_stated_stability_bound() -> None:
+    n = len(RK_C)
+    A = np.zeros((n, n))
+    for i, row in enumerate(RK_A):
+        A[i, : len(row)] = row
+    b, c = np.array(RK_B), np.array(RK_C)
+    assert np.allclose(A.sum(axis=1), c, atol=1e-15)  # consistent nodes
+    # the 17 order conditions up to 5 (Butcher trees), written out to order 4 plus the
+    # order-5 bushy and tall trees; each to round-off
+    conditions = {
+        "b.1 = 1": (b.sum(), 1.0),
+        "b.c = 1/2": (b @ c, 1 / 2),
+        "b.c^2 = 1/3": (b @ c**2, 1 / 3),
+        "b.Ac = 1/6": (b @ A @ c, 1 / 6),
+        "b.c^3 = 1/4": (b @ c**3, 1 / 4),
+        "b.(c*Ac) = 1/8": (b @ (c * (A @ c)), 1 / 8),
+        "b.Ac^2 = 1/12": (b @ A @ c**2, 1 / 12),
+        "b.AAc = 1/24": (b @ A @ A @ c, 1 / 24),
+        "b.c^4 = 1/5": (b @ c**4, 1 / 5),
+        "b.AAAc = 1/120": (b @ A @ A @ A @ c, 1 / 120),
+        "b.(c^2*Ac) = 1/10": (b @ (c**2 * (A @ c)), 1 / 10),
+        "b.(Ac)^2 = 1/20": (b @ (A @ c) ** 2, 1 / 20),
+    }
+    for name, (value, expected) in conditions.items():
+        assert value == pytest.approx(expected, abs=1e-14), name
+    # stable on the negative real axis down to -3.73 (used by the stiff-friction rule)
+    assert all(_stability(-x) <= 1.0 for x in np.linspace(0.0, 3.73, 400))
+    assert _stability(-3.75) > 1.0
+
+
 def test_coulomb_friction_raises_substeps_and_stays_stable() -> None:
     q0 = np.array(DESC.rest_q)
     target = q0 + np.array([0.5, 0.1, -0.2, 0.5, 0.5, 0.5])
@@ -93,10 +133,11 @@ def test_coulomb_friction_raises_substeps_and_stays_stable() -> None:
     options = PlantOptions(coulomb_friction=fc)
     loop = ClosedLoop(DESC, q0, plant_options=options)
     # slope Fc / smoothing = 5 N m s/rad on a wrist inertia of 1e-3 kg m^2: rate 5000 1/s,
-    # so RK4 (stable to |h lambda| = 2.78, used with a factor 2 of margin) needs h <= 0.28 ms
+    # so the plant's method (stable to |h lambda| = 3.73, see the test below, used with a
+    # factor 2 of margin) needs h <= 0.37 ms
     inertia = np.diag(loop.plant.arm.mass_matrix(q0))
     rate = np.max(np.array(fc) / options.coulomb_smoothing / inertia)
-    assert loop.plant.steps_per_tick == math.ceil(DT * rate / (0.5 * 2.78))
+    assert loop.plant.steps_per_tick == math.ceil(DT * rate / (0.5 * 3.73))
     assert loop.plant.steps_per_tick > options.substeps
 
     log = simulate(loop, [target], hold=math.inf, timeout=2.0)
@@ -104,7 +145,7 @@ def test_coulomb_friction_raises_substeps_and_stays_stable() -> None:
     # bounded: measured peak 0.64 rad/s (j1), below the frictionless run's 0.75 rad/s
     assert np.abs(log.qd).max() < 1.0
     # the wrist's PD torque (~5e-3 N m) is below its 0.05 N m Coulomb force: it barely creeps
-    # (measured peak 3.8e-3 rad/s). Forced to one RK4 step per tick the same run chatters
+    # (measured peak 3.8e-3 rad/s). Forced to one step per tick the same run chatters
     # at up to 0.3 rad/s on the wrist, which is what the raised substeps prevent.
     assert np.abs(log.qd[:, 3:]).max() < 0.01
 

@@ -88,9 +88,9 @@ class ComputedTorqueController:
             phi += g.ki * self._integral
         tau = pin.rnea(self.arm.model, self.arm.data, q, qd, phi)
         limit = g.torque_limit
-        saturated = np.abs(tau) > limit
-        if saturated.any():
-            tau = np.clip(tau, -limit, limit)
+        saturated = abs(tau) > limit
+        if np.count_nonzero(saturated):  # cheaper than .any() on a (6,) array
+            tau = np.minimum(np.maximum(tau, -limit), limit)
         if self._has_integral:
             # anti-windup: integrate only where the actuator is not pinned at its limit
             self._integral += np.where(saturated, 0.0, e) * self.dt

@@ -18,7 +18,19 @@ from pickplace.arm import Arm
 from pickplace.description import N_JOINTS, RobotDescription
 from pickplace.errors import ConfigError
 
-RK4_STABILITY = 2.78  # |h lambda| bound of classic RK4 on a real negative eigenvalue
+# Cash and Karp (1990, ACM TOMS 16(3)) 6-stage explicit Runge-Kutta tableau, 5th-order weights.
+# Six force evaluations per step, one step per tick: more accurate than two RK4 steps (eight).
+RK_C = (0.0, 1 / 5, 3 / 10, 3 / 5, 1.0, 7 / 8)
+RK_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (3 / 10, -9 / 10, 6 / 5),
+    (-11 / 54, 5 / 2, -70 / 27, 35 / 27),
+    (1631 / 55296, 175 / 512, 575 / 13824, 44275 / 110592, 253 / 4096),
+)
+RK_B = (37 / 378, 0.0, 250 / 621, 125 / 594, 0.0, 512 / 1771)
+RK_STABILITY = 3.73  # |h lambda| bound of this method on a real negative eigenvalue
 
 
 def _zeros() -> tuple[float, ...]:
@@ -35,9 +47,10 @@ class PlantOptions:
     motor_time_constant: float = 0.0  # [s] first-order torque lag; 0 = ideal motor
     mass_scale: float = 1.0  # plant link masses and inertias = description's x this
     unknown_payload: float = 0.0  # [kg] extra ee mass the controller does not know about
-    # RK4 steps per control tick, at least; raised for stiff friction. 2 (10 ms) keeps q within
-    # 1e-6 rad of a 0.1 ms integration over 20 s of full-range steps; 1 step drifts ~1e-5.
-    substeps: int = 2
+    # Runge-Kutta steps per control tick, at least; raised for stiff friction. One 5th-order
+    # step per 20 ms tick keeps q within 1e-6 rad of a 0.1 ms integration over 20 s of
+    # full-range steps (worst of 20 random runs: 5.5e-8 rad; classic RK4 needs two steps).
+    substeps: int = 1
 
     def __post_init__(self) -> None:
         for name in ("viscous_friction", "coulomb_friction"):
@@ -71,9 +84,12 @@ class PlantState:
 class Plant:
     """Integrates forward dynamics over each control tick with the torque held constant.
 
-    Classic RK4 with `steps_per_tick` fixed steps per tick: the torque is constant within a
-    tick (zero-order hold), so the right-hand side is smooth there and RK4 keeps its order.
-    With a motor lag the applied torque inside the tick is the exact exponential response.
+    A 5th-order explicit Runge-Kutta method (Cash-Karp weights) with `steps_per_tick` fixed
+    steps per tick: the torque is constant within a tick (zero-order hold), so the right-hand
+    side is smooth there and the method keeps its order. With a motor lag the applied torque
+    at each stage is the exact exponential response. Each stage's state is one matrix product
+    of the tick's start state and the earlier stages' accelerations (see `_tableau`), so a
+    stage costs two numpy calls besides its forward dynamics.
     """
 
     def __init__(
@@ -100,16 +116,18 @@ class Plant:
         self.tau_applied = pin.rnea(self._model, self._data, self.q, self.qd, np.zeros(N_JOINTS))
         self.tau_applied += self.friction(self.qd)
         self.steps_per_tick = max(self.options.substeps, self._stiff_substeps())
+        self._stages = np.zeros((2 + len(RK_C), N_JOINTS))  # P = [q0; qd0; qdd_1..qdd_6]
+        self._weights: tuple | None = None  # (n, h, stage rows, C_end), see _tableau
 
     def _stiff_substeps(self) -> int:
-        """RK4 steps per tick that keep the friction's stiff velocity decay stable."""
+        """Steps per tick that keep the friction's stiff velocity decay stable."""
         if not self._has_friction:
             return 1
         # d(friction)/d(qd) at qd = 0, divided by the smallest joint inertia on the diagonal
         slope = self._viscous + self._coulomb / self.options.coulomb_smoothing
         inertia = np.diag(self.arm.mass_matrix(self.q))
         rate = float(np.max(slope / inertia))
-        return max(1, math.ceil(self.dt * rate / (0.5 * RK4_STABILITY)))
+        return max(1, math.ceil(self.dt * rate / (0.5 * RK_STABILITY)))
 
     def set_payload(self, known_mass: float) -> None:
         """Carry `known_mass` [kg] at the ee, plus the options' unknown payload."""
@@ -125,61 +143,70 @@ class Plant:
         return self._viscous * qd + coulomb
 
     def _accel(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        if self._has_friction:
-            tau = tau - self.friction(qd)
-        return pin.aba(self._model, self._data, q, qd, tau)
+        return pin.aba(self._model, self._data, q, qd, tau - self.friction(qd))
+
+    def _tableau(self, n: int) -> tuple[float, list[tuple[np.ndarray, ...]], np.ndarray]:
+        """Step h, per stage (C_j, rows of P it reads, its (2, 6) state, its qdd row), C_end.
+
+        With P = [q0; qd0; qdd_1; ...; qdd_6] (8, 6), each stage's [q_j; qd_j] is C_j P:
+        q_j = q0 + c_j h qd0 + h^2 sum_k (A A)_jk qdd_k and qd_j = qd0 + h sum_k A_jk qdd_k.
+        One matrix product per stage instead of chains of vector sums.
+        """
+        if self._weights is None or self._weights[0] != n:
+            h = self.dt / n
+            stages = len(RK_C)
+            A = np.zeros((stages, stages))
+            for j, row in enumerate(RK_A):
+                A[j, : len(row)] = row
+            AA = A @ A
+            P = self._stages
+            rows = []
+            for j in range(stages):
+                C = np.zeros((2, 2 + j))
+                C[0, 0], C[0, 1], C[0, 2:] = 1.0, RK_C[j] * h, h * h * AA[j, :j]
+                C[1, 1], C[1, 2:] = 1.0, h * A[j, :j]
+                rows.append((C, P[: 2 + j], np.zeros((2, N_JOINTS)), P[2 + j]))
+            b = np.array(RK_B)
+            end = np.zeros((2, 2 + stages))
+            end[0, 0], end[0, 1], end[0, 2:] = 1.0, h, h * h * (b @ A)
+            end[1, 1], end[1, 2:] = 1.0, h * b
+            self._weights = (n, h, rows, end)
+        _, h, rows, end = self._weights
+        return h, rows, end
 
     def step(self, tau_command: np.ndarray) -> None:
         """Advance one control tick (dt) with `tau_command` [N m] (6,) held constant."""
         n = self.steps_per_tick
-        h = self.dt / n
-        half = 0.5 * h
+        h, rows, end = self._tableau(n)
         lag = self.options.motor_time_constant
         tau0 = self.tau_applied
-        q, v = self.q, self.qd
+        gap = tau0 - tau_command
+        if self._has_friction:
+            accel = self._accel
+        else:  # bound once: this is the innermost call of the whole simulation
+            model, data, aba = self._model, self._data, pin.aba
+
+            def accel(q, qd, tau):
+                return aba(model, data, q, qd, tau)
+
+        P = self._stages
+        q, qd = self.q, self.qd
+        tau = tau_command
         for k in range(n):
+            P[0], P[1] = q, qd
             if lag > 0.0:
-                # exact first-order response from tau0 towards the command, at the RK4 nodes
-                t0 = k * h
-                gap = tau0 - tau_command
-                tau_a = tau_command + gap * math.exp(-t0 / lag)
-                tau_b = tau_command + gap * math.exp(-(t0 + half) / lag)
-                tau_c = tau_command + gap * math.exp(-(t0 + h) / lag)
-            else:
-                tau_a = tau_b = tau_c = tau_command
-            # classic RK4 on (q, v); in-place updates keep the per-step numpy calls few
-            a1 = self._accel(q, v, tau_a)
-            v2 = a1 * half
-            v2 += v
-            q2 = v * half
-            q2 += q
-            a2 = self._accel(q2, v2, tau_b)
-            v3 = a2 * half
-            v3 += v
-            q3 = v2 * half
-            q3 += q
-            a3 = self._accel(q3, v3, tau_b)
-            v4 = a3 * h
-            v4 += v
-            q4 = v3 * h
-            q4 += q
-            a4 = self._accel(q4, v4, tau_c)
-            v2 += v3  # q_next = q + h/6 (v + 2 v2 + 2 v3 + v4)
-            v2 *= 2.0
-            v2 += v
-            v2 += v4
-            v2 *= h / 6.0
-            v2 += q
-            a2 += a3  # v_next = v + h/6 (a1 + 2 a2 + 2 a3 + a4)
-            a2 *= 2.0
-            a2 += a1
-            a2 += a4
-            a2 *= h / 6.0
-            a2 += v
-            q, v = v2, a2
+                tau = tau0 if k == 0 else tau_command + gap * math.exp(-k * h / lag)
+            P[2] = accel(q, qd, tau)  # stage 1 is the start state itself
+            for j, (C, earlier, state, qdd_out) in enumerate(rows[1:], start=1):
+                np.dot(C, earlier, state)  # state = [q_j; qd_j]
+                if lag > 0.0:  # first-order response from tau0 towards the command
+                    tau = tau_command + gap * math.exp(-(k + RK_C[j]) * h / lag)
+                qdd_out[:] = accel(state[0], state[1], tau)
+            # a fresh array every step: callers may keep the old q and qd (the log does)
+            q, qd = end @ P
         if lag > 0.0:
-            self.tau_applied = tau_command + (tau0 - tau_command) * math.exp(-self.dt / lag)
+            self.tau_applied = tau_command + gap * math.exp(-self.dt / lag)
         else:
             self.tau_applied = tau_command
-        self.q, self.qd = q, v
+        self.q, self.qd = q, qd
         self.t += self.dt
