@@ -344,9 +344,18 @@ def _to_json(value: Any) -> Any:
     return body
 
 
+def _reject_constant(name: str) -> Any:
+    raise MessageError(f"non-finite number {name}")
+
+
+# built once: json.dumps and json.loads with options build a new coder on every call
+_ENCODER = json.JSONEncoder(allow_nan=False)
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
 def encode(message: Any) -> bytes:
     """The message as versioned JSON bytes."""
-    return json.dumps({"v": VERSION, **_to_json(message)}, allow_nan=False).encode("utf-8")
+    return _ENCODER.encode({"v": VERSION, **_to_json(message)}).encode("utf-8")
 
 
 def decode(data: bytes, expected: type[M]) -> M:
@@ -354,7 +363,7 @@ def decode(data: bytes, expected: type[M]) -> M:
     if len(data) > MAX_BYTES:
         raise MessageError(f"packet of {len(data)} bytes exceeds {MAX_BYTES}")
     try:
-        raw = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+        raw = _DECODER.decode(data.decode("utf-8"))
     except (ValueError, RecursionError) as exc:  # ValueError: bad UTF-8 or JSON, or an integer
         raise MessageError(f"not JSON: {exc}") from None  # past Python's digit limit
     if not isinstance(raw, dict):
@@ -363,10 +372,6 @@ def decode(data: bytes, expected: type[M]) -> M:
         raise MessageError(f"unsupported version {raw.get('v')!r}, expected {VERSION}")
     body = {k: v for k, v in raw.items() if k != "v"}
     return _from_json(body, expected, expected.__name__)
-
-
-def _reject_constant(name: str) -> Any:
-    raise MessageError(f"non-finite number {name}")
 
 
 Decoder = Callable[[Any, str], Any]  # (json value, where) -> field value; raises MessageError
