@@ -7,6 +7,7 @@ import math
 import re
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 import numpy as np
 
@@ -365,9 +366,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return exit_code(report, arm.description.reach_threshold)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one line (no usage dump) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pickplace",
         description="Simulate and command a 6-DOF crane-like arm doing pick-and-place.",
     )
