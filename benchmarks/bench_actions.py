@@ -32,11 +32,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import version
 
 import numpy as np
+from common import timed
 
 from pickplace.arm import Arm
 from pickplace.bus import Bus, Keys
@@ -285,13 +285,6 @@ def table(rows: list[tuple[str, str, Stats]]) -> str:
             f"{s.mean:>10.3f}"
         )
     return "\n".join(lines)
-
-
-def timed(what: str, run: Callable[[], object]) -> object:
-    t0 = time.perf_counter()
-    value = run()
-    print(f"  {what}: {time.perf_counter() - t0:.1f} s", flush=True)
-    return value
 
 
 def main() -> int:

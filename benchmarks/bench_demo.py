@@ -34,6 +34,8 @@ from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
 
+from common import timed
+
 from pickplace.arm import Arm
 from pickplace.demo import DemoOptions, run_demo
 from pickplace.pattern import load_pattern
@@ -136,13 +138,6 @@ def run_in_process(root: Path, arm: Arm, count: int) -> InProcess:
         task_times.pop(),
         tuple(r["wall_time_s"] for r in reports),
     )
-
-
-def timed(what: str, run: Callable[[], object]) -> object:
-    t0 = time.perf_counter()
-    value = run()
-    print(f"  {what}: {time.perf_counter() - t0:.1f} s", flush=True)
-    return value
 
 
 def main() -> int:

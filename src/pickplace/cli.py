@@ -28,6 +28,16 @@ def _add_robot_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_reference_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--reference",
+        choices=[k.value for k in ReferenceKind],
+        default=ReferenceKind.STEP.value,
+        help="step: q* jumps to the target (the seed's); smooth: quintic, all joints "
+        "arriving together (default: step)",
+    )
+
+
 def _load_arm(path: str | None) -> Arm:
     return Arm.default() if path is None else Arm.from_file(path)
 
@@ -402,13 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="start configuration [rad] (default: the rest pose)",
     )
     step.add_argument("--to", required=True, metavar="Q1,...,Q6", help="target [rad]")
-    step.add_argument(
-        "--reference",
-        choices=[k.value for k in ReferenceKind],
-        default=ReferenceKind.STEP.value,
-        help="step: q* jumps to the target (the seed's); smooth: quintic, "
-        "all joints arriving together (default: step)",
-    )
+    _add_reference_option(step)
     step.add_argument(
         "--duration",
         type=_positive,
@@ -473,12 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="simulated seconds before the goal aborts (default: 10)",
     )
-    move.add_argument(
-        "--reference",
-        choices=[k.value for k in ReferenceKind],
-        default=ReferenceKind.STEP.value,
-        help="step or smooth (default: step)",
-    )
+    _add_reference_option(move)
     move.add_argument(
         "--wait",
         type=_positive,
@@ -502,12 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a shipped pattern (row, tower, pyramid) or a TOML file (default: row)",
     )
     demo.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
-    demo.add_argument(
-        "--reference",
-        choices=[k.value for k in ReferenceKind],
-        default=ReferenceKind.STEP.value,
-        help="step or smooth (default: step)",
-    )
+    _add_reference_option(demo)
     demo.add_argument(
         "--retries",
         type=int,

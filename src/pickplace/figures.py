@@ -40,23 +40,30 @@ def _marks(ax: Axes, events: Sequence[tuple[float, str]]) -> None:
         )
 
 
+def _joint_panels(title: str) -> tuple[Figure, list[tuple[Axes, int]]]:
+    """A figure with one panel per main joint, sharing the time axis."""
+    fig = Figure(figsize=FIGSIZE, dpi=DPI, layout="constrained")
+    axes = fig.subplots(len(MAIN_JOINTS), 1, sharex=True)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    return fig, list(zip(axes, MAIN_JOINTS, strict=True))
+
+
 def joint_figure(
     log: SimulationLog, events: Sequence[tuple[float, str]] = (), title: str = ""
 ) -> Figure:
     """Joints 1-3 actual (blue) against reference (red), like the seed's Fig. 5."""
-    fig = Figure(figsize=FIGSIZE, dpi=DPI, layout="constrained")
-    axes = fig.subplots(len(MAIN_JOINTS), 1, sharex=True)
-    for ax, j in zip(axes, MAIN_JOINTS, strict=True):
+    fig, panels = _joint_panels(title or "Joint angles: actual and reference")
+    for ax, j in panels:
         ax.plot(log.t, log.q[:, j], color="tab:blue", label=f"q{j + 1} actual")
         ax.plot(
             log.t, log.q_ref[:, j], color="tab:red", linestyle="--", label=f"q{j + 1} reference"
         )
         ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
         _marks(ax, events)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title or "Joint angles: actual and reference")
     return fig
 
 
@@ -64,16 +71,12 @@ def torque_figure(
     log: SimulationLog, events: Sequence[tuple[float, str]] = (), title: str = ""
 ) -> Figure:
     """Commanded torque of joints 1-3, like the seed's Fig. 6."""
-    fig = Figure(figsize=FIGSIZE, dpi=DPI, layout="constrained")
-    axes = fig.subplots(len(MAIN_JOINTS), 1, sharex=True)
-    for ax, j in zip(axes, MAIN_JOINTS, strict=True):
+    fig, panels = _joint_panels(title or "Joint torques (zero-order hold)")
+    for ax, j in panels:
         ax.step(log.t, log.tau[:, j], where="post", color="tab:green", label=f"tau{j + 1}")
         ax.set_ylabel(f"tau{j + 1} [N m]")
-        ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
         _marks(ax, events)
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title or "Joint torques (zero-order hold)")
     return fig
 
 
