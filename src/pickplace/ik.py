@@ -36,21 +36,33 @@ def _rot_z(angle: float) -> np.ndarray:
 
 
 def validate_pose(T: np.ndarray) -> np.ndarray:
-    """`T` as a (4, 4) float array, or `UnreachableError` if it is not a finite rigid pose."""
+    """`T` as a (4, 4) float array, or `UnreachableError` if it is not a finite rigid pose.
+
+    The checks run on plain floats: on a 3x3 matrix numpy's per-call cost dominates, and
+    this check sits on every goal's path.
+    """
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
         raise UnreachableError(UnreachableReason.NOT_A_ROTATION, f"pose has shape {T.shape}")
-    if not np.all(np.isfinite(T)):
+    rows = T.tolist()
+    if not all(math.isfinite(v) for row in rows for v in row):
         raise UnreachableError(UnreachableReason.NON_FINITE, "pose contains NaN or inf")
-    R = T[:3, :3]
-    orthogonality = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    determinant = float(np.linalg.det(R))
+    cols = [[rows[i][j] for i in range(3)] for j in range(3)]  # columns of R
+    orthogonality = max(
+        abs(sum(a * b for a, b in zip(cols[i], cols[j], strict=True)) - (i == j))
+        for i in range(3)
+        for j in range(i, 3)
+    )
+    (a, b, c), (d, e, f), (g, h, k) = (row[:3] for row in rows[:3])
+    determinant = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
     if orthogonality > ROTATION_TOLERANCE or determinant < 0:
         raise UnreachableError(
             UnreachableReason.NOT_A_ROTATION,
             f"R^T R differs from I by {orthogonality:.2g}, det R = {determinant:.3g}",
         )
-    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > ROTATION_TOLERANCE:
+    if max(abs(v - w) for v, w in zip(rows[3], (0.0, 0.0, 0.0, 1.0), strict=True)) > (
+        ROTATION_TOLERANCE
+    ):
         raise UnreachableError(UnreachableReason.NOT_A_ROTATION, "last row is not [0, 0, 0, 1]")
     return T
 
@@ -128,11 +140,12 @@ class CraneIK:
         is free and takes `q1_hint`.
         """
         p = np.asarray(p, dtype=np.float64)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        if p.shape != (3,) or not all(math.isfinite(v) for v in p.tolist()):
             raise UnreachableError(UnreachableReason.NON_FINITE, f"position {p} is not finite")
-        rho = math.hypot(p[0], p[1])
-        h = self.s1 * (p[2] - self.d1)
-        heading = math.atan2(p[1], p[0]) if rho > SINGULAR else q1_hint
+        x, y, z = p.tolist()
+        rho = math.hypot(x, y)
+        h = self.s1 * (z - self.d1)
+        heading = math.atan2(y, x) if rho > SINGULAR else q1_hint
         # ee in front of joint 1 (a1 + r = rho) or reaching behind it (a1 + r = -rho)
         front = [(heading, q2, q3) for q2, q3 in self._planar(rho - self.a1, h)]
         behind = [(heading + math.pi, q2, q3) for q2, q3 in self._planar(-rho - self.a1, h)]
@@ -253,4 +266,4 @@ class CraneIK:
                 UnreachableReason.JOINT_LIMITS, "the wrist needs a joint outside its limits"
             )
         shifted = [nearest_equivalent(q, q_ref, self.unlimited) for q in solutions]
-        return min(shifted, key=lambda q: float(np.linalg.norm(q - q_ref)))
+        return min(shifted, key=lambda q: float(np.dot(q - q_ref, q - q_ref)))
