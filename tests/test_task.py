@@ -18,6 +18,7 @@ from statemachine import State, StateChart
 from statemachine.exceptions import InvalidDefinition
 
 from pickplace.arm import Arm
+from pickplace.errors import ConfigError
 from pickplace.messages import ActionName, ErrorCode, GripAction, MoveToGoal
 from pickplace.pattern import Pattern, grasp_position, parse_pattern
 from pickplace.statechart import Event, TaskChart, statechart_figure, transitions
@@ -239,9 +240,11 @@ def test_the_moves_go_above_the_brick_then_to_its_grasp_point(pattern, arm) -> N
     ):
         np.testing.assert_allclose(move_position(motion), point, rtol=0, atol=1e-12)
     assert above.goal.yaw == b1.start[3] and place.goal.yaw == b1.goal[3]
-    # grasp and place descents use the fine tolerance, travel moves the reach threshold
-    assert descend.goal.tolerance == place.goal.tolerance == 0.002
-    assert above.goal.tolerance == arm.description.reach_threshold
+    # grasp and place descents use the fine tolerance, the via points the travel one
+    settings = runner.settings
+    assert settings.fine_tolerance < settings.travel_tolerance
+    assert descend.goal.tolerance == place.goal.tolerance == settings.fine_tolerance
+    assert above.goal.tolerance == lift.goal.tolerance == settings.travel_tolerance
 
 
 def test_a_running_motion_is_polled_again_not_restarted(pattern, arm) -> None:
@@ -429,3 +432,17 @@ def test_a_failed_rest_is_reported_and_the_task_still_finishes(pattern, arm) -> 
 def test_negative_retries_are_refused(pattern, arm) -> None:
     with pytest.raises(ValueError, match="max_retries"):
         make_runner(pattern, arm, max_retries=-1)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"travel_tolerance": 0.03},  # not below the pattern's clearance margin
+        {"travel_tolerance": 0.0},
+        {"fine_tolerance": 0.0},
+        {"timeout": -1.0},
+    ],
+)
+def test_motion_settings_refuse_tolerances_that_break_clearance_or_make_no_sense(kwargs) -> None:
+    with pytest.raises(ConfigError):
+        MotionSettings(**kwargs)

@@ -112,8 +112,7 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
 
 def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
     """Run the pattern against the robot on `bus`; the report as a dict (also written)."""
-    pattern, arm = options.pattern, options.arm
-    description = arm.description
+    pattern = options.pattern
     recorder = Recorder()
     wall_start = time.perf_counter()
     say = (lambda *a: None) if options.quiet else (lambda *a: print(*a, flush=True))
@@ -137,9 +136,7 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
         runner = TaskRunner(
             pattern,
             ClientPort(client),
-            MotionSettings(
-                travel_tolerance=description.reach_threshold, reference=options.reference
-            ),
+            MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
         )

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
+from pickplace.errors import ConfigError
 from pickplace.messages import (
     ActionName,
     ErrorCode,
@@ -32,7 +33,7 @@ from pickplace.messages import (
     MoveToGoal,
     RestGoal,
 )
-from pickplace.pattern import BrickTask, Pattern, grasp_position
+from pickplace.pattern import CLEARANCE_MARGIN, BrickTask, Pattern, grasp_position
 from pickplace.reference import ReferenceKind
 from pickplace.statechart import Event, TaskChart, leaf_state
 
@@ -107,10 +108,24 @@ class Transition:
 class MotionSettings:
     """Tolerances and reference of the task's motions."""
 
-    travel_tolerance: float  # [m] for moves between bricks (the reach threshold)
-    fine_tolerance: float = 0.002  # [m] for the descents that grasp and place
+    # [m] for the via points above bricks: they need no precision, and every cm saved there
+    # shortens the task; kept below the pattern's clearance margin (3 cm) so that leaving a
+    # via point early never brings a held brick down onto another one
+    travel_tolerance: float = 0.02
+    # [m] for the descents that grasp and place: a grasp must come within the reach
+    # threshold (1 cm) of the brick's top face, and the placement error follows this one
+    fine_tolerance: float = 0.004
     reference: ReferenceKind = ReferenceKind.STEP
     timeout: float = MOVE_TIMEOUT  # [s] simulated, per motion
+
+    def __post_init__(self) -> None:
+        if not 0 < self.travel_tolerance < CLEARANCE_MARGIN:
+            raise ConfigError(
+                f"travel tolerance must lie in (0, {CLEARANCE_MARGIN}) m, "
+                f"got {self.travel_tolerance}"
+            )
+        if not (self.fine_tolerance > 0 and self.timeout > 0):
+            raise ConfigError("fine tolerance and timeout must be > 0")
 
 
 @dataclass
