@@ -429,3 +429,65 @@ def report_of(*bricks: tuple[str, float | None]) -> dict:
 def test_exit_code(bricks, expected: int) -> None:
     assert exit_code(report_of(*bricks), REACH) == expected
     assert (EXIT_ALL_PLACED, EXIT_SOME_NOT_PLACED) == (0, 1)
+
+
+def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> None:
+    # A second node on the same (local) bus asks the planner to cancel once the robot's clock
+    # passes 10 s, while the task is busy with the second brick. The demo must finish
+    # cleanly: nothing held, nothing pending, the arm back at rest, exit code 1.
+    from pickplace.bus import BusError
+    from pickplace.demo import run_task
+    from pickplace.messages import (
+        TaskCancelRequest,
+        TaskCancelResponse,
+        WorldRequest,
+        WorldState,
+        decode,
+        encode,
+    )
+    from pickplace.runtime import InProcessSystem
+
+    arm = Arm.default()
+    options = DemoOptions(load_pattern("row", arm), arm, tmp_path, figures=False, quiet=True)
+    answers: list[TaskCancelResponse] = []
+    with InProcessSystem(arm.description) as system:
+        robot = system.side.robot
+
+        def cancel_once() -> None:
+            if not answers and robot.loop.t > 10.0:
+                try:
+                    reply = system.bus.request(
+                        system.keys.task_cancel, encode(TaskCancelRequest("test")), 1.0
+                    )
+                except BusError:
+                    return  # the planner is not serving yet
+                answers.append(decode(reply, TaskCancelResponse))
+
+        system.bus.add_spinner(cancel_once)
+        report = run_task(system.bus, system.keys, options)
+        world = decode(
+            system.bus.request(system.keys.world, encode(WorldRequest()), 1.0), WorldState
+        )
+        plant = robot.loop.plant
+        rest_error = np.linalg.norm(
+            plant.arm.ee_position(plant.q) - plant.arm.ee_position(arm.description.rest_q)
+        )
+    assert len(answers) == 1 and answers[0].accepted
+    assert report["canceled"] is True
+    statuses = [b["status"] for b in report["bricks"]]
+    assert statuses[0] == "placed" and "pending" not in statuses
+    assert statuses.count("skipped") >= 2  # b3 and b4 never started
+    assert world.held == ""  # the brick in hand was set down
+    assert rest_error < REACH  # [m] REST reached: the ee within the reach threshold
+    assert report["transitions"][-1]["to"] == "finished"
+    assert exit_code(report, REACH) == EXIT_SOME_NOT_PLACED
+
+
+def test_cli_cancel_needs_an_endpoint_and_reports_no_planner(capsys) -> None:
+    assert main(["cancel"]) == 2
+    assert "needs --connect" in capsys.readouterr().err
+    port = free_port()
+    listen = f"tcp/127.0.0.1:{port}"
+    assert main(["cancel", "--listen", listen, "--wait", "0.3"]) == 1
+    err = capsys.readouterr().err
+    assert "no planner of robot 'crane' answered" in err and len(err.strip().splitlines()) == 1

@@ -446,3 +446,26 @@ def test_negative_retries_are_refused(pattern, arm) -> None:
 def test_motion_settings_refuse_tolerances_that_break_clearance_or_make_no_sense(kwargs) -> None:
     with pytest.raises(ConfigError):
         MotionSettings(**kwargs)
+
+
+def test_a_goal_canceled_at_the_motion_server_cancels_the_task_not_retried(pattern, arm) -> None:
+    # someone canceled our descent at the motion server (not a failure to retry)
+    runner, port = make_runner(pattern, arm, [OK, CANCELED])
+    steps(runner, ["pick", "pick"])  # above done; descend started
+    step(runner, "rest")
+    assert port.labels == ["above b1", "descend to b1"]  # no retry of the phase
+    assert port.canceled == []  # it was already canceled: nothing left to cancel
+    assert runner.canceled and runner.records["b1"].reason == "task canceled"
+    assert runner.records["b1"].attempts == 1
+    step(runner, "finished")
+
+
+def test_a_grip_canceled_at_the_motion_server_is_treated_as_holding(pattern, arm) -> None:
+    # the gripper may have closed before the cancel reached it: set the brick down
+    runner, port = make_runner(pattern, arm, [OK, OK, CANCELED])
+    steps(runner, ["pick", "pick", "pick"])
+    step(runner, "setdown")
+    assert runner.holding
+    steps(runner, ["setdown"] * 3 + ["rest", "finished"])
+    assert port.labels[3:] == [*setdown_labels("b1"), "rest"]
+    assert not runner.holding

@@ -56,6 +56,7 @@ class Keys:
         self.joint_command = f"{self.root}/joint_command"
         self.grip_command = f"{self.root}/grip_command"
         self.world = f"{self.root}/world"
+        self.task_cancel = f"{self.root}/task/cancel"
         self.server_alive = f"{self.root}/alive/motion_server"
         self.clients_alive = f"{self.root}/alive/client/*"
 

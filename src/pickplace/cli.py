@@ -383,6 +383,34 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def cmd_cancel(args: argparse.Namespace) -> int:
+    """Ask a running `pickplace demo` to cancel its task; exit 0 if one was canceled."""
+    from pickplace.bus import BusError, Keys
+    from pickplace.messages import (
+        MessageError,
+        TaskCancelRequest,
+        TaskCancelResponse,
+        decode,
+        encode,
+    )
+
+    if not _networked(args):
+        raise ConfigError("pickplace cancel needs --connect (or --listen) to reach the planner")
+    keys = Keys(args.name)
+    with _open_zenoh(args) as bus:
+        try:
+            reply = bus.request(keys.task_cancel, encode(TaskCancelRequest(args.reason)), args.wait)
+            answer = decode(reply, TaskCancelResponse)
+        except (BusError, MessageError) as exc:
+            print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
+            return 1
+    if answer.accepted:
+        print(f"task of robot {keys.robot!r} canceled (it was in {answer.state.upper()})")
+        return EXIT_OK
+    print(f"no task of robot {keys.robot!r} to cancel (it is in {answer.state.upper()})")
+    return 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = _Parser(
@@ -518,6 +546,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
     demo.set_defaults(run=cmd_demo)
+
+    cancel = sub.add_parser(
+        "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"
+    )
+    _add_bus_options(cancel)
+    cancel.add_argument("--reason", default="", help="a note for the planner's log")
+    cancel.add_argument(
+        "--wait",
+        type=_positive,
+        default=2.0,
+        metavar="S",
+        help="wall seconds to wait for the planner's answer (default: 2)",
+    )
+    cancel.set_defaults(run=cmd_cancel)
     return parser
 
 

@@ -25,6 +25,8 @@ from pickplace.messages import (
     ErrorReply,
     GoalStatus,
     MessageError,
+    TaskCancelRequest,
+    TaskCancelResponse,
     WorldRequest,
     WorldState,
     decode,
@@ -127,10 +129,12 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
 
         def progress(transition: Transition, runner: TaskRunner) -> None:
             brick = runner.current
-            where = f" brick {order[brick.name]} of {count} ({brick.name})" if brick else ""
+            where = ""
+            if brick is not None and transition.target not in ("rest", "finished"):
+                where = f" brick {order[brick.name]} of {count} ({brick.name})"
             say(
                 f"  t = {transition.t:6.2f} s  {transition.source.upper():>8} -> "
-                f"{transition.target.upper():<8}{where if transition.target != 'rest' else ''}"
+                f"{transition.target.upper():<8}{where}"
             )
 
         runner = TaskRunner(
@@ -141,7 +145,21 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
             on_transition=progress,
         )
         say(f"pattern {pattern.name!r}: {count} bricks, robot {keys.robot!r}")
+
+        def on_cancel_request(data: bytes) -> bytes:
+            try:
+                request = decode(data, TaskCancelRequest)
+            except MessageError as exc:
+                return encode(ErrorReply(str(exc)))
+            running = not (runner.finished or runner.canceled)
+            if running:
+                why = f": {request.reason}" if request.reason else ""
+                say(f"  cancel requested over the bus{why}; setting down, resting")
+                runner.request_cancel()
+            return encode(TaskCancelResponse(running, runner.state))
+
         t_start = runner.port.now()
+        cancel_server = bus.serve(keys.task_cancel, on_cancel_request)
         try:
             while not runner.finished:
                 try:
@@ -150,6 +168,7 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
                     say("  interrupted: canceling, setting any held brick down, resting")
                     runner.request_cancel()
         finally:
+            cancel_server.close()
             recorder.recording = False
         t_end = runner.port.now()
         final = _world(bus, keys, WorldRequest())

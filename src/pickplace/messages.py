@@ -285,6 +285,21 @@ class ResultResponse:
 
 
 @dataclass(frozen=True)
+class TaskCancelRequest:
+    """Anyone to the planner: stop the task (set any held brick down, then rest)."""
+
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class TaskCancelResponse:
+    """The planner's answer: whether a task was running to cancel, and its state then."""
+
+    accepted: bool
+    state: str
+
+
+@dataclass(frozen=True)
 class ErrorReply:
     """Answer to a request that could not be decoded."""
 
@@ -312,6 +327,8 @@ MESSAGE_TYPES: dict[str, type] = {
         CancelResponse,
         ResultRequest,
         ResultResponse,
+        TaskCancelRequest,
+        TaskCancelResponse,
         ErrorReply,
     )
 }

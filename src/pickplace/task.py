@@ -12,8 +12,9 @@ one (for at most `poll_slice` seconds), and turns each outcome into a statechart
 - A held brick is never left hanging: when its brick fails or the task is canceled, SETDOWN
   puts it back at its start pose. That spot is free by construction: the pattern check
   refuses any goal that overlaps a brick that has not moved yet.
-- Cancel (Ctrl-C or `request_cancel()`) cancels the running motion, sets a held brick down,
-  marks what is left as skipped and goes to REST.
+- Cancel (Ctrl-C, `request_cancel()`, a task-cancel request over the bus, or a motion goal
+  of ours canceled at the motion server) cancels the running motion, sets a held brick
+  down, marks what is left as skipped and goes to REST.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from pickplace.messages import (
     ActionName,
     ErrorCode,
     Goal,
+    GoalStatus,
     GripAction,
     GripGoal,
     MoveToGoal,
@@ -285,6 +287,13 @@ class TaskRunner:
         if outcome is None:
             return
         phase.token = None
+        if outcome.status == GoalStatus.CANCELED.value and state in ("pick", "place"):
+            # someone canceled our goal at the motion server: that is a cancel of the task
+            if motion.action is ActionName.GRIP:
+                self.holding = True  # the gripper may have acted; see _cancel
+            self._cancel_requested = True
+            self._cancel()
+            return
         if outcome.succeeded:
             if motion.action is ActionName.GRIP:
                 self.holding = motion.goal.action is GripAction.CLOSE
