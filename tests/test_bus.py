@@ -323,3 +323,20 @@ def test_a_listen_endpoint_in_use_is_a_config_error() -> None:
     port = free_port()
     with zenoh_peer(loopback_endpoint(port)), pytest.raises(ConfigError):
         ZenohBus(ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",)))
+
+
+def test_local_handles_closed_after_their_bus_are_harmless() -> None:
+    from pickplace.bus import LocalBus
+
+    bus = LocalBus()
+    handles = [
+        bus.subscribe("a", lambda data: None),
+        bus.serve("b", lambda data: data),
+        bus.declare_token("c"),
+        bus.watch_tokens("*", lambda key, alive: None),
+        bus.add_spinner(lambda: None),
+    ]
+    bus.close()
+    for handle in handles:
+        handle.close()
+        handle.close()  # twice, too

@@ -491,3 +491,37 @@ def test_cli_cancel_needs_an_endpoint_and_reports_no_planner(capsys) -> None:
     assert main(["cancel", "--listen", listen, "--wait", "0.3"]) == 1
     err = capsys.readouterr().err
     assert "no planner of robot 'crane' answered" in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_output_folder_that_cannot_be_made_is_refused_before_any_motion(capsys) -> None:
+    code = main(["demo", "--out", "/proc/pickplace-no-such-folder", "--no-figures"])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert "pattern 'row'" not in captured.out  # refused before the task started
+    assert captured.err.count("\n") == 1 and "output folder" in captured.err
+
+
+def test_speed_paces_the_in_process_robot() -> None:
+    # at most `speed` simulated seconds per wall second: a lower bound on wall time
+    from pickplace.client import MotionClient
+    from pickplace.messages import ActionName, MoveToGoal
+    from pickplace.runtime import InProcessSystem
+
+    speed = 8.0
+    arm = Arm.default()
+    with (
+        InProcessSystem(arm.description, speed=speed) as system,
+        MotionClient(system.bus, system.keys) as client,
+    ):
+        assert client.wait_for_server(5.0)
+        t0, wall0 = client.last_state.t, time.monotonic()
+        handle = client.send(
+            ActionName.MOVE_TO,
+            MoveToGoal(tolerance=REACH, timeout=5.0, position=(0.4, 0.1, 0.1)),
+        )
+        result = client.wait(handle, 10.0)
+        simulated = client.last_state.t - t0
+        wall = time.monotonic() - wall0
+    assert result is not None and result.status.value == "succeeded"
+    assert simulated > 1.0  # a real move, long enough to measure the pace
+    assert wall >= 0.95 * simulated / speed, (simulated, wall)

@@ -469,3 +469,28 @@ def test_a_grip_canceled_at_the_motion_server_is_treated_as_holding(pattern, arm
     steps(runner, ["setdown"] * 3 + ["rest", "finished"])
     assert port.labels[3:] == [*setdown_labels("b1"), "rest"]
     assert not runner.holding
+
+
+def test_a_cancel_after_the_release_counts_the_brick_as_placed(pattern, arm) -> None:
+    # PLACE: above goal, descend, grip open all done; the cancel lands during the retreat
+    runner, port = make_runner(pattern, arm, [OK] * 7 + [RUNNING])
+    steps(runner, ["pick"] * 4 + ["place"] * 5)
+    assert port.labels[-1] == "retreat from goal of b1" and not runner.holding
+    runner.request_cancel()
+    step(runner, "rest")
+    assert runner.records["b1"].status is BrickStatus.PLACED
+    assert runner.records["b1"].reason == ""
+    assert [runner.records[n].status for n in ("b2", "b3")] == [BrickStatus.SKIPPED] * 2
+
+
+def test_each_phase_has_its_own_retries_rest_included(pattern, arm) -> None:
+    # b1's PICK uses its one retry; PLACE still gets one, and so does the final REST
+    script = [ABORTED, *[OK] * 4, ABORTED, *[OK] * 4]  # b1: pick retried, place retried
+    script += [OK] * 16  # b2 and b3 without trouble
+    script += [ABORTED, OK]  # rest: one failure, then success
+    runner, port = make_runner(pattern, arm, script, max_retries=1)
+    run_out(runner)
+    assert runner.finished and runner.rest_failed == ""
+    assert [runner.records[n].status for n in ("b1", "b2", "b3")] == [BrickStatus.PLACED] * 3
+    assert runner.records["b1"].attempts == 3  # selected once, retried twice
+    assert port.labels[-2:] == ["rest", "rest"]

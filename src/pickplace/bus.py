@@ -143,7 +143,7 @@ class LocalBus(Bus):
 
     def subscribe(self, key: str, callback: Callable[[bytes], None]) -> Closeable:
         self._subscribers.setdefault(key, []).append(callback)
-        return _Callback(lambda: self._subscribers[key].remove(callback))
+        return _Callback(lambda: _discard(self._subscribers.get(key, []), callback))
 
     def serve(self, key: str, handler: Callable[[bytes], bytes]) -> Closeable:
         if key in self._servers:
@@ -162,6 +162,8 @@ class LocalBus(Bus):
         self._notify(key, True)
 
         def undeclare() -> None:
+            if key not in self._tokens:  # the bus was closed first
+                return
             self._tokens[key] -= 1
             if self._tokens[key] == 0:
                 del self._tokens[key]
@@ -180,12 +182,12 @@ class LocalBus(Bus):
         for key in list(self._tokens):
             if key_matches(pattern, key):
                 callback(key, True)
-        return _Callback(lambda: self._watchers.remove(entry))
+        return _Callback(lambda: _discard(self._watchers, entry))
 
     def add_spinner(self, spin: Callable[[], None]) -> Closeable:
         """Run `spin()` (e.g. one robot tick) each time a waiter needs the world to move on."""
         self._spinners.append(spin)
-        return _Callback(lambda: self._spinners.remove(spin))
+        return _Callback(lambda: _discard(self._spinners, spin))
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -199,5 +201,12 @@ class LocalBus(Bus):
     def close(self) -> None:
         self._subscribers.clear()
         self._servers.clear()
+        self._tokens.clear()
         self._watchers.clear()
         self._spinners.clear()
+
+
+def _discard(items: list, item: object) -> None:
+    """Remove `item` if still there (handles may be closed after their bus)."""
+    if item in items:
+        items.remove(item)

@@ -177,8 +177,10 @@ def cmd_step(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _add_bus_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("network (Zenoh; without these, everything runs in process)")
+def _add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
+    group = parser.add_argument_group(
+        title or "network (Zenoh; without these, everything runs in process)"
+    )
     group.add_argument(
         "--listen",
         action="append",
@@ -550,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     cancel = sub.add_parser(
         "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"
     )
-    _add_bus_options(cancel)
+    _add_bus_options(cancel, "network (Zenoh; required: where the planner can be reached)")
     cancel.add_argument("--reason", default="", help="a note for the planner's log")
     cancel.add_argument(
         "--wait",

@@ -37,6 +37,7 @@ from pickplace.messages import (
 
 REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
 SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
+MAX_HANDLES = 1000  # goals remembered at most; the oldest finished ones go first
 
 
 @dataclass
@@ -172,6 +173,12 @@ class MotionClient:
         handle = GoalHandle(uuid.uuid4().hex, action, goal)
         with self._lock:
             self._handles[handle.goal_id] = handle
+            # a long-lived client forgets its oldest finished goals (callers keep theirs)
+            while len(self._handles) > MAX_HANDLES:
+                oldest = next(iter(self._handles.values()))
+                if not oldest.done:
+                    break
+                del self._handles[oldest.goal_id]
         request = GoalRequest(handle.goal_id, self.client_id, goal)
         try:
             reply = decode(

@@ -7,7 +7,9 @@ process or behind `--connect`; the report is built only from what the client rec
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -38,6 +40,10 @@ from pickplace.recording import Recorder
 from pickplace.reference import ReferenceKind
 from pickplace.task import BrickStatus, Motion, MotionSettings, Outcome, TaskRunner, Transition
 
+LOST_CANCEL_TIMEOUT = 0.5  # [s] wall: how long a lost goal's best-effort cancel may wait
+WORLD_TIMEOUT = 5.0  # [s] wall: for the robot to answer a world request
+SERVER_WAIT = 5.0  # [s] wall: for the robot to appear
+CANCEL_WAIT = 2.0  # [s] wall: for a canceled goal's final result
 EXIT_ALL_PLACED = 0
 EXIT_SOME_NOT_PLACED = 1
 REPORT_SCHEMA_VERSION = 1
@@ -67,13 +73,17 @@ class ClientPort:
         """The outcome if the goal ended within `timeout` [s] wall, else None."""
         if token.accepted and token.result is None:
             self.client.wait(token, timeout)
+            if token.result is not None and token.result.status is GoalStatus.LOST:
+                # the server may still run it (we only lost sight of it): cancel it, best
+                # effort, so that a retry is not refused as BUSY
+                self.client.cancel(token, timeout=LOST_CANCEL_TIMEOUT)
         return self._outcome(token)
 
     def cancel(self, token: object) -> Outcome:
         """Cancel the goal and wait (bounded) for its final outcome."""
         if token.accepted and token.result is None:
             self.client.cancel(token)
-            self.client.wait(token, 2.0)
+            self.client.wait(token, CANCEL_WAIT)
         return self._outcome(token) or Outcome(False, "lost", token.code, "no result")
 
     def now(self) -> float:
@@ -99,7 +109,7 @@ class DemoOptions:
 
 def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
     try:
-        reply = bus.request(keys.world, encode(request), 5.0)
+        reply = bus.request(keys.world, encode(request), WORLD_TIMEOUT)
     except BusError as exc:
         raise ConfigError(f"the robot did not answer the world request: {exc}") from None
     try:
@@ -119,8 +129,8 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
     wall_start = time.perf_counter()
     say = (lambda *a: None) if options.quiet else (lambda *a: print(*a, flush=True))
     with MotionClient(bus, keys) as client:
-        if not client.wait_for_server(5.0):
-            raise ConfigError(f"no robot {keys.robot!r} answered within 5 s")
+        if not client.wait_for_server(SERVER_WAIT):
+            raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
         _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
         client.add_state_listener(recorder.add)
         recorder.recording = True
@@ -158,16 +168,25 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
                 runner.request_cancel()
             return encode(TaskCancelResponse(running, runner.state))
 
+        def on_interrupt(signum: int, frame: object) -> None:
+            # a flag, not an exception: Ctrl-C must not cut a robot tick or a reply in half
+            say(
+                "  interrupted: canceling, setting any held brick down, resting "
+                "(Ctrl-C again to quit at once)"
+            )
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            runner.request_cancel()
+
         t_start = runner.port.now()
         cancel_server = bus.serve(keys.task_cancel, on_cancel_request)
+        in_main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, on_interrupt) if in_main else None
         try:
             while not runner.finished:
-                try:
-                    runner.step()
-                except KeyboardInterrupt:
-                    say("  interrupted: canceling, setting any held brick down, resting")
-                    runner.request_cancel()
+                runner.step()
         finally:
+            if in_main and previous is not None:
+                signal.signal(signal.SIGINT, previous)
             cancel_server.close()
             recorder.recording = False
         t_end = runner.port.now()
@@ -262,7 +281,7 @@ def run_demo(options: DemoOptions, bus_factory=None) -> dict:
     with ExitStack() as stack:
         if bus_factory is None:
             system = stack.enter_context(
-                InProcessSystem(options.arm.description, options.robot_name)
+                InProcessSystem(options.arm.description, options.robot_name, speed=options.speed)
             )
             bus, keys = system.bus, system.keys
         else:

@@ -63,7 +63,7 @@ MAX_RESULTS = 1000  # results kept at most, oldest dropped first
 MAX_SEEN_IDS = 100_000  # goal ids remembered to refuse a repeat
 GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionName.REST: RestGoal}
 
-Outbox = list[tuple[str, bytes]]  # messages to publish once the lock is released
+Outbox = list[tuple[str, bytes]]  # messages a handler publishes, in order, before unlocking
 
 
 def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
@@ -182,7 +182,9 @@ class MotionServer:
         self.arm = Arm(description)
         self.retention = retention
         self._wall = wall_clock
-        self._lock = threading.Lock()
+        # held while publishing too: a goal accepted just after another ended can then never
+        # have its MOVE overtaken by the ended goal's HOLD (the robot keeps the latest)
+        self._lock = threading.RLock()
         self._state: JointState | None = None
         self._active: _Execution | None = None
         self._results: OrderedDict[str, tuple[Result, float]] = OrderedDict()
@@ -213,7 +215,7 @@ class MotionServer:
                     reply = GoalResponse(request.goal_id, True, ErrorCode.NONE, "accepted")
                 except _GoalRejectedError as rejection:
                     reply = GoalResponse(request.goal_id, False, rejection.code, str(rejection))
-            self._send(outbox)
+                self._send(outbox)
             return encode(reply)
 
         return handle
@@ -307,7 +309,7 @@ class MotionServer:
                     outbox += self._finish(
                         progress.status, progress.code, progress.message, progress.distance
                     )
-        self._send(outbox)
+            self._send(outbox)
 
     def _finish(self, status: GoalStatus, code: ErrorCode, message: str, error: float) -> Outbox:
         """End the active goal (lock held): store and publish its one result."""
@@ -361,7 +363,7 @@ class MotionServer:
                 code = CancelCode.GOAL_TERMINATED
             else:
                 code = CancelCode.UNKNOWN_GOAL_ID
-        self._send(outbox)
+            self._send(outbox)
         return encode(CancelResponse(request.goal_id, code))
 
     def _on_get_result(self, data: bytes) -> bytes:
@@ -391,7 +393,7 @@ class MotionServer:
                     f"client {client_id} vanished",
                     self._active_error(),
                 )
-        self._send(outbox)
+            self._send(outbox)
 
     def _send(self, outbox: Outbox) -> None:
         for key, data in outbox:

@@ -7,8 +7,9 @@ one (for at most `poll_slice` seconds), and turns each outcome into a statechart
   failed or skipped brick is skipped with the reason. None left: REST.
 - PICKANDPLACE: PICK is above the brick, descend, grip close, lift; PLACE is above the goal,
   descend, grip open, retreat. Any rejected, aborted or lost motion restarts the current
-  phase (from where the gripper state allows) up to `max_retries` times, then the brick is
-  marked failed and the task goes on.
+  phase (from where the gripper state allows) up to `max_retries` times (each phase, REST
+  and SETDOWN included, has its own count), then the brick is marked failed and the task
+  goes on.
 - A held brick is never left hanging: when its brick fails or the task is canceled, SETDOWN
   puts it back at its start pose. That spot is free by construction: the pattern check
   refuses any goal that overlaps a brick that has not moved yet.
@@ -93,7 +94,7 @@ class BrickRecord:
 
     name: str
     status: BrickStatus = BrickStatus.PENDING
-    attempts: int = 0  # times a PICK or PLACE phase was (re)started for it
+    attempts: int = 0  # 1 when selected, plus one per retry of its PICK or PLACE
     reason: str = ""
 
 
@@ -217,6 +218,7 @@ class TaskRunner:
             assert self.current is not None
             self.handling.append((self._handling_since, transition.t, self.current.name))
         self._phase = None
+        self._retries_left = self.max_retries  # each phase gets its own retries
         if self.on_transition is not None:
             self.on_transition(transition, self)
 
@@ -236,7 +238,6 @@ class TaskRunner:
                 record.reason = f"depends on {dep.name}, which was {dep.status.value}"
                 continue
             self.current = brick
-            self._retries_left = self.max_retries
             record.attempts += 1
             self._send(Event.NEXT_BRICK)
             return
@@ -335,7 +336,6 @@ class TaskRunner:
             assert self.current is not None
             record = self.records[self.current.name]
             record.status, record.reason = BrickStatus.FAILED, why
-            self._retries_left = self.max_retries
             self._send(Event.GIVE_UP_HOLDING if self.holding else Event.GIVE_UP)
 
     def _skip_rest(self, reason: str) -> None:
@@ -361,6 +361,9 @@ class TaskRunner:
                 self.holding = not released
         if state != "select" and self.current is not None:
             record = self.records[self.current.name]
-            record.status, record.reason = BrickStatus.FAILED, "task canceled"
+            if state == "place" and not self.holding:
+                record.status = BrickStatus.PLACED  # released at its goal before the cancel
+            else:
+                record.status, record.reason = BrickStatus.FAILED, "task canceled"
         self._skip_rest("task canceled")
         self._send(Event.CANCEL_HOLDING if self.holding else Event.CANCEL)

@@ -35,10 +35,16 @@ class ZenohOptions:
     multicast_scouting: bool = False
 
 
+def _one_line(error: Exception) -> str:
+    """Zenoh's (often multi-line, Rust-formatted) error text as one short line."""
+    text = " ".join(str(error).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
 def _config(options: ZenohOptions) -> zenoh.Config:
     try:
         if options.config_file is not None:
-            if not Path(options.config_file).is_file():
+            if not Path(options.config_file).exists():
                 raise ConfigError(f"Zenoh config file {options.config_file} does not exist")
             config = zenoh.Config.from_file(options.config_file)
         else:
@@ -51,7 +57,7 @@ def _config(options: ZenohOptions) -> zenoh.Config:
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     except zenoh.ZError as exc:
-        raise ConfigError(f"invalid Zenoh configuration: {exc}") from None
+        raise ConfigError(f"invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
 
 
@@ -63,7 +69,7 @@ class ZenohBus(Bus):
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise ConfigError(f"cannot open Zenoh session: {exc}") from None
+            raise ConfigError(f"cannot open Zenoh session: {_one_line(exc)}") from None
         self._changed = threading.Condition()
         self._entities: list[Closeable] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
