@@ -195,3 +195,31 @@ def test_boxes_overlap_needs_both_footprint_and_height() -> None:
     assert not boxes_overlap(a, brick("b", 0.31, 0.0, z=1.5 * SIZE))  # stacked: faces touch
     assert boxes_overlap(a, brick("b", 0.31, 0.0, z=1.4 * SIZE))
     assert not boxes_overlap(a, brick("b", 0.3 + SIZE, 0.0))  # side by side
+
+
+def test_the_robot_ignores_targets_outside_the_limits_and_unnamed_bricks() -> None:
+    from pickplace.description import load_description
+    from pickplace.messages import (
+        ErrorReply,
+        JointCommand,
+        ReferenceMode,
+        WorldRequest,
+        decode,
+        encode,
+    )
+    from pickplace.reference import ReferenceKind
+    from pickplace.runtime import InProcessSystem
+
+    description = load_description()
+    with InProcessSystem(description) as system:
+        robot, keys = system.side.robot, system.keys
+        before = robot.loop.reference.target.copy()
+        outside = np.array(description.rest_q)
+        outside[1] = description.upper[1] + 0.1  # q2 past its upper limit
+        command = JointCommand(ReferenceMode.MOVE, ReferenceKind.STEP, tuple(outside.tolist()))
+        system.bus.publish(keys.joint_command, encode(command))
+        robot.tick()
+        np.testing.assert_array_equal(robot.loop.reference.target, before)
+        unnamed = Brick("", 0.05, 0.0, (0.4, 0.0, 0.025))
+        reply = system.bus.request(keys.world, encode(WorldRequest(bricks=(unnamed,))), 1.0)
+        assert "non-empty" in decode(reply, ErrorReply).message

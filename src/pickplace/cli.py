@@ -18,6 +18,7 @@ from pickplace.reference import ReferenceKind
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+MAX_STEP_DURATION = 600.0  # [s] simulated: longer step runs only fill memory
 
 
 def _add_robot_option(parser: argparse.ArgumentParser) -> None:
@@ -130,6 +131,8 @@ def cmd_step(args: argparse.Namespace) -> int:
     desc = arm.description
     start = desc.rest_q.copy() if args.start is None else _joint_vector(args.start, "--from")
     target = _joint_vector(args.to, "--to")
+    if args.duration > MAX_STEP_DURATION:
+        raise ConfigError(f"--duration is at most {MAX_STEP_DURATION:g} s, got {args.duration:g}")
     _check_limits(arm, start, "--from")
     _check_limits(arm, target, "--to")
     out = prepare_dir(args.out)

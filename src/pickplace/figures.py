@@ -145,10 +145,10 @@ def scene_figure(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    ax.set_xlim(-0.2, 0.6)
-    ax.set_ylim(-0.35, 0.35)
+    ax.set_xlim(-0.2, 0.6)  # [m] the base, its offset a1 and the reach at table height
+    ax.set_ylim(-0.55, 0.55)
     ax.set_zlim(0.0, 0.7)
-    ax.set_box_aspect((0.8, 0.7, 0.7))
+    ax.set_box_aspect((0.8, 1.1, 0.7))
     ax.view_init(elev=22, azim=-55)
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title or "Scene at the end of the task")

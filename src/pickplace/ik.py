@@ -67,6 +67,15 @@ def validate_pose(T: np.ndarray) -> np.ndarray:
     return T
 
 
+def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
+    """(4, 4) pose at `position` [m] with the tool z axis pointing down, turned by `yaw`."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])  # Rz(yaw) Rx(pi)
+    T[:3, 3] = position
+    return T
+
+
 class CraneIK:
     """Closed-form IK for one description; see the module docstring for the geometry."""
 

@@ -30,7 +30,7 @@ from pickplace.arm import Arm
 from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
 from pickplace.errors import PickPlaceError
-from pickplace.ik import validate_pose
+from pickplace.ik import tool_down_pose, validate_pose
 from pickplace.messages import (
     ActionName,
     CancelCode,
@@ -64,15 +64,6 @@ MAX_SEEN_IDS = 100_000  # goal ids remembered to refuse a repeat
 GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionName.REST: RestGoal}
 
 Outbox = list[tuple[str, bytes]]  # messages a handler publishes, in order, before unlocking
-
-
-def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
-    """(4, 4) pose at `position` [m] with the tool z axis pointing down, turned by `yaw`."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:3, :3] = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])  # Rz(yaw) Rx(pi)
-    T[:3, 3] = position
-    return T
 
 
 class _GoalRejectedError(PickPlaceError):

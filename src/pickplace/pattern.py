@@ -30,9 +30,9 @@ import numpy as np
 
 from pickplace.arm import Arm
 from pickplace.errors import ConfigError, UnreachableError
+from pickplace.ik import tool_down_pose
 from pickplace.messages import Brick
-from pickplace.motion_server import tool_down_pose
-from pickplace.world import boxes_overlap, footprints_overlap
+from pickplace.world import boxes_overlap, footprints_overlap, grasp_position
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
 CLEARANCE_MARGIN = 0.03  # [m] travel height above the tallest brick top plus a brick
@@ -242,11 +242,6 @@ def _replay(names, starts, goals, size, source) -> dict[str, set[str]]:
                 depends[a].add(c)
                 stack.append(c)
     return depends
-
-
-def grasp_position(pose: tuple[float, ...], size: float) -> np.ndarray:
-    """[m] (3,) ee position that grasps a brick centred at `pose`: its top-face centre."""
-    return np.array([pose[0], pose[1], pose[2] + 0.5 * size])
 
 
 def _check_reach(arm, name, label, pose, size, travel, source) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
+from pickplace.ik import LIMIT_TOLERANCE
 from pickplace.messages import (
     Clock,
     ErrorReply,
@@ -53,6 +54,7 @@ class RobotNode:
         )
         self.world = World.of([])
         self._command_pending: JointCommand | None = None  # the latest one wins
+        self._lower, self._upper = description.lower, description.upper
         self._grip_pending: list[GripCommand] = []
         self._grip_seq = 0
         self._lock = threading.Lock()
@@ -70,6 +72,11 @@ class RobotNode:
             command = decode(data, JointCommand)
         except MessageError:
             return  # a malformed command is ignored; the arm keeps its reference
+        q = np.array(command.q)
+        if command.mode is ReferenceMode.MOVE and not np.all(
+            (q >= self._lower - LIMIT_TOLERANCE) & (q <= self._upper + LIMIT_TOLERANCE)
+        ):
+            return  # so is a target outside the joint limits (the motion server never sends one)
         with self._lock:
             # applied at the start of the next tick (the arm does not move before it), so
             # the sender's request handler is not held up by the reference computation
@@ -95,6 +102,8 @@ class RobotNode:
                     return encode(ErrorReply("duplicate brick names"))
                 if any(not (math.isfinite(b.size) and b.size > 0) for b in request.bricks):
                     return encode(ErrorReply("brick size must be > 0"))
+                if any(not b.name for b in request.bricks):
+                    return encode(ErrorReply("brick names must be non-empty"))
                 self.release_all()
                 self.world = World.of(list(request.bricks))
             return encode(WorldState(self.world.snapshot(), self.world.held))

@@ -36,9 +36,10 @@ from pickplace.messages import (
     MoveToGoal,
     RestGoal,
 )
-from pickplace.pattern import CLEARANCE_MARGIN, BrickTask, Pattern, grasp_position
+from pickplace.pattern import CLEARANCE_MARGIN, BrickTask, Pattern
 from pickplace.reference import ReferenceKind
 from pickplace.statechart import Event, TaskChart, leaf_state
+from pickplace.world import grasp_position
 
 POLL_SLICE = 0.5  # [s] wall time one step may wait for a running motion
 MOVE_TIMEOUT = 10.0  # [s] simulated, per motion

@@ -16,10 +16,14 @@ import numpy as np
 from pickplace.messages import Brick
 
 
+def grasp_position(pose: tuple[float, ...], size: float) -> np.ndarray:
+    """[m] (3,) where the ee grasps a brick of edge `size` centred at `pose`: its top face."""
+    return np.array([pose[0], pose[1], pose[2] + 0.5 * size])
+
+
 def grasp_point(brick: Brick) -> np.ndarray:
     """[m] (3,) the centre of the brick's top face."""
-    x, y, z = brick.position
-    return np.array([x, y, z + 0.5 * brick.size])
+    return grasp_position(brick.position, brick.size)
 
 
 def _corners(brick: Brick, grow: float) -> np.ndarray:
