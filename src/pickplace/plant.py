@@ -72,15 +72,6 @@ class PlantOptions:
             raise ConfigError(f"plant option substeps must be an integer >= 1, got {substeps}")
 
 
-@dataclass(frozen=True)
-class PlantState:
-    """Snapshot of the plant: time and joint state (arrays are copies)."""
-
-    t: float  # [s]
-    q: np.ndarray  # [rad] (6,)
-    qd: np.ndarray  # [rad/s] (6,)
-
-
 class Plant:
     """Integrates forward dynamics over each control tick with the torque held constant.
 
@@ -106,9 +97,10 @@ class Plant:
         self._viscous = np.array(self.options.viscous_friction)
         self._coulomb = np.array(self.options.coulomb_friction)
         self._has_friction = bool(np.any(self._viscous) or np.any(self._coulomb))
-        self.t = 0.0
-        self.q = np.array(q0, dtype=np.float64)
-        self.qd = np.zeros(N_JOINTS) if qd0 is None else np.array(qd0, dtype=np.float64)
+        # the state (t, q, qd): each tick replaces the arrays, never writes into them
+        self.t = 0.0  # [s]
+        self.q = np.array(q0, dtype=np.float64)  # [rad] (6,)
+        self.qd = np.zeros(N_JOINTS) if qd0 is None else np.array(qd0, dtype=np.float64)  # [rad/s]
         self.set_payload(0.0)
         # [N m] (6,) motor output at the end of the last tick. It starts at the torque that holds
         # the initial state (zero acceleration), not at zero: with a motor lag, a motor starting
@@ -132,10 +124,6 @@ class Plant:
     def set_payload(self, known_mass: float) -> None:
         """Carry `known_mass` [kg] at the ee, plus the options' unknown payload."""
         self.arm.set_payload(known_mass + self.options.unknown_payload)
-
-    def state(self) -> PlantState:
-        """The current (t, q, qd), copied."""
-        return PlantState(self.t, self.q.copy(), self.qd.copy())
 
     def friction(self, qd: np.ndarray) -> np.ndarray:
         """[N m] (6,) friction torque opposing the joint velocities."""
