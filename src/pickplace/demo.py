@@ -241,7 +241,6 @@ def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
         ],
     }
     out = options.out
-    write_json(out / "report.json", report)
     if options.figures:
         from pickplace.figures import joint_figure, scene_figure, torque_figure
         from pickplace.statechart import statechart_figure
@@ -256,6 +255,8 @@ def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
             scene_figure(arm, q_end, final.bricks, goals, f"{pattern.name}: end of the task"),
         )
         write_png(out / "statechart.png", statechart_figure())
+    # written last: a report.json means the run's outputs are complete
+    write_json(out / "report.json", report)
     for v in violations[:5]:
         print(
             f"  clearance violation at t = {v.t:.2f} s: {v.what} by {v.depth * 1000:.1f} mm",
