@@ -336,29 +336,60 @@ MESSAGE_TYPES: dict[str, type] = {
 # -- encoding -----------------------------------------------------------------------------
 
 
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+Encoder = Callable[[Any], Any]  # field value -> plain JSON value
+_ENCODERS: dict[Any, Encoder] = {}
 
 
-def _to_json(value: Any) -> Any:
-    """Plain JSON values for a message (enums by value, tuples as lists)."""
-    cls = type(value)
-    if cls in (float, int, str, bool) or value is None:
-        return value
-    if isinstance(value, enum.Enum):
-        return value.value
-    if cls is tuple:
-        if all(type(v) is float for v in value):
-            return list(value)
-        return [_to_json(v) for v in value]
-    names = _FIELD_NAMES.get(cls)
-    if names is None:
-        if not dataclasses.is_dataclass(cls):
-            raise TypeError(f"cannot encode {cls.__name__}")
-        names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
-    body = {"type": cls.__name__}
-    for name in names:
-        body[name] = _to_json(getattr(value, name))
-    return body
+def _identity(value: Any) -> Any:
+    return value
+
+
+def _encoder(kind: Any) -> Encoder:
+    """The encoder of one field type, built once per type and cached (encoding is hot)."""
+    if kind not in _ENCODERS:
+        _ENCODERS[kind] = _build_encoder(kind)
+    return _ENCODERS[kind]
+
+
+def _build_encoder(kind: Any) -> Encoder:
+    if kind in (float, int, str, bool):
+        return _identity
+    origin = typing.get_origin(kind)
+    if origin in (Union, types.UnionType):
+        members = [o for o in typing.get_args(kind) if o is not type(None)]
+        if len(members) == 1:
+            inner = _encoder(members[0])
+        else:  # several message types: dispatch on the value's own type
+
+            def inner(value: Any) -> Any:
+                return _encoder(type(value))(value)
+
+        return lambda value: None if value is None else inner(value)
+    if dataclasses.is_dataclass(kind):
+        return _message_encoder(kind)
+    if isinstance(kind, type) and issubclass(kind, enum.Enum):
+        return lambda value: value.value
+    if origin is tuple:
+        item = typing.get_args(kind)[0]
+        if item in (float, int, str, bool):
+            return list
+        item_encoder = _encoder(item)
+        return lambda value: [item_encoder(v) for v in value]
+    raise TypeError(f"unsupported message field type {kind!r}")
+
+
+def _message_encoder(cls: type) -> Encoder:
+    hints = typing.get_type_hints(cls)
+    fields = [(f.name, _encoder(hints[f.name])) for f in dataclasses.fields(cls)]
+    type_name = cls.__name__
+
+    def encode_message(value: Any) -> dict:
+        body = {"type": type_name}
+        for name, field_encoder in fields:
+            body[name] = field_encoder(getattr(value, name))
+        return body
+
+    return encode_message
 
 
 def _reject_constant(name: str) -> Any:
@@ -372,7 +403,7 @@ _DECODER = json.JSONDecoder(parse_constant=_reject_constant)
 
 def encode(message: Any) -> bytes:
     """The message as versioned JSON bytes."""
-    return _ENCODER.encode({"v": VERSION, **_to_json(message)}).encode("utf-8")
+    return _ENCODER.encode({"v": VERSION, **_encoder(type(message))(message)}).encode("utf-8")
 
 
 def decode(data: bytes, expected: type[M]) -> M:
