@@ -7,6 +7,7 @@ state has arrived for `server_timeout` seconds, every unfinished goal ends LOST.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -74,7 +75,8 @@ class MotionClient:
         self.client_id = uuid.uuid4().hex
         self.server_timeout = server_timeout
         self.on_feedback = on_feedback
-        self.last_state: JointState | None = None
+        self._last_state: JointState | None = None
+        self._last_state_bytes: bytes | None = None  # decoded only when asked for
         self._last_state_wall = time.monotonic()
         self._server_alive = False
         self._lock = threading.Lock()
@@ -109,12 +111,27 @@ class MotionClient:
         """Call `listener(state)` for every joint state received (e.g. a recorder)."""
         self._state_listeners.append(listener)
 
+    @property
+    def last_state(self) -> JointState | None:
+        """The latest joint state received (None before the first valid one)."""
+        data, self._last_state_bytes = self._last_state_bytes, None
+        if data is not None:
+            with contextlib.suppress(MessageError):  # a bad one keeps the last valid one
+                self._last_state = decode(data, JointState)
+        return self._last_state
+
     def _on_state(self, data: bytes) -> None:
+        # 50 states per simulated second: decode one only when someone needs it, so that a
+        # client that just waits for results spends nothing on the stream
+        if not self._state_listeners:
+            self._last_state_bytes = data
+            self._last_state_wall = time.monotonic()
+            return
         try:
             state = decode(data, JointState)
         except MessageError:
             return
-        self.last_state = state
+        self._last_state, self._last_state_bytes = state, None
         self._last_state_wall = time.monotonic()
         for listener in self._state_listeners:
             listener(state)

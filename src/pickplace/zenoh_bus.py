@@ -88,9 +88,11 @@ class ZenohBus(Bus):
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
-                # BLOCK, not the default DROP: a result is sent once and must not be lost
+                # BLOCK, not the default DROP: a result is sent once and must not be lost.
+                # express: sent at once, not held for a batch; batching the 500 states/s of
+                # a fast robot delayed goal replies that shared the link by up to ~1 ms
                 publisher = self._session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
                 )
                 self._publishers[key] = publisher
         publisher.put(data)
@@ -110,7 +112,7 @@ class ZenohBus(Bus):
         def on_query(query: zenoh.Query) -> None:
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                query.reply(query.key_expr, handler(payload))
+                query.reply(query.key_expr, handler(payload), express=True)
             except Exception:
                 log.exception("request handler on %s failed", key)
             finally:
@@ -119,7 +121,7 @@ class ZenohBus(Bus):
         return self._keep(self._session.declare_queryable(key, on_query))
 
     def request(self, key: str, data: bytes, timeout: float) -> bytes:
-        replies = self._session.get(key, payload=data, timeout=timeout)
+        replies = self._session.get(key, payload=data, timeout=timeout, express=True)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
