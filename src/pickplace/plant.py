@@ -7,6 +7,7 @@ lag are options, all off by default.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from dataclasses import dataclass, field
@@ -110,6 +111,7 @@ class Plant:
         self.steps_per_tick = max(self.options.substeps, self._stiff_substeps())
         self._stages = np.zeros((2 + len(RK_C), N_JOINTS))  # P = [q0; qd0; qdd_1..qdd_6]
         self._weights: tuple | None = None  # (n, h, stage rows, C_end), see _tableau
+        self._aba = functools.partial(pin.aba, self._model, self._data)  # (q, qd, tau) -> qdd
 
     def _stiff_substeps(self) -> int:
         """Steps per tick that keep the friction's stiff velocity decay stable."""
@@ -133,8 +135,9 @@ class Plant:
     def _accel(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return pin.aba(self._model, self._data, q, qd, tau - self.friction(qd))
 
-    def _tableau(self, n: int) -> tuple[float, list[tuple[np.ndarray, ...]], np.ndarray]:
-        """Step h, per stage (C_j, rows of P it reads, its (2, 6) state, its qdd row), C_end.
+    def _tableau(self, n: int) -> tuple[float, list[tuple], np.ndarray]:
+        """Step h; for stages 2..6 (j, C_j, rows of P it reads, (2, 6) state, its q and qd
+        rows, its qdd row of P); C_end. Views are made once: the step only fills them.
 
         With P = [q0; qd0; qdd_1; ...; qdd_6] (8, 6), each stage's [q_j; qd_j] is C_j P:
         q_j = q0 + c_j h qd0 + h^2 sum_k (A A)_jk qdd_k and qd_j = qd0 + h sum_k A_jk qdd_k.
@@ -149,11 +152,12 @@ class Plant:
             AA = A @ A
             P = self._stages
             rows = []
-            for j in range(stages):
+            for j in range(1, stages):  # stage 1 is the start state itself
                 C = np.zeros((2, 2 + j))
                 C[0, 0], C[0, 1], C[0, 2:] = 1.0, RK_C[j] * h, h * h * AA[j, :j]
                 C[1, 1], C[1, 2:] = 1.0, h * A[j, :j]
-                rows.append((C, P[: 2 + j], np.zeros((2, N_JOINTS)), P[2 + j]))
+                state = np.zeros((2, N_JOINTS))
+                rows.append((j, C, P[: 2 + j], state, state[0], state[1], P[2 + j]))
             b = np.array(RK_B)
             end = np.zeros((2, 2 + stages))
             end[0, 0], end[0, 1], end[0, 2:] = 1.0, h, h * h * (b @ A)
@@ -169,13 +173,8 @@ class Plant:
         lag = self.options.motor_time_constant
         tau0 = self.tau_applied
         gap = tau0 - tau_command
-        if self._has_friction:
-            accel = self._accel
-        else:  # bound once: this is the innermost call of the whole simulation
-            model, data, aba = self._model, self._data, pin.aba
-
-            def accel(q, qd, tau):
-                return aba(model, data, q, qd, tau)
+        # the innermost call of the whole simulation: bound once, with no Python layer
+        accel = self._accel if self._has_friction else self._aba
 
         P = self._stages
         q, qd = self.q, self.qd
@@ -185,11 +184,11 @@ class Plant:
             if lag > 0.0:
                 tau = tau0 if k == 0 else tau_command + gap * math.exp(-k * h / lag)
             P[2] = accel(q, qd, tau)  # stage 1 is the start state itself
-            for j, (C, earlier, state, qdd_out) in enumerate(rows[1:], start=1):
+            for j, C, earlier, state, q_j, qd_j, qdd_out in rows:
                 np.dot(C, earlier, state)  # state = [q_j; qd_j]
                 if lag > 0.0:  # first-order response from tau0 towards the command
                     tau = tau_command + gap * math.exp(-(k + RK_C[j]) * h / lag)
-                qdd_out[:] = accel(state[0], state[1], tau)
+                qdd_out[:] = accel(q_j, qd_j, tau)
             # a fresh array every step: callers may keep the old q and qd (the log does)
             q, qd = end @ P
         if lag > 0.0:
