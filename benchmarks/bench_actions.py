@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import os
 import platform
-import socket
 import subprocess
 import sys
 import tempfile
@@ -36,7 +35,7 @@ from dataclasses import dataclass
 from importlib.metadata import version
 
 import numpy as np
-from common import timed
+from common import free_port, timed
 
 from pickplace.arm import Arm
 from pickplace.bus import Bus, Keys
@@ -224,12 +223,6 @@ def measure_joint_states(bus: ZenohBus, keys: Keys, seconds: float) -> Throughpu
         raise RuntimeError(f"only {len(samples)} joint states in {seconds:g} s")
     first, last = decode(samples[0][1], JointState), decode(samples[-1][1], JointState)
     return Throughput(len(samples), samples[-1][0] - samples[0][0], last.t - first.t)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def run_zenoh(arm: Arm, keys: Keys) -> tuple[dict[str, Stats], Throughput]:

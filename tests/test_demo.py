@@ -14,7 +14,6 @@ import json
 import math
 import queue
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from nodes_helpers import free_port
 
 from pickplace.arm import Arm
 from pickplace.clearance import clearance_violations, joint_limit_violations
@@ -112,13 +112,6 @@ def strict_json(text: str) -> object:
 
 def validate(report: object, schema: dict) -> None:
     JsonValidator(schema).validate(report)
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def png_size(path: Path) -> tuple[int, int]:

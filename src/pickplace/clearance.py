@@ -15,6 +15,7 @@ import numpy as np
 
 from pickplace.arm import Arm
 from pickplace.description import RobotDescription
+from pickplace.ik import tool_yaw
 from pickplace.messages import Brick
 from pickplace.simulation import SimulationLog
 from pickplace.world import World
@@ -55,7 +56,7 @@ def clearance_violations(
         if was_held and held[k] != was_held:  # released at this sample: replay the drop
             T = arm.fk(log.q[k])
             world.held = was_held
-            world.carry(ee, math.atan2(T[1, 0], T[0, 0]))
+            world.carry(ee, tool_yaw(T))
             world.release()
         was_held = held[k]
         if ee[2] < 0.0:

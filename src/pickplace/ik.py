@@ -76,6 +76,11 @@ def tool_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
     return T
 
 
+def tool_yaw(T: np.ndarray) -> float:
+    """[rad] the yaw of pose `T` about z, as `tool_down_pose` defines it (its x axis)."""
+    return math.atan2(T[1, 0], T[0, 0])
+
+
 class CraneIK:
     """Closed-form IK for one description; see the module docstring for the geometry."""
 

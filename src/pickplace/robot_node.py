@@ -14,7 +14,7 @@ import numpy as np
 
 from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
-from pickplace.ik import LIMIT_TOLERANCE
+from pickplace.ik import LIMIT_TOLERANCE, tool_yaw
 from pickplace.messages import (
     Clock,
     ErrorReply,
@@ -117,7 +117,7 @@ class RobotNode:
 
     def _ee_pose(self) -> tuple[np.ndarray, float]:
         T = self.loop.plant.arm.fk(self.loop.plant.q)
-        return T[:3, 3].copy(), math.atan2(T[1, 0], T[0, 0])
+        return T[:3, 3].copy(), tool_yaw(T)
 
     def _apply_grip(self, command: GripCommand) -> None:
         if command.action is GripAction.CLOSE:
