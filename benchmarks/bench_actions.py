@@ -37,10 +37,10 @@ from importlib.metadata import version
 import numpy as np
 from common import free_port, timed
 
-from pickplace.arm import Arm
-from pickplace.bus import Bus, Keys
-from pickplace.client import MotionClient
-from pickplace.messages import (
+from pickplace.model.arm import Arm
+from pickplace.comm.bus import Bus, Keys
+from pickplace.nodes.motion_client import MotionClient
+from pickplace.comm.messages import (
     ActionName,
     CancelCode,
     GoalStatus,
@@ -49,8 +49,8 @@ from pickplace.messages import (
     as_vector,
     decode,
 )
-from pickplace.runtime import DEFAULT_ROBOT_NAME, InProcessSystem
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 
 SPEED = 10.0  # robot process: simulated seconds per wall second
 WARMUP = 30  # round trips of each kind run first and thrown away
@@ -229,7 +229,7 @@ def run_zenoh(arm: Arm, keys: Keys) -> tuple[dict[str, Stats], Throughput]:
     """Robot process on a free loopback port, client here; the process is always stopped."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    command = [sys.executable, "-m", "pickplace.cli", "robot", "--listen", endpoint]
+    command = [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint]
     command += ["--speed", f"{SPEED:g}", "--name", keys.robot]
     with tempfile.TemporaryFile(mode="w+") as log:
         robot = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)

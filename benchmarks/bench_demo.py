@@ -3,9 +3,9 @@
 Run it with `.venv/bin/python benchmarks/bench_demo.py` (about 30-60 s). It measures:
 
 1. The whole command as a user runs it, in a fresh interpreter (start-up and imports
-   included): `python -m pickplace.cli demo --pattern row --no-figures --out DIR`.
+   included): `python -m pickplace demo --pattern row --no-figures --out DIR`.
 2. The same with the four figures (no `--no-figures`).
-3. The task alone in this process: `pickplace.demo.run_demo` with figures off and quiet
+3. The task alone in this process: `pickplace.app.demo.run_demo` with figures off and quiet
    (robot, motion server and planner on the in-process bus), its wall time and the
    simulated-to-wall ratio, `report["task_time_s"] / wall`.
 4. The target: the whole command without figures under 1.5 s wall (median of the runs,
@@ -36,9 +36,9 @@ from pathlib import Path
 
 from common import timed
 
-from pickplace.arm import Arm
-from pickplace.demo import DemoOptions, run_demo
-from pickplace.pattern import load_pattern
+from pickplace.model.arm import Arm
+from pickplace.app.demo import DemoOptions, run_demo
+from pickplace.task.pattern import load_pattern
 
 PATTERN = "row"
 REPEATS = 5  # timed runs of each measurement, after one warm-up run
@@ -77,7 +77,7 @@ def repeat(run: Callable[[int], float], count: int) -> Timing:
 
 
 def command(out: Path, figures: bool) -> list[str]:
-    args = [sys.executable, "-m", "pickplace.cli", "demo", "--pattern", PATTERN]
+    args = [sys.executable, "-m", "pickplace", "demo", "--pattern", PATTERN]
     return args + ([] if figures else ["--no-figures"]) + ["--out", str(out)]
 
 
@@ -181,7 +181,7 @@ def main() -> int:
         f"    figures cost {with_figures.median - no_figures.median:.3f} s "
         f"(difference of the medians)"
     )
-    print("(c) in process: pickplace.demo.run_demo(figures=False, quiet=True)")
+    print("(c) in process: pickplace.app.demo.run_demo(figures=False, quiet=True)")
     print(f"    {local.timing.line()}")
     ratios = sorted(local.ratios, reverse=True)
     print(

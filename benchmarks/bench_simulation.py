@@ -12,7 +12,7 @@ Run it with `.venv/bin/python benchmarks/bench_simulation.py` (about 30-60 s; ne
    description (checked first: its inertia, gravload, coriolis, rne, accel and fkine against
    our `Arm`), the same computed-torque law tau = RNE(q, qd, Phi) = M Phi + C qd + G with
    Phi = Kp e + Kd (qd* - qd) (+ Ki int e), the same gains and saturation, and the same
-   integrator: the plant's Runge-Kutta tableau (pickplace.plant.RK_A, RK_B, RK_C) with
+   integrator: the plant's Runge-Kutta tableau (pickplace.sim.plant.RK_A, RK_B, RK_C) with
    `plant.steps_per_tick` steps per tick, every stage's acceleration from `robot.accel`.
    It must retrace our trajectory (printed); the ratio of the two speeds is measured in the
    same run.
@@ -59,12 +59,12 @@ except Exception as exc:  # e.g. a build made for another numpy
         f"({type(exc).__name__}: {first_line}); install with: pip install -e '.[bench]'"
     )
 
-from pickplace.angles import nearest_equivalent
-from pickplace.arm import Arm
-from pickplace.controller import Gains
-from pickplace.description import RobotDescription, load_description
-from pickplace.plant import RK_A, RK_B, RK_C, PlantOptions
-from pickplace.simulation import ClosedLoop, simulate
+from pickplace.model.angles import nearest_equivalent
+from pickplace.model.arm import Arm
+from pickplace.sim.controller import Gains
+from pickplace.model.description import RobotDescription, load_description
+from pickplace.sim.plant import RK_A, RK_B, RK_C, PlantOptions
+from pickplace.sim.closed_loop import ClosedLoop, simulate
 
 QA = np.array([-1.0, 0.8, -1.6, -1.0, -0.8, -1.0])  # [rad] start, and targets 2 and 4
 QB = np.array([1.0, 1.3, -0.9, 1.0, 0.8, 1.0])  # [rad] targets 1 and 3

@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.description import RobotDescription, load_description
+from pickplace.model.arm import Arm
+from pickplace.model.description import RobotDescription, load_description
 
 
 @pytest.fixture(scope="session")

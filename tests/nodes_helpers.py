@@ -18,25 +18,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pickplace.arm import Arm
-from pickplace.bus import Bus, Keys
-from pickplace.client import GoalHandle, MotionClient
-from pickplace.description import RobotDescription
-from pickplace.messages import (
+from pickplace.comm.bus import Bus, Keys
+from pickplace.comm.codec import decode
+from pickplace.comm.messages import (
     ActionName,
     Brick,
+    ErrorReply,
+    GoalRequest,
     GoalResponse,
     JointState,
     MessageError,
     Result,
     WorldRequest,
     WorldState,
-    decode,
-    encode,
 )
-from pickplace.robot_node import RobotNode
-from pickplace.runtime import InProcessSystem, run_paced, start_robot_side
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.model.arm import Arm
+from pickplace.model.description import RobotDescription
+from pickplace.nodes.motion_client import GoalHandle, MotionClient
+from pickplace.nodes.robot_node import RobotNode
+from pickplace.nodes.system import InProcessSystem, run_paced, start_robot_side
 
 BUS_KINDS = ("local", "zenoh")
 ZENOH_SPEED = 10.0  # simulated seconds per wall second of the paced robot thread
@@ -110,13 +111,21 @@ class Harness:
 
     def world(self, bricks: tuple[Brick, ...] | None = None) -> WorldState:
         """The robot's world (replaced by `bricks` first when given)."""
-        reply = self.bus.request(self.keys.world, encode(WorldRequest(bricks)), 2.0)
-        return decode(reply, WorldState)
+        return self.bus.request(self.keys.world, WorldRequest(bricks), WorldState, 2.0)
 
-    def raw_goal(self, action: ActionName, data: bytes) -> GoalResponse:
-        """Send raw bytes to an action's send_goal server; its decoded reply."""
-        reply = self.bus.request(self.keys.action(action.value, "send_goal"), data, 2.0)
-        return decode(reply, GoalResponse)
+    def goal_request(self, action: ActionName, request: GoalRequest) -> GoalResponse:
+        """Send a hand-made GoalRequest to an action's send_goal server; its reply."""
+        key = self.keys.action(action.value, "send_goal")
+        return self.bus.request(key, request, GoalResponse, 2.0)
+
+    def raw_goal(self, action: ActionName, data: bytes) -> ErrorReply | GoalResponse:
+        """Send raw bytes to an action's send_goal server over Zenoh; its decoded reply."""
+        assert isinstance(self.bus, ZenohBus), "raw packets exist only on the Zenoh boundary"
+        reply = self.bus.request_bytes(self.keys.action(action.value, "send_goal"), data, 2.0)
+        try:
+            return decode(reply, GoalResponse)
+        except MessageError:
+            return decode(reply, ErrorReply)
 
     def published_result(self, action: ActionName, goal_id: str) -> Result:
         """Wait for the Result of `goal_id` on the action's result topic (any client's goal)."""
@@ -137,11 +146,7 @@ def record_results(bus: Bus, keys: Keys) -> dict[ActionName, list[Result]]:
     for action in ActionName:
         seen: list[Result] = []
 
-        def record(data: bytes, seen: list[Result] = seen) -> None:
-            with contextlib.suppress(MessageError):
-                seen.append(decode(data, Result))
-
-        bus.subscribe(keys.action(action.value, "result"), record)
+        bus.subscribe(keys.action(action.value, "result"), Result, seen.append)
         recorded[action] = seen
     return recorded
 

@@ -10,7 +10,6 @@ process, so its RobotNode is at hand for the payload checks.
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import uuid
 
@@ -18,15 +17,14 @@ import numpy as np
 import pytest
 from nodes_helpers import BUS_KINDS, Harness, open_harness, speed
 
-from pickplace.angles import wrap_to_pi
-from pickplace.bus import Keys, LocalBus
-from pickplace.client import GoalHandle, MotionClient
-from pickplace.errors import UnreachableReason
-from pickplace.messages import (
+from pickplace.comm.bus import Keys
+from pickplace.comm.local_bus import LocalBus
+from pickplace.comm.messages import (
     ActionName,
     Brick,
     CancelCode,
     ErrorCode,
+    ErrorReply,
     GoalRequest,
     GoalResponse,
     GoalStatus,
@@ -35,12 +33,14 @@ from pickplace.messages import (
     JointState,
     MoveToGoal,
     RestGoal,
-    decode,
-    encode,
 )
-from pickplace.motion_server import MotionServer
-from pickplace.reference import ReferenceKind, SmoothReference, StopReference
-from pickplace.robot_node import RobotNode
+from pickplace.errors import UnreachableReason
+from pickplace.model.angles import wrap_to_pi
+from pickplace.model.arm import Arm
+from pickplace.nodes.motion_client import GoalHandle, MotionClient
+from pickplace.nodes.motion_server import MotionServer
+from pickplace.nodes.robot_node import RobotNode
+from pickplace.sim.reference import ReferenceKind, SmoothReference, StopReference
 
 NEAR = (0.4, 0.1, 0.05)  # [m] reachable at table height, ~1.7 s from rest with a step
 FAR = (-0.4, 0.0, 0.05)  # [m] behind the base: joint 1 turns by pi
@@ -167,18 +167,19 @@ def raw_request(goal_json: str) -> bytes:
     ],
     ids=["nan", "inf", "two-value-position", "nan-tolerance", "not-json", "version-2"],
 )
-def test_a_malformed_goal_packet_gets_a_bad_request_reply(harness: Harness, packet) -> None:
-    reply = harness.raw_goal(ActionName.MOVE_TO, packet)
-    assert not reply.accepted
-    assert reply.code is ErrorCode.BAD_REQUEST
-    assert reply.reason
-    # the server is unharmed: a good goal right after is accepted
-    assert harness.client.send(ActionName.MOVE_TO, move()).accepted
+@pytest.mark.zenoh
+def test_a_malformed_goal_packet_gets_an_error_reply(packet) -> None:
+    # raw packets exist only where messages are encoded: at the Zenoh boundary
+    with open_harness("zenoh", Arm.default().description) as harness:
+        reply = harness.raw_goal(ActionName.MOVE_TO, packet)
+        assert isinstance(reply, ErrorReply) and reply.message
+        # the server is unharmed: a good goal right after is accepted
+        assert harness.client.send(ActionName.MOVE_TO, move()).accepted
 
 
 def test_a_goal_of_the_wrong_type_for_the_action_is_invalid(harness: Harness) -> None:
     request = GoalRequest(uuid.uuid4().hex, harness.client.client_id, GripGoal(GripAction.OPEN))
-    reply = harness.raw_goal(ActionName.MOVE_TO, encode(request))
+    reply = harness.goal_request(ActionName.MOVE_TO, request)
     assert not reply.accepted
     assert reply.code is ErrorCode.INVALID_GOAL
     assert "MoveToGoal" in reply.reason
@@ -297,9 +298,8 @@ def test_cancel_after_the_end_says_terminated(harness: Harness) -> None:
 
 def test_a_repeated_goal_id_is_rejected(harness: Harness) -> None:
     request = GoalRequest(uuid.uuid4().hex, harness.client.client_id, GripGoal(GripAction.OPEN))
-    packet = encode(request)
-    first = harness.raw_goal(ActionName.GRIP, packet)
-    second = harness.raw_goal(ActionName.GRIP, packet)
+    first = harness.goal_request(ActionName.GRIP, request)
+    second = harness.goal_request(ActionName.GRIP, request)
     assert first.accepted and first.code is ErrorCode.NONE
     assert not second.accepted
     assert second.code is ErrorCode.DUPLICATE_GOAL_ID
@@ -363,8 +363,8 @@ def test_results_expire_after_the_retention(description) -> None:
         assert not gone.known and gone.result is None
         # the id stays used: an expired result does not free it for a repeat
         repeat = GoalRequest(handle.goal_id, client.client_id, GripGoal(GripAction.OPEN))
-        reply = bus.request(keys.action("grip", "send_goal"), encode(repeat), 1.0)
-        assert decode(reply, GoalResponse).code is ErrorCode.DUPLICATE_GOAL_ID
+        reply = bus.request(keys.action("grip", "send_goal"), repeat, GoalResponse, 1.0)
+        assert reply.code is ErrorCode.DUPLICATE_GOAL_ID
     finally:
         client.close()
         spinner.close()
@@ -457,7 +457,5 @@ def test_a_rest_goal_with_a_bad_timeout_is_invalid(harness: Harness) -> None:
     for timeout in (0.0, -1.0):
         handle = harness.client.send(ActionName.REST, RestGoal(timeout=timeout))
         assert not handle.accepted and handle.code is ErrorCode.INVALID_GOAL
-    raw = json.dumps({"v": 1, "type": "GoalRequest", "goal_id": "", "client_id": "x",
-                      "goal": {"type": "RestGoal"}}).encode()  # fmt: skip
-    reply = harness.raw_goal(ActionName.REST, raw)
+    reply = harness.goal_request(ActionName.REST, GoalRequest("", "x", RestGoal()))
     assert not reply.accepted and reply.code is ErrorCode.INVALID_GOAL

@@ -1,4 +1,4 @@
-"""The bus: publish/subscribe, request/reply, liveliness tokens and waits, on both buses.
+"""The bus: typed publish/subscribe, request/reply, liveliness tokens and waits, on both buses.
 
 Zenoh peers listen on 127.0.0.1 at ports chosen free at run time, multicast scouting off,
 and every session is closed by its context manager.
@@ -10,15 +10,34 @@ import contextlib
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import pytest
 from nodes_helpers import free_port, loopback_endpoint, zenoh_peer
 
-from pickplace.bus import Bus, BusError, Keys, LocalBus, key_matches
+from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError, key_matches
+from pickplace.comm.codec import decode
+from pickplace.comm.local_bus import LocalBus
+from pickplace.comm.messages import ErrorReply, MessageError
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import ConfigError
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
 
 WAIT = 10.0  # [s] deadline of the waits below (they end far sooner)
+PING = "ping"
+
+
+@dataclass(frozen=True)
+class Text:
+    """A test message: any frozen dataclass of plain values travels on the bus."""
+
+    data: str
+
+
+@dataclass(frozen=True)
+class Number:
+    """A second test message type."""
+
+    value: float
 
 
 @contextlib.contextmanager
@@ -40,26 +59,26 @@ def bus_pair(kind: str) -> Iterator[tuple[Bus, Bus]]:
             yield pair
 
 
-def wait_until_subscribed(sender: Bus, receiver: Bus, key: str, seen: list[bytes]) -> None:
+def wait_until_subscribed(sender: Bus, receiver: Bus, key: str, seen: list[Text]) -> None:
     """Publish pings on `key` until the receiver's subscription (filling `seen`) gets one.
 
     A Zenoh subscription reaches the remote peer asynchronously; until then its messages
-    are not routed. Pings are b"ping"; the caller filters them out.
+    are not routed. Pings are Text("ping"); the caller filters them out.
     """
     deadline = time.monotonic() + WAIT
     while not seen:
         assert time.monotonic() < deadline, "the subscription never became active"
-        sender.publish(key, b"ping")
+        sender.publish(key, Text(PING))
         receiver.wait_until(lambda: bool(seen), 0.05)
 
 
 def wait_until_served(client: Bus, key: str) -> None:
-    """Send b"ping" requests until the server on `key` answers one (its queryable, too,
+    """Send Text("ping") requests until the server on `key` answers one (its queryable, too,
     reaches a remote peer asynchronously)."""
     deadline = time.monotonic() + WAIT
     while True:
         try:
-            client.request(key, b"ping", 0.2)
+            client.request(key, Text(PING), Text, 0.2)
             return
         except BusError:
             assert time.monotonic() < deadline, f"no server on {key} became reachable"
@@ -113,62 +132,91 @@ def test_keys_of_a_robot() -> None:
 
 def test_local_callbacks_run_inline_in_registration_order() -> None:
     with LocalBus() as bus:
-        log: list[tuple[str, bytes]] = []
-        first = bus.subscribe("k", lambda d: log.append(("first", d)))
-        bus.subscribe("k", lambda d: log.append(("second", d)))
-        bus.subscribe("other", lambda d: log.append(("other", d)))
-        for data in (b"1", b"2", b"3"):
-            bus.publish("k", data)
-        assert log == [(name, d) for d in (b"1", b"2", b"3") for name in ("first", "second")]
+        log: list[tuple[str, Text]] = []
+        first = bus.subscribe("k", Text, lambda m: log.append(("first", m)))
+        bus.subscribe("k", Text, lambda m: log.append(("second", m)))
+        bus.subscribe("other", Text, lambda m: log.append(("other", m)))
+        sent = [Text("1"), Text("2"), Text("3")]
+        for message in sent:
+            bus.publish("k", message)
+        assert log == [(name, m) for m in sent for name in ("first", "second")]
         first.close()
         first.close()  # closing twice is harmless
-        bus.publish("k", b"4")
-        assert log[-1] == ("second", b"4") and len(log) == 7
-        bus.publish("nobody", b"5")  # no subscriber: nothing happens
+        bus.publish("k", Text("4"))
+        assert log[-1] == ("second", Text("4")) and len(log) == 7
+        bus.publish("nobody", Text("5"))  # no subscriber: nothing happens
+        assert len(log) == 7
+
+
+def test_the_local_bus_hands_over_the_object_itself_and_only_to_its_type() -> None:
+    with LocalBus() as bus:
+        texts: list[Text] = []
+        numbers: list[Number] = []
+        bus.subscribe("k", Text, texts.append)
+        bus.subscribe("k", Number, numbers.append)
+        message = Text("no JSON in process")
+        bus.publish("k", message)
+        bus.publish("k", Number(2.5))
+        assert len(texts) == 1 and texts[0] is message  # not a copy: nothing was encoded
+        assert numbers == [Number(2.5)]
 
 
 def test_zenoh_delivers_in_order_to_another_peer() -> None:
     with zenoh_pair() as (a, b):
-        seen: list[bytes] = []
-        b.subscribe("test/seq", seen.append)
+        seen: list[Text] = []
+        b.subscribe("test/seq", Text, seen.append)
         wait_until_subscribed(a, b, "test/seq", seen)
         for i in range(200):
-            a.publish("test/seq", str(i).encode())
-        numbers = lambda: [int(d) for d in list(seen) if d != b"ping"]  # noqa: E731
+            a.publish("test/seq", Text(str(i)))
+        numbers = lambda: [int(m.data) for m in list(seen) if m.data != PING]  # noqa: E731
         assert b.wait_until(lambda: len(numbers()) == 200, WAIT)
         assert numbers() == list(range(200))
 
 
+def test_zenoh_drops_a_packet_that_is_not_the_subscribed_type() -> None:
+    with zenoh_pair() as (a, b):
+        seen: list[Text] = []
+        b.subscribe("test/typed", Text, seen.append)
+        wait_until_subscribed(a, b, "test/typed", seen)
+        a.publish_bytes("test/typed", b"not a message")
+        a.publish("test/typed", Number(1.0))  # a valid message, of another type
+        a.publish_bytes("test/typed", b'{"v": 1, "type": "Text", "data": 3}')  # wrong field type
+        a.publish("test/typed", Text("after"))
+        assert b.wait_until(lambda: Text("after") in seen, WAIT)
+        assert all(isinstance(m, Text) and isinstance(m.data, str) for m in seen)
+        assert {m.data for m in seen} == {PING, "after"}
+
+
 def test_zenoh_subscriber_close_stops_delivery() -> None:
     with zenoh_pair() as (a, b):
-        seen: list[bytes] = []
-        subscription = b.subscribe("test/stop", seen.append)
+        seen: list[Text] = []
+        subscription = b.subscribe("test/stop", Text, seen.append)
         wait_until_subscribed(a, b, "test/stop", seen)
         subscription.close()
         # a second subscriber declared after the close, as a witness that messages still flow
-        witness: list[bytes] = []
-        b.subscribe("test/stop", witness.append)
+        witness: list[Text] = []
+        b.subscribe("test/stop", Text, witness.append)
         wait_until_subscribed(a, b, "test/stop", witness)
         count = len(seen)
-        a.publish("test/stop", b"after")
-        assert b.wait_until(lambda: b"after" in witness, WAIT)
+        a.publish("test/stop", Text("after"))
+        assert b.wait_until(lambda: Text("after") in witness, WAIT)
         assert len(seen) == count
 
 
 def test_a_failing_zenoh_callback_does_not_stop_delivery() -> None:
     with zenoh_pair() as (a, b):
-        seen: list[bytes] = []
+        seen: list[Text] = []
 
-        def flaky(data: bytes) -> None:
-            seen.append(data)
-            if data == b"boom":
+        def flaky(message: Text) -> None:
+            seen.append(message)
+            if message.data == "boom":
                 raise RuntimeError("callback failure")
 
-        b.subscribe("test/flaky", flaky)
+        b.subscribe("test/flaky", Text, flaky)
         wait_until_subscribed(a, b, "test/flaky", seen)
-        a.publish("test/flaky", b"boom")
-        a.publish("test/flaky", b"after")
-        assert b.wait_until(lambda: b"after" in seen, WAIT)
+        a.publish("test/flaky", Text("boom"))
+        a.publish("test/flaky", Text("after"))
+        assert b.wait_until(lambda: Text("after") in seen, WAIT)
 
 
 # -- request / reply ----------------------------------------------------------------------
@@ -177,29 +225,53 @@ def test_a_failing_zenoh_callback_does_not_stop_delivery() -> None:
 @pytest.mark.parametrize("kind", ["local", "zenoh"])
 def test_request_gets_the_reply(kind: str) -> None:
     with bus_pair(kind) as (server, client):
-        server.serve("test/echo", lambda data: b"echo:" + data)
+        server.serve("test/echo", Text, lambda m: Text("echo:" + m.data))
         wait_until_served(client, "test/echo")
-        assert client.request("test/echo", b"hi", 2.0) == b"echo:hi"
-        assert client.request("test/echo", b"", 2.0) == b"echo:"
+        assert client.request("test/echo", Text("hi"), Text, 2.0) == Text("echo:hi")
+        assert client.request("test/echo", Text(""), Text, 2.0) == Text("echo:")
+
+
+@pytest.mark.parametrize("kind", ["local", "zenoh"])
+def test_a_request_of_the_wrong_type_is_refused_and_a_wrong_reply_is_an_error(kind: str) -> None:
+    with bus_pair(kind) as (server, client):
+        server.serve("test/echo", Text, lambda m: Text("echo:" + m.data))
+        server.serve("test/odd", Text, lambda m: Number(1.0))
+        wait_until_served(client, "test/echo")
+        with pytest.raises(RequestRefusedError, match="Text"):
+            client.request("test/echo", Number(1.0), Text, 2.0)
+        wait_until_served(client, "test/echo")
+        with pytest.raises(MessageError):
+            client.request("test/odd", Text("x"), Text, 2.0)
+
+
+def test_zenoh_answers_a_malformed_request_with_an_error_reply() -> None:
+    with zenoh_pair() as (server, client):
+        served: list[Text] = []
+        server.serve("test/echo", Text, lambda m: served.append(m) or Text("echo"))
+        wait_until_served(client, "test/echo")
+        count = len(served)
+        reply = client.request_bytes("test/echo", b"\xff not JSON", 2.0)
+        assert "not JSON" in decode(reply, ErrorReply).message
+        assert len(served) == count  # the handler never saw it
 
 
 def test_local_request_without_a_server_raises_bus_error() -> None:
     with LocalBus() as bus:
         with pytest.raises(BusError):
-            bus.request("test/none", b"x", 1.0)
-        handle = bus.serve("test/one", lambda d: d)
+            bus.request("test/none", Text("x"), Text, 1.0)
+        handle = bus.serve("test/one", Text, lambda m: m)
         with pytest.raises(ConfigError):
-            bus.serve("test/one", lambda d: d)  # one server per key
+            bus.serve("test/one", Text, lambda m: m)  # one server per key
         handle.close()
         with pytest.raises(BusError):
-            bus.request("test/one", b"x", 1.0)
+            bus.request("test/one", Text("x"), Text, 1.0)
 
 
 def test_zenoh_request_without_a_server_raises_bus_error() -> None:
     with zenoh_pair() as (_, b):
         start = time.monotonic()
         with pytest.raises(BusError):
-            b.request("test/none", b"x", 0.3)
+            b.request("test/none", Text("x"), Text, 0.3)
         assert time.monotonic() - start < 2.0
 
 
@@ -209,20 +281,20 @@ def test_zenoh_request_to_a_silent_server_times_out() -> None:
         release = threading.Event()
         entered = threading.Event()
 
-        def slow(data: bytes) -> bytes:
-            if data == b"ping":
-                return b"pong"
+        def slow(message: Text) -> Text:
+            if message.data == PING:
+                return Text("pong")
             entered.set()
             release.wait(WAIT)
-            return b"late"
+            return Text("late")
 
-        a.serve("test/slow", slow)
+        a.serve("test/slow", Text, slow)
         wait_until_served(b, "test/slow")
         timeout = 0.3
         start = time.monotonic()
         try:
             with pytest.raises(BusError, match="no reply"):
-                b.request("test/slow", b"x", timeout)
+                b.request("test/slow", Text("x"), Text, timeout)
             elapsed = time.monotonic() - start
         finally:
             release.set()
@@ -326,17 +398,22 @@ def test_a_listen_endpoint_in_use_is_a_config_error() -> None:
 
 
 def test_local_handles_closed_after_their_bus_are_harmless() -> None:
-    from pickplace.bus import LocalBus
-
     bus = LocalBus()
+    seen: list[Text] = []
+    events: list[tuple[str, bool]] = []
     handles = [
-        bus.subscribe("a", lambda data: None),
-        bus.serve("b", lambda data: data),
+        bus.subscribe("a", Text, seen.append),
+        bus.serve("b", Text, lambda m: m),
         bus.declare_token("c"),
-        bus.watch_tokens("*", lambda key, alive: None),
+        bus.watch_tokens("*", lambda key, alive: events.append((key, alive))),
         bus.add_spinner(lambda: None),
     ]
     bus.close()
     for handle in handles:
-        handle.close()
-        handle.close()  # twice, too
+        handle.close()  # must not raise, nor undo anything on the closed bus
+    bus.publish("a", Text("after"))
+    assert seen == []  # the subscription went with the bus
+    with pytest.raises(BusError):
+        bus.request("b", Text("x"), Text, 1.0)  # so did the server
+    assert events == [("c", True)]  # closing the token late announced nothing
+    assert not bus.wait_until(lambda: False, 1.0)  # no spinner left: returns at once

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pickplace.cli import EXIT_BAD_INPUT, EXIT_OK, main
-from pickplace.description import load_description
-from pickplace.metrics import step_metrics
-from pickplace.plant import PlantOptions
-from pickplace.reference import ReferenceKind
-from pickplace.simulation import ClosedLoop, simulate
+from pickplace.cli.main import main
+from pickplace.errors import ExitCode
+from pickplace.model.description import load_description
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.metrics import step_metrics
+from pickplace.sim.plant import PlantOptions
 
 DESC = load_description()
 START = "-1.0,0.8,-1.6,-1.0,-0.8,-1.0"
@@ -30,7 +31,7 @@ def test_step_writes_figures_and_metrics(tmp_path: Path, capsys: pytest.CaptureF
     out = tmp_path / "run"
     code = main(["step", "--from", START, "--to", TARGET, "--out", str(out)])
     captured = capsys.readouterr()
-    assert code == EXIT_OK, captured.err
+    assert code == ExitCode.OK, captured.err
     assert captured.err == ""
     assert sorted(p.name for p in out.iterdir()) == ["joints.png", "step.json", "torques.png"]
     for name in ("joints.png", "torques.png"):
@@ -74,7 +75,7 @@ def test_smooth_reference_option(tmp_path: Path, capsys: pytest.CaptureFixture) 
     code = main(
         ["step", "--to", TARGET, "--reference", "smooth", "--duration", "4", "--out", str(out)]
     )
-    assert code == EXIT_OK, capsys.readouterr().err
+    assert code == ExitCode.OK, capsys.readouterr().err
     document = json.loads((out / "step.json").read_text())
     assert document["reference"] == "smooth"
     assert document["from"] == list(DESC.rest_q)  # --from defaults to the rest pose
@@ -98,7 +99,7 @@ def test_bad_joint_vectors_exit_2_with_one_line(
     out = tmp_path / "out"
     code = main(["step", *args, "--out", str(out)])
     captured = capsys.readouterr()
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     assert captured.out == ""
     lines = captured.err.splitlines()
     assert len(lines) == 1, captured.err
@@ -111,7 +112,7 @@ def test_out_pointing_at_a_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFi
     taken.write_text("keep me\n")
     code = main(["step", "--to", TARGET, "--out", str(taken)])
     captured = capsys.readouterr()
-    assert code == EXIT_BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     lines = captured.err.splitlines()
     assert len(lines) == 1 and str(taken) in lines[0] and "not a folder" in lines[0]
     assert [p.name for p in tmp_path.iterdir()] == ["taken"]

@@ -10,14 +10,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.controller import ComputedTorqueController, Gains
-from pickplace.description import load_description
 from pickplace.errors import ConfigError
-from pickplace.metrics import step_metrics
-from pickplace.plant import PlantOptions
-from pickplace.reference import ReferenceSample
-from pickplace.simulation import ClosedLoop, simulate
+from pickplace.model.arm import Arm
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.controller import ComputedTorqueController, Gains
+from pickplace.sim.metrics import step_metrics
+from pickplace.sim.plant import PlantOptions
+from pickplace.sim.reference import ReferenceSample
 
 DESC = load_description()  # immutable: safe to share between tests
 DT = DESC.dt

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import json
 import math
 import queue
@@ -29,23 +30,23 @@ import numpy as np
 import pytest
 from nodes_helpers import free_port
 
-from pickplace.arm import Arm
-from pickplace.clearance import clearance_violations, joint_limit_violations
-from pickplace.cli import main
-from pickplace.demo import (
-    EXIT_ALL_PLACED,
-    EXIT_SOME_NOT_PLACED,
-    DemoOptions,
-    exit_code,
-    run_demo,
-)
-from pickplace.messages import Brick
-from pickplace.output import write_json
-from pickplace.pattern import load_pattern
-from pickplace.simulation import SimulationLog
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.app.demo import DemoOptions, run_demo
+from pickplace.app.output import write_json
+from pickplace.app.report import BrickResult, Report
+from pickplace.cli.main import main
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.errors import ExitCode
+from pickplace.model.arm import Arm
+from pickplace.model.brick import Brick
+from pickplace.model.description import load_description
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.sim.log import SimulationLog
+from pickplace.task.clearance import clearance_violations, joint_limit_violations
+from pickplace.task.pattern import load_pattern
+from pickplace.task.runner import BrickStatus
+from pickplace.task.statechart import TaskState
 
-REACH = 0.01  # [m] the description's reach threshold, the placement bound of the demo
+REACH = load_description().reach_threshold  # [m] the placement bound of the demo
 ROBOT_SPEED = 4  # simulated seconds per wall second of the robot subprocess
 ROBOT_START_TIMEOUT = 60.0  # [s] wall for the subprocess to import, open Zenoh and say so
 ROBOT_STOP_TIMEOUT = 10.0  # [s] wall for it to stop cleanly after SIGTERM
@@ -64,25 +65,31 @@ def arm() -> Arm:
 
 
 @pytest.fixture(scope="module")
-def demo(arm: Arm, tmp_path_factory) -> Callable[[str], dict]:
-    """demo(name) -> the report of the pattern run in process without figures (cached)."""
-    reports: dict[str, dict] = {}
+def demo_report(arm: Arm, tmp_path_factory) -> Callable[[str], Report]:
+    """demo_report(name) -> the Report of the pattern run in process without figures (cached)."""
+    reports: dict[str, Report] = {}
 
-    def run(name: str) -> dict:
+    def run(name: str) -> Report:
         if name not in reports:
             out = tmp_path_factory.mktemp(f"demo-{name}")
-            options = DemoOptions(load_pattern(name, arm), arm, out, figures=False, quiet=True)
-            reports[name] = run_demo(options)
+            options = DemoOptions(out=out, figures=False)
+            reports[name] = run_demo(load_pattern(name, arm), options)
             assert sorted(p.name for p in out.iterdir()) == ["report.json"]
-            assert json.loads((out / "report.json").read_text()) == reports[name]
+            assert json.loads((out / "report.json").read_text()) == reports[name].to_json()
         return reports[name]
 
     return run
 
 
 @pytest.fixture(scope="module")
+def demo(demo_report) -> Callable[[str], dict]:
+    """demo(name) -> the report.json document of `demo_report(name)`."""
+    return lambda name: demo_report(name).to_json()
+
+
+@pytest.fixture(scope="module")
 def schema() -> dict:
-    text = (resources.files("pickplace") / "data" / "report.schema.json").read_text("utf-8")
+    text = (resources.files("pickplace.app") / "data" / "report.schema.json").read_text("utf-8")
     document = json.loads(text)
     jsonschema.Draft202012Validator.check_schema(document)
     return document
@@ -133,7 +140,7 @@ def without_wall_time(report: dict) -> dict:
 
 
 @pytest.mark.parametrize("name", ["row", "tower", "pyramid"])
-def test_each_shipped_pattern_completes_in_process(name: str, demo, arm: Arm) -> None:
+def test_each_shipped_pattern_completes_in_process(name: str, demo, demo_report, arm: Arm) -> None:
     report = demo(name)
     pattern = load_pattern(name, arm)
     assert report["pattern"] == name
@@ -151,15 +158,34 @@ def test_each_shipped_pattern_completes_in_process(name: str, demo, arm: Arm) ->
     times = [t["t"] for t in report["transitions"]]
     assert times == sorted(times)
     assert report["task_time_s"] == pytest.approx(times[-1] - times[0], abs=0.1)
-    assert exit_code(report, arm.description.reach_threshold) == EXIT_ALL_PLACED
+    assert demo_report(name).exit_code is ExitCode.OK
 
 
-def test_row_takes_between_10_and_40_simulated_seconds(demo) -> None:
-    assert 10.0 <= demo("row")["task_time_s"] <= 40.0
+def test_the_task_time_is_the_span_of_the_received_joint_states(demo_report) -> None:
+    report = demo_report("row")
+    dt = report.description.dt
+    span = report.log.t[-1] - report.log.t[0]
+    # the recorder starts just before the first SELECT and stops after REST: within two ticks
+    assert abs(report.task_time_s - span) <= 2 * dt + 1e-9
+    # and the log has one sample per tick, none lost in process
+    np.testing.assert_allclose(np.diff(report.log.t), dt, rtol=0, atol=1e-9)
 
 
-def test_the_reach_threshold_is_the_placement_bound(arm: Arm) -> None:
-    assert arm.description.reach_threshold == REACH
+def test_run_demo_returns_a_frozen_report_and_writes_nothing_by_default(
+    arm: Arm, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    before = signal.getsignal(signal.SIGINT)
+    report = run_demo(load_pattern("tower", arm))
+    assert isinstance(report, Report)
+    assert list(tmp_path.iterdir()) == []  # nothing written
+    assert capsys.readouterr() == ("", "")  # nothing printed
+    assert signal.getsignal(signal.SIGINT) is before  # no handler left behind
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        report.canceled = True  # type: ignore[misc]
+    with pytest.raises(ValueError, match="read-only"):
+        report.log.q[0, 0] = 1.0
+    assert all(isinstance(b, BrickResult) and b.status is BrickStatus.PLACED for b in report.bricks)
 
 
 def test_cli_demo_exits_0_and_repeats_the_report(tmp_path: Path, demo, capsys) -> None:
@@ -215,7 +241,7 @@ def robot_process(speed: float, stderr_path: Path) -> Iterator[RobotProcess]:
     command = [
         sys.executable,
         "-m",
-        "pickplace.cli",
+        "pickplace",
         "robot",
         "--listen",
         endpoint,
@@ -254,10 +280,12 @@ def robot_process(speed: float, stderr_path: Path) -> Iterator[RobotProcess]:
 def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schema) -> None:
     local = demo("row")
     out = tmp_path / "zenoh"
-    options = DemoOptions(load_pattern("row", arm), arm, out, figures=False, quiet=True)
+    options = DemoOptions(out=out, figures=False)
     with robot_process(ROBOT_SPEED, tmp_path / "robot.stderr") as robot:
         planner = ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(robot.endpoint,))
-        remote = run_demo(options, bus_factory=lambda: ZenohBus(planner))
+        remote = run_demo(
+            load_pattern("row", arm), options, bus_factory=lambda: ZenohBus(planner)
+        ).to_json()
     # the robot stopped cleanly on SIGTERM (its Zenoh session closed), not by the kill
     assert robot.process.returncode == 0, (tmp_path / "robot.stderr").read_text()
     assert robot.printed[-1] == "robot stopped"
@@ -280,8 +308,24 @@ def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schem
 def with_figures(arm: Arm, tmp_path_factory) -> tuple[Path, dict]:
     """Row run in process with figures: its output folder and report."""
     out = tmp_path_factory.mktemp("figures")
-    report = run_demo(DemoOptions(load_pattern("row", arm), arm, out, figures=True, quiet=True))
-    return out, report
+    report = run_demo(load_pattern("row", arm), DemoOptions(out=out, figures=True))
+    return out, report.to_json()
+
+
+def test_the_schema_and_the_report_dataclass_agree(schema) -> None:
+    top = [f.name for f in dataclasses.fields(Report) if f.metadata.get("in_json", True)]
+    assert set(top) == set(schema["properties"]) == set(schema["required"])
+    bricks = schema["properties"]["bricks"]["items"]
+    fields = {f.name for f in dataclasses.fields(BrickResult)}
+    assert fields == set(bricks["properties"]) == set(bricks["required"])
+    ended = {s.value for s in BrickStatus} - {BrickStatus.PENDING.value}
+    assert set(bricks["properties"]["status"]["enum"]) == ended
+    assert set(schema["properties"]["reference"]["enum"]) == {k.value for k in ReferenceKind}
+    hop = schema["properties"]["transitions"]["items"]["properties"]
+    # the runner records leaf states only: never the superstate or its final PLACED
+    leaves = {s.value for s in TaskState} - {TaskState.PICKANDPLACE.value, TaskState.PLACED.value}
+    assert set(hop["to"]["enum"]) == leaves
+    assert set(hop["from"]["enum"]) == leaves - {TaskState.FINISHED.value}
 
 
 def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
@@ -400,48 +444,45 @@ def test_joint_limit_violations_count_samples(arm: Arm) -> None:
 # -- exit codes -----------------------------------------------------------------------------
 
 
-def report_of(*bricks: tuple[str, float | None]) -> dict:
-    return {
-        "bricks": [
-            {"name": f"b{i}", "status": status, "placement_error_m": error}
-            for i, (status, error) in enumerate(bricks)
-        ]
-    }
+def report_of(base: Report, *bricks: tuple[str, float | None]) -> Report:
+    results = tuple(
+        BrickResult(f"b{i}", BrickStatus(status), error, 1, "")
+        for i, (status, error) in enumerate(bricks)
+    )
+    return dataclasses.replace(base, bricks=results)
 
 
 @pytest.mark.parametrize(
     ("bricks", "expected"),
     [
-        ((("placed", 0.001), ("placed", 0.009)), EXIT_ALL_PLACED),
-        ((("placed", 0.001), ("failed", None)), EXIT_SOME_NOT_PLACED),
-        ((("placed", 0.001), ("skipped", None)), EXIT_SOME_NOT_PLACED),
-        ((("placed", 0.001), ("placed", REACH)), EXIT_SOME_NOT_PLACED),
-        ((("placed", 0.02),), EXIT_SOME_NOT_PLACED),
+        ((("placed", 0.001), ("placed", 0.9 * REACH)), ExitCode.OK),
+        ((("placed", 0.001), ("failed", None)), ExitCode.FAILED),
+        ((("placed", 0.001), ("skipped", None)), ExitCode.FAILED),
+        ((("placed", 0.001), ("placed", REACH)), ExitCode.FAILED),
+        ((("placed", 2 * REACH),), ExitCode.FAILED),
     ],
 )
-def test_exit_code(bricks, expected: int) -> None:
-    assert exit_code(report_of(*bricks), REACH) == expected
-    assert (EXIT_ALL_PLACED, EXIT_SOME_NOT_PLACED) == (0, 1)
+def test_exit_code(bricks, expected: ExitCode, demo_report) -> None:
+    assert report_of(demo_report("row"), *bricks).exit_code is expected
+    assert (ExitCode.OK, ExitCode.FAILED) == (0, 1)
 
 
 def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> None:
     # A second node on the same (local) bus asks the planner to cancel once the robot's clock
     # passes 10 s, while the task is busy with the second brick. The demo must finish
     # cleanly: nothing held, nothing pending, the arm back at rest, exit code 1.
-    from pickplace.bus import BusError
-    from pickplace.demo import run_task
-    from pickplace.messages import (
+    from pickplace.app.demo import run_task
+    from pickplace.comm.bus import BusError
+    from pickplace.comm.messages import (
         TaskCancelRequest,
         TaskCancelResponse,
         WorldRequest,
         WorldState,
-        decode,
-        encode,
     )
-    from pickplace.runtime import InProcessSystem
+    from pickplace.nodes.system import InProcessSystem
 
     arm = Arm.default()
-    options = DemoOptions(load_pattern("row", arm), arm, tmp_path, figures=False, quiet=True)
+    options = DemoOptions()
     answers: list[TaskCancelResponse] = []
     with InProcessSystem(arm.description) as system:
         robot = system.side.robot
@@ -449,18 +490,19 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
         def cancel_once() -> None:
             if not answers and robot.loop.t > 10.0:
                 try:
-                    reply = system.bus.request(
-                        system.keys.task_cancel, encode(TaskCancelRequest("test")), 1.0
+                    answer = system.bus.request(
+                        system.keys.task_cancel, TaskCancelRequest("test"), TaskCancelResponse, 1.0
                     )
                 except BusError:
                     return  # the planner is not serving yet
-                answers.append(decode(reply, TaskCancelResponse))
+                answers.append(answer)
 
         system.bus.add_spinner(cancel_once)
-        report = run_task(system.bus, system.keys, options)
-        world = decode(
-            system.bus.request(system.keys.world, encode(WorldRequest()), 1.0), WorldState
+        result = run_task(
+            system.bus, system.keys, load_pattern("row", arm), arm.description, options
         )
+        report = result.to_json()
+        world = system.bus.request(system.keys.world, WorldRequest(), WorldState, 1.0)
         plant = robot.loop.plant
         rest_error = np.linalg.norm(
             plant.arm.ee_position(plant.q) - plant.arm.ee_position(arm.description.rest_q)
@@ -473,7 +515,7 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
     assert world.held == ""  # the brick in hand was set down
     assert rest_error < REACH  # [m] REST reached: the ee within the reach threshold
     assert report["transitions"][-1]["to"] == "finished"
-    assert exit_code(report, REACH) == EXIT_SOME_NOT_PLACED
+    assert result.exit_code is ExitCode.FAILED
 
 
 def test_cli_cancel_needs_an_endpoint_and_reports_no_planner(capsys) -> None:
@@ -496,9 +538,9 @@ def test_an_output_folder_that_cannot_be_made_is_refused_before_any_motion(capsy
 
 def test_speed_paces_the_in_process_robot() -> None:
     # at most `speed` simulated seconds per wall second: a lower bound on wall time
-    from pickplace.client import MotionClient
-    from pickplace.messages import ActionName, MoveToGoal
-    from pickplace.runtime import InProcessSystem
+    from pickplace.comm.messages import ActionName, MoveToGoal
+    from pickplace.nodes.motion_client import MotionClient
+    from pickplace.nodes.system import InProcessSystem
 
     speed = 8.0
     arm = Arm.default()

@@ -17,12 +17,12 @@ import pytest
 
 import pickplace
 from pickplace import cli
-from pickplace.description import (
+from pickplace.errors import DescriptionError
+from pickplace.model.description import (
     default_description_path,
     load_description,
     parse_description,
 )
-from pickplace.errors import DescriptionError
 
 # -- a tiny TOML writer, enough for the description's shape -------------------------------
 
@@ -254,7 +254,7 @@ def test_error_for_several_missing_keys_is_the_same_in_every_process(shipped_raw
     path = write(_mutated(shipped_raw, lambda raw: [raw.pop("payload"), raw.pop("control")]))
     script = (
         "import sys\n"
-        "from pickplace.description import load_description\n"
+        "from pickplace.model.description import load_description\n"
         "try:\n"
         "    load_description(sys.argv[1])\n"
         "except Exception as exc:\n"

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.arm import Arm
+from pickplace.model.arm import Arm
 
 G_ACC = 9.81  # [m/s^2]
 N_CONFIGS = 100

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from pickplace.description import load_description
-from pickplace.figures import joint_figure, torque_figure
-from pickplace.output import write_png
-from pickplace.simulation import ClosedLoop, SimulationLog, simulate
+from pickplace.app.figures import joint_figure, torque_figure
+from pickplace.app.output import write_png
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.log import SimulationLog
 
 DESC = load_description()
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.angles import nearest_equivalent, wrap_to_pi
-from pickplace.arm import Arm
 from pickplace.errors import UnreachableError, UnreachableReason
+from pickplace.model.angles import nearest_equivalent, wrap_to_pi
+from pickplace.model.arm import Arm
 
 N_CONFIGS = 1000
 POSE_TOL = 1e-9  # [m] and [-]: entries of fk(solution) - T

@@ -14,21 +14,19 @@ import json
 import math
 import types
 import typing
+from dataclasses import dataclass
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pickplace.errors import PickPlaceError
-from pickplace.messages import (
-    MAX_BYTES,
+from pickplace.comm.codec import MAX_BYTES, VERSION, decode, encode
+from pickplace.comm.messages import (
     MAX_TEXT,
     MESSAGE_TYPES,
-    VERSION,
     ActionName,
     Brick,
     CancelCode,
-    Clock,
     ErrorCode,
     Feedback,
     GoalRequest,
@@ -42,10 +40,17 @@ from pickplace.messages import (
     ResultResponse,
     WorldState,
     as_vector,
-    decode,
-    encode,
 )
-from pickplace.reference import ReferenceKind
+from pickplace.errors import PickPlaceError
+from pickplace.model.reference_kind import ReferenceKind
+
+
+@dataclass(frozen=True)
+class Tick:
+    """The smallest message: one float (the codec takes any frozen dataclass of plain values)."""
+
+    t: float  # [s]
+
 
 FUZZ = settings(
     max_examples=200,
@@ -217,30 +222,30 @@ def test_message_error_is_the_project_error() -> None:
 
 
 def test_the_encoding_is_versioned_json() -> None:
-    body = json.loads(encode(Clock(1.5)))
-    assert body == {"v": 1, "type": "Clock", "t": 1.5}
+    body = json.loads(encode(Tick(1.5)))
+    assert body == {"v": 1, "type": "Tick", "t": 1.5}
 
 
 @pytest.mark.parametrize(
     "packet",
     [
-        b'{"v": 1, "type": "Clock", "t": 1e999}',
-        b'{"v": 1, "type": "Clock", "t": -1e999}',
-        b'{"v": 1, "type": "Clock", "t": NaN}',
-        b'{"v": 1, "type": "Clock", "t": Infinity}',
-        b'{"v": 1, "type": "Clock", "t": 1' + b"0" * 400 + b"}",  # an int beyond the float range
-        b'{"v": 1, "type": "Clock", "t": 1' + b"0" * 5000 + b"}",  # past Python's int digits limit
-        b'{"v": 1, "type": "Clock", "t": "1"}',
-        b'{"v": 1, "type": "Clock", "t": true}',
-        b'{"v": 1, "type": "Clock"}',
-        b'{"v": 1, "type": "Clock", "t": 1, "extra": 2}',
+        b'{"v": 1, "type": "Tick", "t": 1e999}',
+        b'{"v": 1, "type": "Tick", "t": -1e999}',
+        b'{"v": 1, "type": "Tick", "t": NaN}',
+        b'{"v": 1, "type": "Tick", "t": Infinity}',
+        b'{"v": 1, "type": "Tick", "t": 1' + b"0" * 400 + b"}",  # an int beyond the float range
+        b'{"v": 1, "type": "Tick", "t": 1' + b"0" * 5000 + b"}",  # past Python's int digits limit
+        b'{"v": 1, "type": "Tick", "t": "1"}',
+        b'{"v": 1, "type": "Tick", "t": true}',
+        b'{"v": 1, "type": "Tick"}',
+        b'{"v": 1, "type": "Tick", "t": 1, "extra": 2}',
         b'{"v": 1, "type": "Feedback", "t": 1}',
-        b'{"v": 2, "type": "Clock", "t": 1}',
-        b'{"v": true, "type": "Clock", "t": 1}',
-        b'{"v": 1.0, "type": "Clock", "t": 1}',
-        b'{"type": "Clock", "t": 1}',
+        b'{"v": 2, "type": "Tick", "t": 1}',
+        b'{"v": true, "type": "Tick", "t": 1}',
+        b'{"v": 1.0, "type": "Tick", "t": 1}',
+        b'{"type": "Tick", "t": 1}',
         b"[1, 2]",
-        b'"Clock"',
+        b'"Tick"',
         b"",
         b"\xff\xfe\x00",
         b"[" * 60000,  # nesting deeper than the parser's recursion limit, under MAX_BYTES
@@ -248,7 +253,7 @@ def test_the_encoding_is_versioned_json() -> None:
 )
 def test_bad_clock_packets_raise_message_error(packet: bytes) -> None:
     with pytest.raises(MessageError):
-        decode(packet, Clock)
+        decode(packet, Tick)
 
 
 def feedback_packet(q: str) -> bytes:
@@ -277,14 +282,14 @@ def test_bad_vectors_raise_message_error(q: str) -> None:
 
 
 def test_oversized_packets_raise_message_error() -> None:
-    packet = encode(Clock(2.0))
+    packet = encode(Tick(2.0))
     padded = packet[:-1] + b" " * (MAX_BYTES - len(packet)) + b"}"
     assert len(padded) == MAX_BYTES
-    assert decode(padded, Clock) == Clock(2.0)  # exactly the limit is fine
+    assert decode(padded, Tick) == Tick(2.0)  # exactly the limit is fine
     with pytest.raises(MessageError, match="exceeds"):
-        decode(padded[:-1] + b" }", Clock)
+        decode(padded[:-1] + b" }", Tick)
     with pytest.raises(MessageError):
-        decode(b" " * (10 * MAX_BYTES), Clock)
+        decode(b" " * (10 * MAX_BYTES), Tick)
 
 
 def test_strings_longer_than_max_text_are_refused() -> None:
@@ -300,7 +305,7 @@ def test_the_goal_union_is_chosen_by_type_name() -> None:
     assert decode(encode(move), GoalRequest) == move
     assert decode(encode(grip), GoalRequest) == grip
     body = json.loads(encode(grip))
-    body["goal"]["type"] = "Clock"
+    body["goal"]["type"] = "Tick"
     with pytest.raises(MessageError):
         decode(json.dumps(body).encode(), GoalRequest)
 
@@ -321,7 +326,7 @@ def test_defaults_and_optional_fields() -> None:
 
 def test_decode_checks_the_expected_type() -> None:
     with pytest.raises(MessageError, match="is not JointState"):
-        decode(encode(Clock(1.0)), JointState)
+        decode(encode(Tick(1.0)), JointState)
 
 
 def test_as_vector_validates() -> None:
@@ -332,6 +337,6 @@ def test_as_vector_validates() -> None:
 
 
 def test_messages_are_frozen() -> None:
-    clock = Clock(1.0)
+    state = decode(encode(Feedback("g", 1.0, 0.0, (0.0,) * 6)), Feedback)
     with pytest.raises(dataclasses.FrozenInstanceError):
-        clock.t = 2.0  # type: ignore[misc]
+        state.t = 2.0  # type: ignore[misc]

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.metrics import SETTLING_BAND, step_metrics
-from pickplace.simulation import SimulationLog
+from pickplace.sim.log import SimulationLog
+from pickplace.sim.metrics import SETTLING_BAND, step_metrics
 
 DT = 0.01  # [s] sample period of the synthetic logs
 NAMES = ("a", "b", "c", "d", "e", "f")

@@ -1,6 +1,6 @@
 """Robot and clients in separate processes over Zenoh on 127.0.0.1.
 
-`python -m pickplace.cli robot` runs in a subprocess at 2x real time, listening on a port
+`python -m pickplace robot` runs in a subprocess at 2x real time, listening on a port
 chosen free at run time; clients are `pickplace move` subprocesses or a MotionClient in this
 process. Every session listens on loopback only (a Zenoh peer given no listen endpoint would
 listen on every interface), multicast scouting stays off, and every subprocess is killed at
@@ -24,21 +24,19 @@ import numpy as np
 import pytest
 from nodes_helpers import loopback_endpoint, record_results, speed, zenoh_peer
 
-from pickplace.arm import Arm
-from pickplace.bus import Keys
-from pickplace.client import MotionClient
-from pickplace.messages import (
+from pickplace.comm.bus import Keys
+from pickplace.comm.messages import (
     ActionName,
     ErrorCode,
     Feedback,
     GoalStatus,
     JointState,
-    MessageError,
     MoveToGoal,
     RestGoal,
-    decode,
 )
-from pickplace.reference import ReferenceKind
+from pickplace.model.arm import Arm
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import MotionClient
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 
@@ -77,14 +75,14 @@ class Process:
 
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[..., Process]]:
-    """spawn(name, *cli_args) starts `python -m pickplace.cli *cli_args`; killed at teardown."""
+    """spawn(name, *cli_args) starts `python -m pickplace *cli_args`; killed at teardown."""
     started: list[Process] = []
 
     def start(name: str, *args: str) -> Process:
         out, err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
         with out.open("w") as stdout, err.open("w") as stderr:
             popen = subprocess.Popen(
-                [sys.executable, "-m", "pickplace.cli", *args],
+                [sys.executable, "-m", "pickplace", *args],
                 stdout=stdout,
                 stderr=stderr,
                 stdin=subprocess.DEVNULL,
@@ -118,15 +116,11 @@ class Observer:
         self.bus = zenoh_peer(loopback_endpoint(), (robot_endpoint,))
         self.results = record_results(self.bus, KEYS)
         self.feedback: list[Feedback] = []
-        self.bus.subscribe(KEYS.action("move_to", "feedback"), self._on_feedback)
+        self.bus.subscribe(KEYS.action("move_to", "feedback"), Feedback, self.feedback.append)
         self.client = MotionClient(self.bus, KEYS)
         self.states: list[JointState] = []
         self.client.add_state_listener(self.states.append)
         self.arm = Arm.default()
-
-    def _on_feedback(self, data: bytes) -> None:
-        with contextlib.suppress(MessageError):
-            self.feedback.append(decode(data, Feedback))
 
     def wait(self, predicate: Callable[[], bool], what: str, timeout: float = WAIT) -> None:
         assert self.bus.wait_until(predicate, timeout), f"timed out waiting for {what}"
@@ -148,7 +142,7 @@ class Observer:
 
 def test_python_dash_m_cli_works() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "pickplace.cli", "--version"],
+        [sys.executable, "-m", "pickplace", "--version"],
         capture_output=True,
         text=True,
         timeout=60,

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.cli import main
+from pickplace.cli.main import main
 from pickplace.errors import ConfigError
-from pickplace.pattern import (
+from pickplace.model.arm import Arm
+from pickplace.task.pattern import (
     PatternError,
     load_pattern,
     parse_pattern,

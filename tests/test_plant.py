@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.description import load_description
 from pickplace.errors import ConfigError
-from pickplace.plant import RK_A, RK_B, RK_C, Plant, PlantOptions
-from pickplace.simulation import ClosedLoop, simulate
+from pickplace.model.arm import Arm
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.plant import RK_A, RK_B, RK_C, Plant, PlantOptions
 
 DESC = load_description()  # immutable: safe to share between tests
 DT = DESC.dt

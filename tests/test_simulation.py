@@ -8,16 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.description import load_description
 from pickplace.errors import ConfigError
-from pickplace.reference import (
+from pickplace.model.arm import Arm
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.reference import (
     ReferenceKind,
     SmoothReference,
     StepReference,
     make_reference,
 )
-from pickplace.simulation import ClosedLoop, simulate
 
 DESC = load_description()  # immutable: safe to share between tests
 DT = DESC.dt

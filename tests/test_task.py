@@ -17,19 +17,26 @@ from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 from statemachine import State, StateChart
 from statemachine.exceptions import InvalidDefinition
 
-from pickplace.arm import Arm
+from pickplace.comm.messages import ActionName, ErrorCode, GripAction, MoveToGoal
 from pickplace.errors import ConfigError
-from pickplace.messages import ActionName, ErrorCode, GripAction, MoveToGoal
-from pickplace.pattern import Pattern, grasp_position, parse_pattern
-from pickplace.statechart import Event, TaskChart, statechart_figure, transitions
-from pickplace.task import BrickStatus, Motion, MotionSettings, Outcome, TaskRunner
+from pickplace.model.arm import Arm
+from pickplace.task.pattern import Pattern, grasp_position, parse_pattern
+from pickplace.task.runner import (
+    BrickStatus,
+    Motion,
+    MotionSettings,
+    Outcome,
+    OutcomeStatus,
+    TaskRunner,
+)
+from pickplace.task.statechart import Event, TaskChart, TaskState, statechart_figure, transitions
 
 MAX_STEPS = 200  # no test here needs more steps; a runner that loops would fail, not hang
 
-OK = Outcome(True, "succeeded", ErrorCode.NONE, "")
+OK = Outcome(OutcomeStatus.SUCCEEDED, ErrorCode.NONE, "")
 RUNNING = None  # a poll that finds the motion still running
-ABORTED = Outcome(False, "aborted", ErrorCode.TIMEOUT, "not within 0.002 m after 10 s")
-CANCELED = Outcome(False, "canceled", ErrorCode.CANCELED, "canceled by the client")
+ABORTED = Outcome(OutcomeStatus.ABORTED, ErrorCode.TIMEOUT, "not within 0.002 m after 10 s")
+CANCELED = Outcome(OutcomeStatus.CANCELED, ErrorCode.CANCELED, "canceled by the client")
 
 # b1 and b3 go onto the table; b2 is stacked on b1's goal, so it depends on b1.
 PATTERN = {
@@ -115,14 +122,15 @@ def make_runner(
 
 def step(runner: TaskRunner, expected_state: str) -> None:
     runner.step()
-    assert runner.state == expected_state
+    assert runner.state is TaskState(expected_state)
 
 
 def steps(runner: TaskRunner, expected_states: Iterable[str]) -> None:
     """Step once per expected state, asserting the state after every step."""
     for k, expected in enumerate(expected_states):
         runner.step()
-        assert runner.state == expected, f"after step {k + 1}: {runner.state} != {expected}"
+        state = runner.state.value
+        assert state == expected, f"after step {k + 1}: {state} != {expected}"
 
 
 def run_out(runner: TaskRunner) -> list[str]:
@@ -132,7 +140,7 @@ def run_out(runner: TaskRunner) -> list[str]:
         if runner.finished:
             return seen
         runner.step()
-        seen.append(runner.state)
+        seen.append(runner.state.value)
     raise AssertionError(f"not finished after {MAX_STEPS} steps: {seen[-10:]}")
 
 
@@ -201,7 +209,7 @@ def test_the_statechart_figure_draws_each_state_and_transition() -> None:
 
 def test_success_path_visits_every_state_with_the_exact_motions(pattern, arm) -> None:
     runner, port = make_runner(pattern, arm)
-    assert runner.state == "select"
+    assert runner.state is TaskState.SELECT
     steps(runner, brick_states() * 3 + ["rest", "finished"])
     assert runner.finished
     expected = []
@@ -215,7 +223,7 @@ def test_success_path_visits_every_state_with_the_exact_motions(pattern, arm) ->
     for record in runner.records.values():
         assert (record.status, record.attempts, record.reason) == (BrickStatus.PLACED, 1, "")
     assert not runner.canceled and runner.rest_failed == ""
-    hops = [(tr.source, tr.target) for tr in runner.transitions]
+    hops = [(tr.source.value, tr.target.value) for tr in runner.transitions]
     one = [("select", "pick"), ("pick", "place"), ("place", "select")]
     assert hops == one * 3 + [("select", "rest"), ("rest", "finished")]
     times = [tr.t for tr in runner.transitions]
@@ -369,7 +377,7 @@ def test_cancel_in_place_while_holding_sets_down_then_rests(pattern, arm) -> Non
     grasp = grasp_position(pattern.bricks[0].start, pattern.brick_size)
     np.testing.assert_allclose(move_position(port.started[6]), grasp, rtol=0, atol=1e-12)
     assert not runner.holding
-    hops = [(tr.source, tr.target) for tr in runner.transitions]
+    hops = [(tr.source.value, tr.target.value) for tr in runner.transitions]
     assert hops[-3:] == [("place", "setdown"), ("setdown", "rest"), ("rest", "finished")]
 
 
@@ -414,7 +422,7 @@ def test_a_grip_close_that_succeeded_before_the_cancel_is_set_down(pattern, arm)
 
 
 def test_a_rejected_motion_counts_as_a_failure(pattern, arm) -> None:
-    rejected = Outcome(False, "rejected", ErrorCode.UNREACHABLE, "unreachable: beyond reach")
+    rejected = Outcome(OutcomeStatus.REJECTED, ErrorCode.UNREACHABLE, "unreachable: beyond reach")
     runner, _ = make_runner(pattern, arm, [rejected], max_retries=0)
     steps(runner, ["pick", "select"])
     reason = runner.records["b1"].reason

@@ -11,10 +11,11 @@ import pinocchio as pin
 import pytest
 
 from pickplace import cli
-from pickplace.arm import EE_FRAME, Arm, build_model
-from pickplace.description import RobotDescription
+from pickplace.errors import ExitCode
 from pickplace.errors import DescriptionError
-from pickplace.urdf import rotation_to_rpy, to_urdf
+from pickplace.model.arm import EE_FRAME, Arm, build_model
+from pickplace.model.description import RobotDescription
+from pickplace.model.urdf import rotation_to_rpy, to_urdf
 
 N_CONFIGS = 200
 TOL = 1e-10
@@ -164,7 +165,7 @@ def test_rotation_to_rpy_round_trips() -> None:
 
 
 def test_cli_prints_the_urdf(arm: Arm, text: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["urdf"]) == cli.EXIT_OK
+    assert cli.main(["urdf"]) == ExitCode.OK
     assert capsys.readouterr().out == text
 
 

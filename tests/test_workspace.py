@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pickplace.errors import DescriptionError, UnreachableError, UnreachableReason
-from pickplace.workspace import Workspace
+from pickplace.model.workspace import Workspace
 
 EDGE = 1e-6  # [m] how far inside / outside the exact range the IK is probed
 HEIGHTS = [-0.14, -0.1, 0.0, 0.05, 0.2, 0.35, 0.5, 0.7, 0.9, 0.95]  # [m] all reachable

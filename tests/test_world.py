@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from pickplace.messages import Brick
-from pickplace.world import World, boxes_overlap, footprints_overlap, grasp_point
+from pickplace.model.brick import Brick
+from pickplace.sim.world import World, boxes_overlap, footprints_overlap, grasp_point
 
 SIZE = 0.04  # [m]
 THRESHOLD = 0.01  # [m] the shipped reach threshold
@@ -198,17 +198,16 @@ def test_boxes_overlap_needs_both_footprint_and_height() -> None:
 
 
 def test_the_robot_ignores_targets_outside_the_limits_and_unnamed_bricks() -> None:
-    from pickplace.description import load_description
-    from pickplace.messages import (
-        ErrorReply,
+    from pickplace.comm.bus import RequestRefusedError
+    from pickplace.comm.messages import (
         JointCommand,
         ReferenceMode,
         WorldRequest,
-        decode,
-        encode,
+        WorldState,
     )
-    from pickplace.reference import ReferenceKind
-    from pickplace.runtime import InProcessSystem
+    from pickplace.model.description import load_description
+    from pickplace.nodes.system import InProcessSystem
+    from pickplace.sim.reference import ReferenceKind
 
     description = load_description()
     with InProcessSystem(description) as system:
@@ -217,9 +216,9 @@ def test_the_robot_ignores_targets_outside_the_limits_and_unnamed_bricks() -> No
         outside = np.array(description.rest_q)
         outside[1] = description.upper[1] + 0.1  # q2 past its upper limit
         command = JointCommand(ReferenceMode.MOVE, ReferenceKind.STEP, tuple(outside.tolist()))
-        system.bus.publish(keys.joint_command, encode(command))
+        system.bus.publish(keys.joint_command, command)
         robot.tick()
         np.testing.assert_array_equal(robot.loop.reference.target, before)
         unnamed = Brick("", 0.05, 0.0, (0.4, 0.0, 0.025))
-        reply = system.bus.request(keys.world, encode(WorldRequest(bricks=(unnamed,))), 1.0)
-        assert "non-empty" in decode(reply, ErrorReply).message
+        with pytest.raises(RequestRefusedError, match="non-empty"):
+            system.bus.request(keys.world, WorldRequest(bricks=(unnamed,)), WorldState, 1.0)

@@ -1,30 +1,83 @@
-"""pickplace: simulate and command a 6-DOF crane-like arm doing pick-and-place."""
+"""pickplace: simulate and command a 6-DOF crane-like arm doing pick-and-place.
 
-from importlib.metadata import PackageNotFoundError, version
+The working set of the library, by layer (each subpackage imports only those before it):
 
-from pickplace.arm import Arm
-from pickplace.description import RobotDescription, load_description
+- `pickplace.model`: the robot description, `Arm` (Pinocchio kinematics and dynamics, IK),
+  the workspace and the URDF export;
+- `pickplace.sim`: plant, controller, references, the closed loop (`simulate`), metrics and
+  the world of bricks;
+- `pickplace.comm`: typed messages, the bus interface, the in-process and Zenoh buses;
+- `pickplace.nodes`: the robot node, the motion server, `MotionClient`, `InProcessSystem`;
+- `pickplace.task`: patterns, the statechart and the task runner;
+- `pickplace.app`: `run_demo` and its `Report`, figures and output files;
+- `pickplace.cli`: the `pickplace` command, a thin shell over the rest.
+
+Examples that use it are in the project's `examples/` folder.
+"""
+
+from pickplace.app.demo import DemoOptions, run_demo, write_outputs
+from pickplace.app.report import BrickResult, Report
+from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
+from pickplace.comm.messages import MessageError
 from pickplace.errors import (
     ConfigError,
     DescriptionError,
+    ExitCode,
     PickPlaceError,
     UnreachableError,
     UnreachableReason,
 )
-
-try:
-    __version__ = version("pickplace")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0"
+from pickplace.model.arm import Arm
+from pickplace.model.brick import Brick
+from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import GoalHandle, MotionClient
+from pickplace.nodes.system import InProcessSystem
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.log import SimulationLog
+from pickplace.sim.metrics import StepMetrics, step_metrics
+from pickplace.sim.plant import PlantOptions
+from pickplace.task.pattern import Pattern, PatternError, load_pattern
+from pickplace.task.runner import BrickStatus, OutcomeStatus
+from pickplace.task.statechart import TaskState
+from pickplace.version import __version__
 
 __all__ = [
     "Arm",
+    "Brick",
+    "BrickResult",
+    "BrickStatus",
+    "Bus",
+    "BusError",
+    "ClosedLoop",
     "ConfigError",
+    "DemoOptions",
     "DescriptionError",
+    "ExitCode",
+    "GoalHandle",
+    "InProcessSystem",
+    "Keys",
+    "MessageError",
+    "MotionClient",
+    "OutcomeStatus",
+    "Pattern",
+    "PatternError",
     "PickPlaceError",
+    "PlantOptions",
+    "ReferenceKind",
+    "Report",
+    "RequestRefusedError",
     "RobotDescription",
+    "SimulationLog",
+    "StepMetrics",
+    "TaskState",
     "UnreachableError",
     "UnreachableReason",
     "__version__",
     "load_description",
+    "load_pattern",
+    "run_demo",
+    "simulate",
+    "step_metrics",
+    "write_outputs",
 ]

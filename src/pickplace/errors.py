@@ -36,3 +36,12 @@ class UnreachableError(PickPlaceError):
         super().__init__(f"unreachable: {reason.value}: {detail}")
         self.reason = reason
         self.detail = detail
+
+
+class ExitCode(enum.IntEnum):
+    """The exit codes of every `pickplace` command."""
+
+    OK = 0  # done; for a task: every brick placed within the reach threshold
+    FAILED = 1  # ran, but the outcome was not what was asked (a brick not placed, a goal lost)
+    BAD_INPUT = 2  # a mistake in the command line or an input file; nothing was run
+    INTERRUPTED = 130  # Ctrl-C (128 + SIGINT), as shells report it

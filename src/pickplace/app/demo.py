@@ -1,0 +1,277 @@
+"""Run a pattern through the task and return a `Report`; optionally write it and the figures.
+
+The planner side (statechart, client, recorder) is the same whether the robot runs in this
+process or behind a Zenoh bus; the report is built only from what the client received.
+`run_demo` prints nothing, writes nothing and installs no signal handler unless its options
+ask for it (the `pickplace demo` command asks for all three).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pickplace.app.output import prepare_dir, write_json, write_png
+from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
+from pickplace.app.state_recorder import Recorder
+from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
+from pickplace.comm.messages import (
+    MessageError,
+    TaskCancelRequest,
+    TaskCancelResponse,
+    WorldRequest,
+    WorldState,
+)
+from pickplace.errors import ConfigError
+from pickplace.model.arm import Arm
+from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
+from pickplace.task.clearance import clearance_violations, joint_limit_violations
+from pickplace.task.client_port import ClientPort
+from pickplace.task.pattern import Pattern
+from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
+from pickplace.task.statechart import TaskState
+from pickplace.version import __version__
+
+WORLD_TIMEOUT = 5.0  # [s] wall: for the robot to answer a world request
+SERVER_WAIT = 5.0  # [s] wall: for the robot to appear
+FIGURES = ("joints.png", "torques.png", "scene.png", "statechart.png")
+
+BusFactory = Callable[[], Bus]  # opens the bus to a robot elsewhere (a context manager)
+
+
+def _quiet(line: str) -> None:
+    """The default progress sink: says nothing."""
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """How to run the task; the defaults run the seed arm in process, silently."""
+
+    robot: RobotDescription | None = None  # None: the shipped seed arm
+    reference: ReferenceKind = ReferenceKind.STEP
+    max_retries: int = 2  # per phase, before the brick fails
+    robot_name: str = DEFAULT_ROBOT_NAME
+    speed: float | None = None  # in process: simulate at most this times real time
+    out: Path | None = None  # write report.json (and the figures) here; None writes nothing
+    figures: bool = True  # with `out`: also the four PNGs
+    handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
+    progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
+
+    def __post_init__(self) -> None:
+        if self.max_retries < 0:
+            raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
+        if self.speed is not None and not self.speed > 0:
+            raise ConfigError(f"speed must be > 0, got {self.speed}")
+
+
+def run_demo(
+    pattern: Pattern,
+    options: DemoOptions | None = None,
+    bus_factory: BusFactory | None = None,
+) -> Report:
+    """Run `pattern` in process (no `bus_factory`) or against the robot `bus_factory()` reaches.
+
+    Returns the `Report`; writes report.json (and the figures) only when `options.out` is set.
+    Raises `ConfigError` when the robot cannot be reached or refuses the bricks.
+    """
+    options = options or DemoOptions()
+    description = options.robot or load_description()
+    out = prepare_dir(options.out) if options.out is not None else None
+    with ExitStack() as stack:
+        if bus_factory is None:
+            system = stack.enter_context(
+                InProcessSystem(description, options.robot_name, speed=options.speed)
+            )
+            bus, keys = system.bus, system.keys
+        else:
+            bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
+        report = run_task(bus, keys, pattern, description, options)
+    if out is not None:
+        write_outputs(report, out, options.figures)
+    return report
+
+
+def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
+    try:
+        return bus.request(keys.world, request, WorldState, WORLD_TIMEOUT)
+    except RequestRefusedError as exc:
+        raise ConfigError(f"the robot refused the bricks: {exc}") from None
+    except BusError as exc:
+        raise ConfigError(f"the robot did not answer the world request: {exc}") from None
+    except MessageError as exc:
+        raise ConfigError(f"bad world reply from the robot: {exc}") from None
+
+
+@contextmanager
+def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[None]:
+    """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def on_interrupt(signum: int, frame: object) -> None:
+        # a flag, not an exception: Ctrl-C must not cut a robot tick or a reply in half
+        say(
+            "  interrupted: canceling, setting any held brick down, resting "
+            "(Ctrl-C again to quit at once)"
+        )
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        runner.request_cancel()
+
+    previous = signal.signal(signal.SIGINT, on_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def run_task(
+    bus: Bus, keys: Keys, pattern: Pattern, description: RobotDescription, options: DemoOptions
+) -> Report:
+    """Run `pattern` against the robot on `bus` and build the report (nothing is written)."""
+    recorder = Recorder()
+    wall_start = time.perf_counter()
+    say = options.progress
+    with MotionClient(bus, keys) as client:
+        if not client.wait_for_server(SERVER_WAIT):
+            raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
+        _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
+        client.add_state_listener(recorder.add)
+        recorder.recording = True
+        count = len(pattern.bricks)
+        order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
+
+        def progress(transition: Transition, runner: TaskRunner) -> None:
+            brick = runner.current
+            where = ""
+            if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
+                where = f" brick {order[brick.name]} of {count} ({brick.name})"
+            say(
+                f"  t = {transition.t:6.2f} s  {transition.source.label:>8} -> "
+                f"{transition.target.label:<8}{where}"
+            )
+
+        runner = TaskRunner(
+            pattern,
+            ClientPort(client),
+            MotionSettings(reference=options.reference),
+            max_retries=options.max_retries,
+            on_transition=progress,
+        )
+        say(f"pattern {pattern.name!r}: {count} bricks, robot {keys.robot!r}")
+
+        def on_cancel_request(request: TaskCancelRequest) -> TaskCancelResponse:
+            running = not (runner.finished or runner.canceled)
+            if running:
+                why = f": {request.reason}" if request.reason else ""
+                say(f"  cancel requested over the bus{why}; setting down, resting")
+                runner.request_cancel()
+            return TaskCancelResponse(running, runner.state.value)
+
+        t_start = runner.port.now()
+        with ExitStack() as running:
+            running.callback(setattr, recorder, "recording", False)
+            running.callback(
+                bus.serve(keys.task_cancel, TaskCancelRequest, on_cancel_request).close
+            )
+            if options.handle_sigint:
+                running.enter_context(_sigint_cancels(runner, say))
+            while not runner.finished:
+                runner.step()
+        t_end = runner.port.now()
+        final = _world(bus, keys, WorldRequest())
+    wall = time.perf_counter() - wall_start
+    return _report(pattern, description, options, runner, recorder, final, t_end - t_start, wall)
+
+
+def _report(
+    pattern: Pattern,
+    description: RobotDescription,
+    options: DemoOptions,
+    runner: TaskRunner,
+    recorder: Recorder,
+    final: WorldState,
+    task_time: float,
+    wall: float,
+) -> Report:
+    arm = Arm(description)
+    log = recorder.log(arm)
+    final_bricks = {b.name: b for b in final.bricks}
+    bricks = []
+    for task in pattern.bricks:
+        record = runner.records[task.name]
+        error = None
+        if record.status is BrickStatus.PLACED:
+            where = np.array(final_bricks[task.name].position)
+            error = float(np.linalg.norm(where - np.array(task.goal[:3])))
+        bricks.append(BrickResult(task.name, record.status, error, record.attempts, record.reason))
+    violations = clearance_violations(
+        log, recorder.held(), pattern.start_bricks(), runner.handling, arm
+    )
+    peak = np.abs(log.tau).max(axis=0) if len(log.t) else np.zeros(6)
+    return Report(
+        schema_version=REPORT_SCHEMA_VERSION,
+        pickplace_version=__version__,
+        pattern=pattern.name,
+        reference=options.reference,
+        task_time_s=float(task_time),
+        wall_time_s=float(wall),
+        bricks=tuple(bricks),
+        peak_torque_nm=tuple(float(v) for v in peak),
+        saturated_ticks=int(np.count_nonzero(log.saturated.any(axis=1))),
+        joint_limit_violations=joint_limit_violations(log, description),
+        clearance_violations=len(violations),
+        canceled=runner.canceled,
+        rest_error=runner.rest_failed,
+        transitions=tuple(runner.transitions),
+        reach_threshold_m=description.reach_threshold,
+        log=log,
+        final_bricks=tuple(final.bricks),
+        goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
+        violations=tuple(violations),
+        description=description,
+    )
+
+
+def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]:
+    """Write the figures (if asked) and then report.json into `out`; the paths written.
+
+    report.json comes last: its presence means the run's outputs are complete.
+    """
+    written = []
+    if figures:
+        from pickplace.app.figures import joint_figure, scene_figure, torque_figure
+        from pickplace.task.statechart import statechart_figure
+
+        log, name = report.log, report.pattern
+        events = [
+            (tr.t, tr.target.label)
+            for tr in report.transitions
+            if tr.target is not TaskState.SELECT
+        ]
+        q_end = log.q[-1] if len(log.t) else report.description.rest_q
+        scene = scene_figure(
+            Arm(report.description),
+            q_end,
+            report.final_bricks,
+            report.goal_bricks,
+            f"{name}: end of the task",
+        )
+        written += [
+            write_png(out / "joints.png", joint_figure(log, events, f"Joint angles: {name}")),
+            write_png(out / "torques.png", torque_figure(log, events, f"Torques: {name}")),
+            write_png(out / "scene.png", scene),
+            write_png(out / "statechart.png", statechart_figure()),
+        ]
+    written.append(write_json(out / "report.json", report.to_json()))
+    return written

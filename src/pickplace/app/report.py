@@ -1,0 +1,133 @@
+"""The outcome of one task run: a frozen `Report`, and its JSON form (report.json).
+
+`Report.to_json()` is the document described by the published schema
+(`pickplace/app/data/report.schema.json`); the fields marked `in_json=False` are kept in
+memory only, for figures and for library users (the joint log, the final bricks, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from pickplace.errors import ExitCode
+from pickplace.model.brick import Brick
+from pickplace.model.description import RobotDescription
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.sim.log import SimulationLog
+from pickplace.task.clearance import Violation
+from pickplace.task.runner import BrickStatus, Transition
+
+REPORT_SCHEMA_VERSION = 1
+
+
+MEMORY_ONLY = {"in_json": False}  # field metadata: kept in the Report, not in report.json
+
+
+@dataclass(frozen=True)
+class BrickResult:
+    """How one brick ended."""
+
+    name: str
+    status: BrickStatus  # PLACED, FAILED or SKIPPED (never PENDING in a finished report)
+    placement_error_m: float | None  # [m] brick centre to its goal; None unless placed
+    attempts: int  # 1 when selected, plus one per retry of its PICK or PLACE
+    reason: str  # why it failed or was skipped; "" when placed
+
+    def to_json(self) -> dict[str, Any]:
+        """This brick's entry in report.json."""
+        return {
+            "name": self.name,
+            "status": self.status.value,
+            "placement_error_m": self.placement_error_m,
+            "attempts": self.attempts,
+            "reason": self.reason,
+        }
+
+
+@dataclass(frozen=True)
+class Report:
+    """One task run; see the module docstring."""
+
+    schema_version: int
+    pickplace_version: str
+    pattern: str
+    reference: ReferenceKind
+    task_time_s: float  # [s] simulated, first SELECT to the end of REST
+    wall_time_s: float  # [s] wall, set-up included
+    bricks: tuple[BrickResult, ...]
+    peak_torque_nm: tuple[float, ...]  # [N m] (6,) max |tau| per joint
+    saturated_ticks: int
+    joint_limit_violations: int  # samples with any joint outside its limits
+    clearance_violations: int  # samples with the ee below the table or inside a brick
+    canceled: bool
+    rest_error: str  # why the final REST failed; "" when it succeeded
+    transitions: tuple[Transition, ...]
+    reach_threshold_m: float = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # [m] a brick counts as placed within this
+    log: SimulationLog = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # the joint states the planner received
+    final_bricks: tuple[Brick, ...] = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # where the robot says they ended
+    goal_bricks: tuple[Brick, ...] = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # where the pattern wanted them
+    violations: tuple[Violation, ...] = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # the clearance violations
+    description: RobotDescription = field(
+        metadata=MEMORY_ONLY, repr=False, compare=False
+    )  # the robot the task ran on
+
+    @property
+    def all_placed(self) -> bool:
+        """Every brick placed within the reach threshold."""
+        return all(
+            b.status is BrickStatus.PLACED
+            and b.placement_error_m is not None
+            and b.placement_error_m < self.reach_threshold_m
+            for b in self.bricks
+        )
+
+    @property
+    def exit_code(self) -> ExitCode:
+        """OK when every brick was placed within the reach threshold, else FAILED."""
+        return ExitCode.OK if self.all_placed else ExitCode.FAILED
+
+    def to_json(self) -> dict[str, Any]:
+        """The report.json document (plain JSON values; finite numbers only)."""
+        document: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.metadata.get("in_json", True):
+                document[f.name] = getattr(self, f.name)
+        document["reference"] = self.reference.value
+        document["bricks"] = [b.to_json() for b in self.bricks]
+        document["peak_torque_nm"] = list(self.peak_torque_nm)
+        document["transitions"] = [
+            {"t": tr.t, "from": tr.source.value, "to": tr.target.value} for tr in self.transitions
+        ]
+        return document
+
+    def summary(self) -> str:
+        """A few human lines about the run."""
+        lines = [
+            f"task {self.pattern!r}: {self.task_time_s:.2f} s simulated, "
+            f"{self.wall_time_s:.2f} s wall"
+        ]
+        for b in self.bricks:
+            error = b.placement_error_m
+            shown = f"{error * 1000:.1f} mm" if error is not None and math.isfinite(error) else "-"
+            lines.append(
+                f"  {b.name:<14} {b.status.value:<8} error {shown:>8}  attempts "
+                f"{b.attempts}  {b.reason}"
+            )
+        lines.append(
+            f"  saturated ticks {self.saturated_ticks}, joint-limit violations "
+            f"{self.joint_limit_violations}, clearance violations {self.clearance_violations}"
+        )
+        return "\n".join(lines)

@@ -1,0 +1,54 @@
+"""`pickplace cancel`: ask a running demo to cancel its task."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pickplace.cli.options import (
+    add_bus_options,
+    networked,
+    open_zenoh,
+    positive,
+)
+from pickplace.errors import ConfigError, ExitCode
+
+
+def cmd_cancel(args: argparse.Namespace) -> int:
+    """Ask a running `pickplace demo` to cancel its task; exit 0 if one was canceled."""
+    from pickplace.comm.bus import BusError, Keys
+    from pickplace.comm.messages import MessageError, TaskCancelRequest, TaskCancelResponse
+
+    if not networked(args):
+        raise ConfigError("pickplace cancel needs --connect (or --listen) to reach the planner")
+    keys = Keys(args.name)
+    with open_zenoh(args) as bus:
+        try:
+            answer = bus.request(
+                keys.task_cancel, TaskCancelRequest(args.reason), TaskCancelResponse, args.wait
+            )
+        except (BusError, MessageError) as exc:
+            print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
+            return ExitCode.FAILED
+    if answer.accepted:
+        print(f"task of robot {keys.robot!r} canceled (it was in {answer.state.upper()})")
+        return ExitCode.OK
+    print(f"no task of robot {keys.robot!r} to cancel (it is in {answer.state.upper()})")
+    return ExitCode.FAILED
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand(s) of this module."""
+    cancel = sub.add_parser(
+        "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"
+    )
+    add_bus_options(cancel, "network (Zenoh; required: where the planner can be reached)")
+    cancel.add_argument("--reason", default="", help="a note for the planner's log")
+    cancel.add_argument(
+        "--wait",
+        type=positive,
+        default=2.0,
+        metavar="S",
+        help="wall seconds to wait for the planner's answer (default: 2)",
+    )
+    cancel.set_defaults(run=cmd_cancel)

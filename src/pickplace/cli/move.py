@@ -1,0 +1,125 @@
+"""`pickplace move`: one MoveTo goal, with feedback and the result."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+import numpy as np
+
+from pickplace.cli.options import (
+    add_bus_options,
+    add_reference_option,
+    add_robot_option,
+    load_arm,
+    networked,
+    open_zenoh,
+    positive,
+)
+from pickplace.errors import ConfigError, ExitCode
+from pickplace.model.reference_kind import ReferenceKind
+
+
+def cmd_move(args: argparse.Namespace) -> int:
+    """Send one MoveTo goal, print feedback and the result; exit 0 only on SUCCEEDED."""
+    from contextlib import ExitStack
+
+    from pickplace.comm.bus import Keys
+    from pickplace.comm.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
+    from pickplace.nodes.motion_client import MotionClient
+    from pickplace.nodes.system import InProcessSystem
+
+    arm = load_arm(args.robot)
+    keys = Keys(args.name)
+    position = np.array([args.x, args.y, args.z])
+    if not (np.all(np.isfinite(position)) and math.isfinite(args.yaw)):
+        raise ConfigError("X, Y, Z and --yaw must be finite numbers")
+    goal = MoveToGoal(
+        tolerance=args.tolerance if args.tolerance is not None else arm.description.reach_threshold,
+        timeout=args.timeout,
+        reference=ReferenceKind(args.reference),
+        position=as_vector(position, 3),
+        yaw=args.yaw,
+    )
+    with ExitStack() as stack:
+        if networked(args):
+            bus = stack.enter_context(open_zenoh(args))
+        else:
+            bus = stack.enter_context(InProcessSystem(arm.description, args.name)).bus
+        shown = {"last": -math.inf}
+
+        def show(handle, feedback) -> None:
+            if feedback.t - shown["last"] >= 0.2:
+                shown["last"] = feedback.t
+                print(
+                    f"  t = {feedback.t:7.2f} s   distance = {feedback.distance:.4f} m", flush=True
+                )
+
+        client = stack.enter_context(MotionClient(bus, keys, on_feedback=show))
+        if not client.wait_for_server(args.wait):
+            raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
+        handle = client.send(ActionName.MOVE_TO, goal)
+        if not handle.accepted:
+            print(
+                f"pickplace: goal rejected ({handle.code.value}): {handle.reason}", file=sys.stderr
+            )
+            bad_goal = handle.code in (ErrorCode.UNREACHABLE, ErrorCode.INVALID_GOAL)
+            return ExitCode.BAD_INPUT if bad_goal else ExitCode.FAILED
+        print(
+            f"goal {handle.goal_id} accepted: move to ({args.x}, {args.y}, {args.z}) m, "
+            f"yaw {args.yaw} rad",
+            flush=True,
+        )
+        try:
+            # the server ends the goal by its own (simulated) timeout; this is a safety net
+            result = client.wait(handle, args.timeout * 10 + 10)
+        except KeyboardInterrupt:
+            code = client.cancel(handle)
+            print(
+                f"interrupted: cancel answered {code.value if code else 'nothing'}", file=sys.stderr
+            )
+            client.wait(handle, 2.0)
+            return ExitCode.INTERRUPTED
+        if result is None:
+            print("pickplace: no result before the deadline", file=sys.stderr)
+            return ExitCode.FAILED
+        print(
+            f"result: {result.status.value} ({result.code.value}) {result.message}; "
+            f"final error {result.final_error:.4f} m after {result.duration:.2f} s"
+        )
+        return ExitCode.OK if result.status is GoalStatus.SUCCEEDED else ExitCode.FAILED
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand(s) of this module."""
+    move = sub.add_parser("move", help="move the end effector to X Y Z (tool down)")
+    add_robot_option(move)
+    add_bus_options(move)
+    move.add_argument("x", type=float, help="target x [m]")
+    move.add_argument("y", type=float, help="target y [m]")
+    move.add_argument("z", type=float, help="target z [m]")
+    move.add_argument("--yaw", type=float, default=0.0, help="tool yaw about z [rad]")
+    move.add_argument(
+        "--tolerance",
+        type=positive,
+        default=None,
+        metavar="M",
+        help="success distance [m] (default: the robot's reach threshold)",
+    )
+    move.add_argument(
+        "--timeout",
+        type=positive,
+        default=10.0,
+        metavar="S",
+        help="simulated seconds before the goal aborts (default: 10)",
+    )
+    add_reference_option(move)
+    move.add_argument(
+        "--wait",
+        type=positive,
+        default=5.0,
+        metavar="S",
+        help="wall seconds to wait for the robot to appear (default: 5)",
+    )
+    move.set_defaults(run=cmd_move)

@@ -1,0 +1,100 @@
+"""Options and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import TYPE_CHECKING
+
+from pickplace.model.arm import Arm
+from pickplace.model.reference_kind import ReferenceKind
+
+if TYPE_CHECKING:
+    from pickplace.comm.zenoh_bus import ZenohBus
+
+
+def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--robot",
+        metavar="FILE",
+        help="robot description TOML (default: the shipped seed arm, crane.toml)",
+    )
+
+
+def add_reference_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--reference",
+        choices=[k.value for k in ReferenceKind],
+        default=ReferenceKind.STEP.value,
+        help="step: q* jumps to the target (the seed's); smooth: quintic, all joints "
+        "arriving together (default: step)",
+    )
+
+
+def load_arm(path: str | None) -> Arm:
+    return Arm.default() if path is None else Arm.from_file(path)
+
+
+def positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def non_negative(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
+    return value
+
+
+def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
+    group = parser.add_argument_group(
+        title or "network (Zenoh; without these, everything runs in process)"
+    )
+    group.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of a peer, e.g. tcp/HOST:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="Zenoh JSON5 config file for everything else (TLS, ...)",
+    )
+    group.add_argument(
+        "--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)"
+    )
+    group.add_argument(
+        "--name",
+        default="crane",
+        help="robot name in the key expressions pickplace/<name>/... (default: crane)",
+    )
+
+
+def networked(args: argparse.Namespace) -> bool:
+    return bool(args.listen or args.connect or args.zenoh_config)
+
+
+def open_zenoh(args: argparse.Namespace) -> ZenohBus:
+    """A Zenoh bus from the network options (imported here: only networked commands pay)."""
+    from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+
+    return ZenohBus(
+        ZenohOptions(
+            listen=tuple(args.listen),
+            connect=tuple(args.connect),
+            config_file=args.zenoh_config,
+            multicast_scouting=args.multicast,
+        )
+    )

@@ -1,0 +1,228 @@
+"""The planner side of the motion actions: send goals, follow feedback, cancel, get results.
+
+Every wait has a deadline. The client holds a liveliness token (so the server can abort its
+goal if it vanishes) and watches the server's: when the server's token goes, or no joint
+state has arrived for `server_timeout` seconds, every unfinished goal ends LOST.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pickplace.comm.bus import Bus, BusError, Closeable, Keys, RequestRefusedError
+from pickplace.comm.messages import (
+    ActionName,
+    CancelCode,
+    CancelRequest,
+    CancelResponse,
+    ErrorCode,
+    Feedback,
+    Goal,
+    GoalRequest,
+    GoalResponse,
+    GoalStatus,
+    JointState,
+    MessageError,
+    Result,
+    ResultRequest,
+    ResultResponse,
+)
+
+REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
+SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
+MAX_HANDLES = 1000  # goals remembered at most; the oldest finished ones go first
+
+
+@dataclass
+class GoalHandle:
+    """One goal as the client sees it; `result` is set exactly once."""
+
+    goal_id: str
+    action: ActionName
+    goal: Goal
+    accepted: bool = False
+    code: ErrorCode = ErrorCode.NONE
+    reason: str = ""
+    feedback: list[Feedback] = field(default_factory=list)
+    result: Result | None = None
+
+    @property
+    def done(self) -> bool:
+        """True once the goal was rejected or has its terminal result."""
+        return not self.accepted or self.result is not None
+
+
+class MotionClient:
+    """Client of one robot's motion server; use as a context manager."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        keys: Keys,
+        server_timeout: float = SERVER_TIMEOUT,
+        on_feedback: Callable[[GoalHandle, Feedback], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.keys = keys
+        self.client_id = uuid.uuid4().hex
+        self.server_timeout = server_timeout
+        self.on_feedback = on_feedback
+        self._last_state: JointState | None = None
+        self._last_state_wall = time.monotonic()
+        self._server_alive = False
+        self._lock = threading.Lock()
+        self._handles: dict[str, GoalHandle] = {}
+        self._state_listeners: list[Callable[[JointState], None]] = []
+        self._subscriptions: list[Closeable] = [
+            bus.subscribe(keys.joint_state, JointState, self._on_state)
+        ]
+        for name in ActionName:
+            self._subscriptions.append(
+                bus.subscribe(keys.action(name.value, "feedback"), Feedback, self._on_feedback)
+            )
+            self._subscriptions.append(
+                bus.subscribe(keys.action(name.value, "result"), Result, self._settle)
+            )
+        self._subscriptions.append(bus.watch_tokens(keys.server_alive, self._on_server_token))
+        self._subscriptions.append(bus.declare_token(keys.client_alive(self.client_id)))
+
+    def __enter__(self) -> MotionClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Drop the subscriptions and the liveliness token."""
+        for handle in reversed(self._subscriptions):
+            handle.close()
+        self._subscriptions.clear()
+
+    # -- incoming --------------------------------------------------------------------------
+
+    def add_state_listener(self, listener: Callable[[JointState], None]) -> None:
+        """Call `listener(state)` for every joint state received (e.g. a recorder)."""
+        self._state_listeners.append(listener)
+
+    @property
+    def last_state(self) -> JointState | None:
+        """The latest joint state received (None before the first valid one)."""
+        return self._last_state
+
+    def _on_state(self, state: JointState) -> None:
+        self._last_state = state
+        self._last_state_wall = time.monotonic()
+        for listener in self._state_listeners:
+            listener(state)
+
+    def _on_feedback(self, feedback: Feedback) -> None:
+        with self._lock:
+            handle = self._handles.get(feedback.goal_id)
+            if handle is None:
+                return
+            finished = handle.result is not None
+            if finished and handle.result.status is GoalStatus.LOST:
+                return
+            # On Zenoh the feedback and result topics are delivered on different threads, so a
+            # goal's last feedback can arrive just after its result: keep it in the record (the
+            # server sends no feedback once a goal has ended), but report only running goals.
+            handle.feedback.append(feedback)
+        if self.on_feedback is not None and not finished:
+            self.on_feedback(handle, feedback)
+
+    def _settle(self, result: Result) -> None:
+        with self._lock:
+            handle = self._handles.get(result.goal_id)
+            if handle is not None and handle.result is None:
+                handle.result = result
+
+    def _on_server_token(self, key: str, alive: bool) -> None:
+        self._server_alive = alive
+        if not alive:
+            self._lose_all("the motion server vanished")
+
+    def _lose_all(self, why: str) -> None:
+        with self._lock:
+            pending = [h for h in self._handles.values() if h.accepted and h.result is None]
+        for handle in pending:
+            self._settle(
+                Result(
+                    handle.goal_id, GoalStatus.LOST, ErrorCode.SERVER_LOST, why, math.nan, math.nan
+                )
+            )
+
+    # -- requests --------------------------------------------------------------------------
+
+    def send(self, action: ActionName, goal: Goal, timeout: float = REQUEST_TIMEOUT) -> GoalHandle:
+        """Send a goal; the handle says whether it was accepted (and if not, why)."""
+        handle = GoalHandle(uuid.uuid4().hex, action, goal)
+        with self._lock:
+            self._handles[handle.goal_id] = handle
+            # a long-lived client forgets its oldest finished goals (callers keep theirs)
+            while len(self._handles) > MAX_HANDLES:
+                oldest = next(iter(self._handles.values()))
+                if not oldest.done:
+                    break
+                del self._handles[oldest.goal_id]
+        request = GoalRequest(handle.goal_id, self.client_id, goal)
+        key = self.keys.action(action.value, "send_goal")
+        try:
+            reply = self.bus.request(key, request, GoalResponse, timeout)
+        except RequestRefusedError as exc:
+            handle.code, handle.reason = ErrorCode.BAD_REQUEST, str(exc)
+            return handle
+        except (BusError, MessageError) as exc:
+            handle.code, handle.reason = ErrorCode.SERVER_LOST, f"no answer to the goal: {exc}"
+            return handle
+        handle.accepted, handle.code, handle.reason = reply.accepted, reply.code, reply.reason
+        self._last_state_wall = time.monotonic()
+        return handle
+
+    def wait(self, handle: GoalHandle, timeout: float) -> Result | None:
+        """Wait up to `timeout` [s] wall for the result; None if the deadline passed.
+
+        The goal ends LOST here if the robot has been silent for `server_timeout` seconds.
+        """
+        if not handle.accepted:
+            return None
+
+        def finished() -> bool:
+            if handle.result is not None:
+                return True
+            if time.monotonic() - self._last_state_wall > self.server_timeout:
+                self._lose_all(f"no joint state for {self.server_timeout:g} s")
+            return handle.result is not None
+
+        self.bus.wait_until(finished, timeout)
+        return handle.result
+
+    def cancel(self, handle: GoalHandle, timeout: float = REQUEST_TIMEOUT) -> CancelCode | None:
+        """Ask the server to cancel; its answer, or None if it did not answer in time."""
+        key = self.keys.action(handle.action.value, "cancel")
+        try:
+            return self.bus.request(
+                key, CancelRequest(handle.goal_id), CancelResponse, timeout
+            ).code
+        except (BusError, MessageError):
+            return None
+
+    def fetch_result(
+        self, action: ActionName, goal_id: str, timeout: float = REQUEST_TIMEOUT
+    ) -> ResultResponse | None:
+        """Fetch a result from the server (e.g. after a reconnect); None if no answer."""
+        key = self.keys.action(action.value, "get_result")
+        try:
+            return self.bus.request(key, ResultRequest(goal_id), ResultResponse, timeout)
+        except (BusError, MessageError):
+            return None
+
+    def wait_for_server(self, timeout: float) -> bool:
+        """Wait until the server's token and a joint state have been seen."""
+        return self.bus.wait_until(
+            lambda: self._server_alive and self.last_state is not None, timeout
+        )

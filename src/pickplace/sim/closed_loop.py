@@ -1,0 +1,184 @@
+"""The closed loop (plant + controller + reference) and `simulate`, which logs a run.
+
+One tick: read the plant state, sample the reference, compute the torque, hold it for dt.
+Samples are logged at the start of each tick, before the torque is applied.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from pickplace.errors import ConfigError
+from pickplace.model.arm import Arm, description_of
+from pickplace.model.description import RobotDescription
+from pickplace.sim.controller import ComputedTorqueController, ControlOutput, Gains
+from pickplace.sim.log import SimulationLog
+from pickplace.sim.plant import Plant, PlantOptions
+from pickplace.sim.reference import (
+    Reference,
+    ReferenceKind,
+    StepReference,
+    StopReference,
+    make_reference,
+)
+
+
+class ClosedLoop:
+    """A plant driven by the computed-torque controller towards the current reference."""
+
+    def __init__(
+        self,
+        robot: Arm | RobotDescription,
+        q0: np.ndarray,
+        *,
+        plant_options: PlantOptions | None = None,
+        gains: Gains | None = None,
+        controller_robot: Arm | RobotDescription | None = None,
+    ) -> None:
+        description = description_of(robot)
+        self.description = description
+        self.plant = Plant(description, q0, options=plant_options)
+        # the controller's own model: it may differ from the plant's (model error, payload)
+        controller = description if controller_robot is None else controller_robot
+        self.controller = ComputedTorqueController(Arm(description_of(controller)), gains)
+        self.reference: Reference = StepReference(self.plant.q.copy(), 0.0)
+        self.last_output = ControlOutput(np.zeros(6), np.zeros(6, dtype=bool))
+
+    @property
+    def t(self) -> float:
+        """[s] simulated time."""
+        return self.plant.t
+
+    def set_payload(self, mass: float) -> None:
+        """Carry `mass` [kg] at the ee, known to both the plant and the controller."""
+        self.plant.set_payload(mass)
+        self.controller.arm.set_payload(mass)
+
+    def set_target(self, target: np.ndarray, kind: ReferenceKind = ReferenceKind.STEP) -> None:
+        """Move towards joint target [rad] (6,) from the current state, starting now.
+
+        Raises `ConfigError` for a target that is not six finite angles.
+        """
+        goal = np.asarray(target, dtype=np.float64)
+        if goal.shape != (6,) or not np.all(np.isfinite(goal)):
+            raise ConfigError(f"joint target must be 6 finite angles [rad], got {target!r}")
+        self.reference = make_reference(kind, self.description, self.plant.q, goal, self.t)
+        self.controller.reset()
+
+    def hold(self) -> None:
+        """Brake to a stop as fast as the description allows, then hold there."""
+        self.reference = StopReference(
+            self.plant.q, self.plant.qd, self.t, self.description.column("stop_acceleration")
+        )
+        self.controller.reset()
+
+    def tick(self) -> ControlOutput:
+        """One control period: compute the torque from the current state and apply it."""
+        plant = self.plant
+        sample = self.reference.sample_tick(plant.t, plant.dt)
+        self.last_output = self.controller.update(plant.q, plant.qd, sample)
+        plant.step(self.last_output.tau)
+        return self.last_output
+
+
+TargetCallback = Callable[[float, np.ndarray, np.ndarray], np.ndarray | None]
+
+
+def simulate(
+    loop: ClosedLoop,
+    targets: Sequence[np.ndarray] | None = None,
+    *,
+    reference: ReferenceKind = ReferenceKind.STEP,
+    hold: float = 2.0,
+    timeout: float = 10.0,
+    callback: TargetCallback | None = None,
+    duration: float | None = None,
+) -> SimulationLog:
+    """Run the loop and log every tick.
+
+    With `targets` (joint configurations [rad]), each becomes the reference in turn; the next
+    starts `hold` seconds after the end effector first came within the reach threshold of the
+    current one's pose, or `timeout` seconds after it started if it never did. With
+    `callback(t, q, qd) -> target or None` (None keeps the current target) the loop runs for
+    `duration` seconds instead.
+    """
+    if (targets is None) == (callback is None):
+        raise ConfigError("simulate needs exactly one of targets or callback")
+    if callback is not None and not (
+        duration is not None and math.isfinite(duration) and duration > 0
+    ):
+        raise ConfigError(f"simulate with a callback needs a finite duration > 0, got {duration}")
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise ConfigError(f"simulate: timeout must be a finite number > 0, got {timeout}")
+    if not hold >= 0:  # also rejects NaN; inf means: stay on each target until its timeout
+        raise ConfigError(f"simulate: hold must be >= 0, got {hold}")
+    if targets is None:
+        goals = np.zeros((0, 6))
+    else:
+        try:
+            goals = np.array(targets, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError("simulate: targets must be a sequence of 6-vectors [rad]") from None
+        if goals.ndim != 2 or goals.shape[0] == 0 or goals.shape[1] != 6:
+            raise ConfigError(
+                f"simulate: targets must have shape (K, 6) with K >= 1, got {goals.shape}"
+            )
+    if not np.all(np.isfinite(goals)):
+        raise ConfigError("simulate: targets must be finite")
+    arm = loop.plant.arm
+    threshold = loop.description.reach_threshold
+    goal_points = [arm.ee_position(g) for g in goals]
+    reached_t = np.full(len(goals), np.nan)
+
+    rows: list[tuple] = []
+    index = -1
+    t_switch = 0.0  # [s] when the current target ends
+    t_end = loop.t + duration if duration is not None else np.inf
+    while True:
+        plant = loop.plant
+        t = plant.t
+        if callback is not None:
+            if t >= t_end - 1e-9:
+                break
+            new_target = callback(t, plant.q.copy(), plant.qd.copy())
+            if new_target is not None:
+                loop.set_target(new_target, reference)
+        elif index < 0 or t >= t_switch - 1e-9:
+            index += 1
+            if index == len(goals):
+                break
+            loop.set_target(goals[index], reference)
+            t_switch = t + timeout
+        ee = arm.ee_position(plant.q)
+        if (
+            index >= 0
+            and np.isnan(reached_t[index])
+            and np.linalg.norm(ee - goal_points[index]) < threshold
+        ):
+            reached_t[index] = t
+            t_switch = min(t_switch, t + hold)
+        q, qd = plant.q, plant.qd  # the tick replaces these arrays, it never writes into them
+        ref_q = loop.reference.sample(t).q
+        out = loop.tick()
+        rows.append((t, q, qd, ref_q, out.tau, out.saturated, ee, index))
+    return _to_log(rows, goals, reached_t)
+
+
+def _to_log(rows: list[tuple], goals: np.ndarray, reached_t: np.ndarray) -> SimulationLog:
+    columns = list(zip(*rows, strict=True)) if rows else [[]] * 8
+    t, q, qd, q_ref, tau, saturated, ee, index = columns
+    return SimulationLog(
+        t=np.array(t, dtype=np.float64),
+        q=np.array(q, dtype=np.float64).reshape(-1, 6),
+        qd=np.array(qd, dtype=np.float64).reshape(-1, 6),
+        q_ref=np.array(q_ref, dtype=np.float64).reshape(-1, 6),
+        tau=np.array(tau, dtype=np.float64).reshape(-1, 6),
+        saturated=np.array(saturated, dtype=bool).reshape(-1, 6),
+        ee=np.array(ee, dtype=np.float64).reshape(-1, 3),
+        target_index=np.array(index, dtype=np.int64),
+        targets=goals,
+        reached_t=reached_t,
+    )
