@@ -37,9 +37,7 @@ from importlib.metadata import version
 import numpy as np
 from common import free_port, timed
 
-from pickplace.model.arm import Arm
 from pickplace.comm.bus import Bus, Keys
-from pickplace.nodes.motion_client import MotionClient
 from pickplace.comm.messages import (
     ActionName,
     CancelCode,
@@ -49,8 +47,10 @@ from pickplace.comm.messages import (
     as_vector,
     decode,
 )
-from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.model.arm import Arm
+from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 
 SPEED = 10.0  # robot process: simulated seconds per wall second
 WARMUP = 30  # round trips of each kind run first and thrown away

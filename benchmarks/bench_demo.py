@@ -36,8 +36,8 @@ from pathlib import Path
 
 from common import timed
 
-from pickplace.model.arm import Arm
 from pickplace.app.demo import DemoOptions, run_demo
+from pickplace.model.arm import Arm
 from pickplace.task.pattern import load_pattern
 
 PATTERN = "row"

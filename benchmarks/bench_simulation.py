@@ -61,10 +61,10 @@ except Exception as exc:  # e.g. a build made for another numpy
 
 from pickplace.model.angles import nearest_equivalent
 from pickplace.model.arm import Arm
-from pickplace.sim.controller import Gains
 from pickplace.model.description import RobotDescription, load_description
-from pickplace.sim.plant import RK_A, RK_B, RK_C, PlantOptions
 from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.controller import Gains
+from pickplace.sim.plant import RK_A, RK_B, RK_C, PlantOptions
 
 QA = np.array([-1.0, 0.8, -1.6, -1.0, -0.8, -1.0])  # [rad] start, and targets 2 and 4
 QB = np.array([1.0, 1.3, -0.9, 1.0, 0.8, 1.0])  # [rad] targets 1 and 3

@@ -11,8 +11,7 @@ import pinocchio as pin
 import pytest
 
 from pickplace import cli
-from pickplace.errors import ExitCode
-from pickplace.errors import DescriptionError
+from pickplace.errors import DescriptionError, ExitCode
 from pickplace.model.arm import EE_FRAME, Arm, build_model
 from pickplace.model.description import RobotDescription
 from pickplace.model.urdf import rotation_to_rpy, to_urdf

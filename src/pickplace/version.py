@@ -1,8 +1,7 @@
-"""The installed package's version (a bottom-layer module, so any layer may import it)."""
+"""The package's version: the one place it is written (pyproject.toml reads it from here).
 
-from importlib.metadata import PackageNotFoundError, version
+A bottom-layer module, so any layer may import it; a literal, not importlib.metadata, which
+costs every command about 20 ms of imports.
+"""
 
-try:
-    __version__ = version("pickplace")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0"
+__version__ = "0.2.0"

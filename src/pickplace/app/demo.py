@@ -88,6 +88,7 @@ def run_demo(
     description = options.robot or load_description()
     out = prepare_dir(options.out) if options.out is not None else None
     with ExitStack() as stack:
+        bus: Bus
         if bus_factory is None:
             system = stack.enter_context(
                 InProcessSystem(description, options.robot_name, speed=options.speed)

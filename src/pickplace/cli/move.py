@@ -17,8 +17,10 @@ from pickplace.cli.options import (
     open_zenoh,
     positive,
 )
+from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import GoalHandle
 
 
 def cmd_move(args: argparse.Namespace) -> int:
@@ -49,7 +51,7 @@ def cmd_move(args: argparse.Namespace) -> int:
             bus = stack.enter_context(InProcessSystem(arm.description, args.name)).bus
         shown = {"last": -math.inf}
 
-        def show(handle, feedback) -> None:
+        def show(handle: GoalHandle, feedback: Feedback) -> None:
             if feedback.t - shown["last"] >= 0.2:
                 shown["last"] = feedback.t
                 print(

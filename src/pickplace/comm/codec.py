@@ -56,7 +56,7 @@ def _build_encoder(kind: Any) -> Encoder:
                 return _encoder(type(value))(value)
 
         return lambda value: None if value is None else inner(value)
-    if dataclasses.is_dataclass(kind):
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
         return _message_encoder(kind)
     if isinstance(kind, type) and issubclass(kind, enum.Enum):
         return lambda value: value.value
@@ -185,7 +185,7 @@ def _build_decoder(kind: Any) -> Decoder:
     origin = typing.get_origin(kind)
     if origin in (Union, types.UnionType):
         return _union_decoder(typing.get_args(kind))
-    if dataclasses.is_dataclass(kind):
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
         return _message_decoder(kind)
     if isinstance(kind, type) and issubclass(kind, enum.Enum):
         by_value = {member.value: member for member in kind}
@@ -215,7 +215,7 @@ def _build_decoder(kind: Any) -> Decoder:
 def _union_decoder(options: tuple[Any, ...]) -> Decoder:
     optional = type(None) in options
     members = [o for o in options if o is not type(None)]
-    messages = {o.__name__: _decoder(o) for o in members if dataclasses.is_dataclass(o)}
+    messages = {o.__name__: _decoder(o) for o in members if isinstance(o, type)}
     single = _decoder(members[0]) if len(members) == 1 else None
 
     def decode_union(value: Any, where: str) -> Any:
@@ -223,7 +223,7 @@ def _union_decoder(options: tuple[Any, ...]) -> Decoder:
             return None
         if single is not None:
             return single(value, where)
-        chosen = messages.get(value.get("type")) if isinstance(value, dict) else None
+        chosen = messages.get(str(value.get("type"))) if isinstance(value, dict) else None
         if chosen is None:
             raise MessageError(f"{where}: expected an object of type {sorted(messages)}")
         return chosen(value, where)

@@ -33,7 +33,7 @@ class LocalBus(Bus):
         self._servers: dict[str, tuple[type, Callable[[Any], Message]]] = {}
         self._tokens: dict[str, int] = {}
         self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
-        self._spinners: list[Callable[[], None]] = []
+        self._spinners: list[Callable[[], object]] = []
 
     def publish(self, key: str, message: Message) -> None:
         for kind, callback in list(self._subscribers.get(key, ())):
@@ -49,7 +49,7 @@ class LocalBus(Bus):
         if key in self._servers:
             raise ConfigError(f"a server already answers on {key}")
         self._servers[key] = (kind, handler)
-        return CallbackHandle(lambda: self._servers.pop(key, None))
+        return CallbackHandle(lambda: _forget(self._servers, key))
 
     def request(self, key: str, message: Message, reply_kind: type[M], timeout: float) -> M:
         server = self._servers.get(key)
@@ -94,7 +94,7 @@ class LocalBus(Bus):
                 callback(key, True)
         return CallbackHandle(lambda: _discard(self._watchers, entry))
 
-    def add_spinner(self, spin: Callable[[], None]) -> Closeable:
+    def add_spinner(self, spin: Callable[[], object]) -> Closeable:
         """Run `spin()` (e.g. one robot tick) each time a waiter needs the world to move on."""
         self._spinners.append(spin)
         return CallbackHandle(lambda: _discard(self._spinners, spin))
@@ -116,7 +116,12 @@ class LocalBus(Bus):
         self._spinners.clear()
 
 
-def _discard(items: list, item: object) -> None:
+def _forget(servers: dict[str, Any], key: str) -> None:
+    """Drop the server on `key` if still there."""
+    servers.pop(key, None)
+
+
+def _discard(items: list[Any], item: object) -> None:
     """Remove `item` if still there (handles may be closed after their bus)."""
     if item in items:
         items.remove(item)

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -81,7 +82,7 @@ class ZenohBus(Bus):
         with self._changed:
             self._changed.notify_all()
 
-    def _keep(self, entity: object) -> Closeable:
+    def _keep(self, entity: Any) -> Closeable:  # a declared Zenoh entity
         handle = CallbackHandle(entity.undeclare)
         self._entities.append(handle)
         return handle

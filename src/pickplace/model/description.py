@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -225,8 +225,8 @@ class _Reader:
 
     def number(
         self,
-        table: Mapping[str, Any],
-        key: str,
+        table: Mapping[str, Any] | Sequence[Any],
+        key: Any,  # a table's key, or an index into an array
         field: str,
         positive: bool = False,
         non_negative: bool = False,

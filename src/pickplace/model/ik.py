@@ -13,6 +13,7 @@ d2 = d3 = 0 and alpha5 = -alpha4 = +-pi/2 (the seed's structure, checked at cons
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -195,7 +196,7 @@ class CraneIK:
             f"{where}: shoulder distance {distance:.4g} m is below {inner:.4g} m",
         )
 
-    def _limits_error(self, p: np.ndarray, raw: list[tuple[float, ...]]) -> UnreachableError:
+    def _limits_error(self, p: np.ndarray, raw: Sequence[tuple[float, ...]]) -> UnreachableError:
         needs = []
         for q in raw:
             outside = [

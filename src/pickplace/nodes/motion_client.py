@@ -126,7 +126,7 @@ class MotionClient:
             if handle is None:
                 return
             finished = handle.result is not None
-            if finished and handle.result.status is GoalStatus.LOST:
+            if handle.result is not None and handle.result.status is GoalStatus.LOST:
                 return
             # On Zenoh the feedback and result topics are delivered on different threads, so a
             # goal's last feedback can arrive just after its result: keep it in the record (the

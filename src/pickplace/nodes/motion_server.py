@@ -100,7 +100,17 @@ class _Execution(abc.ABC):
 class _Reach(_Execution):
     """Drive the joints to `q_target` until the ee is within `tolerance` of `point`."""
 
-    def __init__(self, request, action, t0, arm, q_target, tolerance, timeout, reference):
+    def __init__(
+        self,
+        request: GoalRequest,
+        action: ActionName,
+        t0: float,
+        arm: Arm,
+        q_target: np.ndarray,
+        tolerance: float,
+        timeout: float,
+        reference: ReferenceKind,
+    ) -> None:
         super().__init__(request, action, t0)
         self.arm = arm
         self.q_target = q_target
@@ -131,7 +141,9 @@ class _Reach(_Execution):
 class _Grip(_Execution):
     """Send one gripper command and wait until the robot reports it done."""
 
-    def __init__(self, request, action, t0, goal: GripGoal, seq: int):
+    def __init__(
+        self, request: GoalRequest, action: ActionName, t0: float, goal: GripGoal, seq: int
+    ) -> None:
         super().__init__(request, action, t0)
         self.goal = goal
         self.seq = seq
@@ -232,7 +244,7 @@ class MotionServer:
         self._active = execution
         return execution.start(self.keys, state)
 
-    def _execution(self, action: ActionName, request: GoalRequest, state: JointState):
+    def _execution(self, action: ActionName, request: GoalRequest, state: JointState) -> _Execution:
         goal = request.goal
         timeout = goal.timeout
         if not (math.isfinite(timeout) and timeout > 0):
@@ -255,7 +267,14 @@ class MotionServer:
             )
         return self._move_to(request, action, goal, q_now, state.t)
 
-    def _move_to(self, request, action, goal: MoveToGoal, q_now, t0) -> _Reach:
+    def _move_to(
+        self,
+        request: GoalRequest,
+        action: ActionName,
+        goal: MoveToGoal,
+        q_now: np.ndarray,
+        t0: float,
+    ) -> _Reach:
         if not (math.isfinite(goal.tolerance) and goal.tolerance > 0):
             raise _GoalRejectedError(
                 ErrorCode.INVALID_GOAL, f"tolerance must be > 0 m, got {goal.tolerance}"

@@ -135,8 +135,8 @@ class RobotNode:
                 self.loop.hold()
             elif command is not None:
                 self.loop.set_target(np.array(command.q), command.reference)
-            for command in self._grip_pending:
-                self._apply_grip(command)
+            for grip in self._grip_pending:
+                self._apply_grip(grip)
             self._grip_pending.clear()
             self.loop.tick()
             if self.world.held:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pickplace.comm.bus import Bus, Keys
@@ -68,7 +69,8 @@ class InProcessSystem:
         self.bus = LocalBus()
         self.keys = Keys(robot_name)
         self.side = start_robot_side(self.bus, self.keys, robot, plant_options)
-        tick = self.side.robot.tick if speed is None else _paced(self.side.robot, speed)
+        robot_node = self.side.robot
+        tick = robot_node.tick if speed is None else _paced(robot_node, speed)
         self._spinner = self.bus.add_spinner(tick)
 
     def __enter__(self) -> InProcessSystem:
@@ -84,7 +86,7 @@ class InProcessSystem:
         self.bus.close()
 
 
-def _paced(robot: RobotNode, speed: float):
+def _paced(robot: RobotNode, speed: float) -> Callable[[], None]:
     """`robot.tick` that sleeps to keep simulated time at `speed` times wall time."""
     period = robot.description.dt / speed  # [s] wall per tick
     schedule = {"next": time.monotonic()}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -168,7 +169,7 @@ def simulate(
 
 
 def _to_log(rows: list[tuple], goals: np.ndarray, reached_t: np.ndarray) -> SimulationLog:
-    columns = list(zip(*rows, strict=True)) if rows else [[]] * 8
+    columns: list[Any] = list(zip(*rows, strict=True)) if rows else [()] * 8
     t, q, qd, q_ref, tau, saturated, ee, index = columns
     return SimulationLog(
         t=np.array(t, dtype=np.float64),

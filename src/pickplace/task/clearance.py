@@ -7,6 +7,7 @@ end effector touches that one on purpose).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,12 +33,12 @@ class Violation:
     depth: float  # [m] how far below or inside
 
 
-def inside_depth(brick: Brick, point: np.ndarray) -> float:
-    """[m] how deep `point` is inside the brick (<= 0 when outside)."""
-    dx, dy, dz = np.asarray(point) - np.asarray(brick.position)
+def _depths(brick: Brick, points: np.ndarray) -> np.ndarray:
+    """[m] (N,) how deep each of `points` (N, 3) is inside the brick (<= 0 outside)."""
+    d = points - np.asarray(brick.position)
     c, s = math.cos(brick.yaw), math.sin(brick.yaw)
-    local = (c * dx + s * dy, -s * dx + c * dy, dz)
-    return min(0.5 * brick.size - abs(v) for v in local)
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+    return np.min(0.5 * brick.size - np.abs(local), axis=1)
 
 
 def clearance_violations(
@@ -47,28 +48,39 @@ def clearance_violations(
     handling: Sequence[tuple[float, float, str]],
     arm: Arm,
 ) -> list[Violation]:
-    """Every sample where the ee is below the table or inside a brick it is not handling."""
+    """Every sample where the ee is below the table or inside a brick it is not handling.
+
+    In time order (below the table first, then the bricks in pattern order, at each sample).
+    The bricks only move where one is released, so between releases every brick is checked
+    against all of that stretch's samples at once.
+    """
     world = World.of(list(start))
-    violations = []
-    was_held = ""
-    for k, t in enumerate(log.t):
-        ee = log.ee[k]
-        if was_held and held[k] != was_held:  # released at this sample: replay the drop
-            T = arm.fk(log.q[k])
-            world.held = was_held
-            world.carry(ee, tool_yaw(T))
+    held_names = np.array(held, dtype=object)
+    found: list[tuple[int, int, Violation]] = []  # (sample, order at the sample, violation)
+    for k in np.flatnonzero(log.ee[:, 2] < 0.0):
+        found.append(
+            (int(k), -1, Violation(float(log.t[k]), "below the table", float(-log.ee[k, 2])))
+        )
+    # where the held brick changes from one to another (or to none), it is released
+    releases = [k for k in range(1, len(log.t)) if held[k - 1] and held[k] != held[k - 1]]
+    bounds = [0, *releases, len(log.t)]
+    for k0, k1 in itertools.pairwise(bounds):
+        if k0 in releases:  # replay the drop at the release sample
+            world.held = held[k0 - 1]
+            world.carry(log.ee[k0], tool_yaw(arm.fk(log.q[k0])))
             world.release()
-        was_held = held[k]
-        if ee[2] < 0.0:
-            violations.append(Violation(float(t), "below the table", float(-ee[2])))
-        handled = {name for t0, t1, name in handling if t0 <= t <= t1}
-        for brick in world.bricks.values():
-            if brick.name == held[k] or brick.name in handled:
-                continue
-            depth = inside_depth(brick, ee)
-            if depth > INSIDE_MARGIN:
-                violations.append(Violation(float(t), f"inside brick {brick.name}", depth))
-    return violations
+        t = log.t[k0:k1]
+        for order, brick in enumerate(world.bricks.values()):
+            depth = _depths(brick, log.ee[k0:k1])
+            hit = (depth > INSIDE_MARGIN) & (held_names[k0:k1] != brick.name)
+            for t0, t1, name in handling:
+                if name == brick.name:
+                    hit &= ~((t0 <= t) & (t <= t1))
+            for i in np.flatnonzero(hit):
+                violation = Violation(float(t[i]), f"inside brick {brick.name}", float(depth[i]))
+                found.append((k0 + int(i), order, violation))
+    found.sort(key=lambda item: (item[0], item[1]))
+    return [violation for _, _, violation in found]
 
 
 def joint_limit_violations(log: SimulationLog, description: RobotDescription) -> int:

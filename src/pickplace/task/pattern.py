@@ -20,7 +20,7 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -31,6 +31,7 @@ import numpy as np
 from pickplace.errors import ConfigError, UnreachableError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.ik import tool_down_pose
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
 
@@ -93,8 +94,13 @@ def resolve_pattern(name_or_path: str) -> Path:
     return path
 
 
-def load_pattern(name_or_path: str, arm: Arm) -> Pattern:
-    """Read and validate a pattern for `arm`; `PatternError` names what is wrong."""
+def load_pattern(name_or_path: str, robot: Arm | RobotDescription | None = None) -> Pattern:
+    """Read and validate a pattern for `robot` (default: the seed arm).
+
+    `name_or_path` is a shipped pattern's name (row, tower, pyramid) or a TOML file;
+    `PatternError` names what is wrong.
+    """
+    arm = robot if isinstance(robot, Arm) else Arm(robot or load_description())
     path = resolve_pattern(name_or_path)
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -189,7 +195,13 @@ def _supports(brick: Brick, others: list[Brick]) -> list[str] | None:
     return below or None
 
 
-def _replay(names, starts, goals, size, source) -> dict[str, set[str]]:
+def _replay(
+    names: Sequence[str],
+    starts: Mapping[str, tuple[float, ...]],  # by brick name
+    goals: Mapping[str, tuple[float, ...]],
+    size: float,
+    source: str,
+) -> dict[str, set[str]]:
     """Run the pattern's order on paper; raise on the first impossible step.
 
     Returns, for each brick, the bricks it depends on: the brick its goal rests on, and
@@ -244,7 +256,15 @@ def _replay(names, starts, goals, size, source) -> dict[str, set[str]]:
     return depends
 
 
-def _check_reach(arm, name, label, pose, size, travel, source) -> None:
+def _check_reach(
+    arm: Arm,
+    name: str,
+    label: str,
+    pose: tuple[float, ...],
+    size: float,
+    travel: float,
+    source: str,
+) -> None:
     grasp = grasp_position(pose, size)
     above = np.array([grasp[0], grasp[1], travel])
     for what, point in (("grasp point", grasp), ("approach point above it", above)):

@@ -302,6 +302,7 @@ class TaskRunner:
         where = "goal of " if placing else ""
         grasp = grasp_position(pose, self.pattern.brick_size)
         above = (float(grasp[0]), float(grasp[1]), self.pattern.travel_height)
+        grasp_point = tuple(float(v) for v in grasp)
         s = self.settings
 
         def move(point: Sequence[float], tolerance: float, label: str) -> MoveMotion:
@@ -318,7 +319,7 @@ class TaskRunner:
         grip = GripAction.CLOSE if picking else GripAction.OPEN
         full: list[Motion] = [
             move(above, s.travel_tolerance, "above"),
-            move(grasp, s.fine_tolerance, "descend to"),
+            move(grasp_point, s.fine_tolerance, "descend to"),
             GripMotion(GripGoal(grip), f"grip {grip.value} on {brick.name}"),
             move(above, s.travel_tolerance, "lift from" if picking else "retreat from"),
         ]
