@@ -175,7 +175,7 @@ def test_six_joint_step_with_seed_gains_rises_in_about_a_second() -> None:
 def test_literal_kv_reading_is_badly_underdamped() -> None:
     """Kd = seed Kv taken as 1/s (0.15, ...): damping ratio ~0.02, the step rings far out.
 
-    Documents the finding in DESIGN.md section 1: the seed's Kv is per 20 ms tick.
+    The finding in docs/robot-description.md, "The Kv column": the seed's Kv is per tick.
     """
     # Kd = kd * dt = 0.15, 0.15, 0.1, ... [1/s]: the seed's Table 4 numbers read as SI
     literal = Gains(kp=KP, kd=KD * DT, ki=DESC.column("ki"), torque_limit=LIMIT)

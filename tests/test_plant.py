@@ -21,7 +21,8 @@ UPPER = np.where(DESC.limited, DESC.upper, np.pi)
 
 
 def test_integration_matches_a_fine_reference_within_1e_6_rad() -> None:
-    """Default substeps against RK4 at 0.1 ms, over a 20 s closed-loop run with 4 targets.
+    """One Cash-Karp step per tick (the default) against the same method at 200 steps per
+    tick (0.1 ms), over a 20 s closed-loop run with 4 targets.
 
     The targets are drawn over the whole joint ranges (joint 1 and the wrist anywhere in
     [-pi, pi), j2 and j3 up to their limits), as a pick-and-place task may ask.
@@ -38,9 +39,8 @@ def test_integration_matches_a_fine_reference_within_1e_6_rad() -> None:
     assert coarse.t[-1] == pytest.approx(20.0 - DT)
     np.testing.assert_array_equal(coarse.t, fine.t)
     deviation = float(np.abs(coarse.q - fine.q).max())
-    # measured with these targets: 8.1e-8 rad at 2 substeps (1.5e-6 at 1 substep, which is
-    # why the default is 2; over 20 random full-range runs the worst at 2 was 7.5e-7)
-    assert deviation <= 1e-6, f"q deviates from RK4 at 0.1 ms by {deviation:.3e} rad"
+    # measured with these targets: 1.9e-8 rad; the bound is the accuracy the plant promises
+    assert deviation <= 1e-6, f"q deviates from the 0.1 ms solution by {deviation:.3e} rad"
 
 
 def test_gravity_compensation_holds_the_arm_still() -> None:

@@ -24,8 +24,8 @@ def _at(rho: float, heading: float, z: float) -> np.ndarray:
     return np.array([rho * math.cos(heading), rho * math.sin(heading), z])
 
 
-def test_table_height_annulus_is_the_one_in_the_design_notes(workspace):
-    # DESIGN.md section 1: at z = 0.05 m the radial distance lies in about [0.26, 0.51] m
+def test_table_height_annulus_is_the_documented_one(workspace):
+    # docs/robot-description.md: at z = 0.05 m the radial distance lies in about [0.26, 0.51] m
     near, far = workspace.radial_range(0.05)
     assert near == pytest.approx(0.26, abs=0.005)
     assert far == pytest.approx(0.51, abs=0.005)

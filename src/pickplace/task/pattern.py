@@ -131,8 +131,15 @@ def _pose(value: Any, where: str) -> tuple[float, float, float, float]:
     return pose  # type: ignore[return-value]
 
 
-def parse_pattern(raw: Mapping[str, Any], arm: Arm, source: str = "<pattern>") -> Pattern:
-    """Validate a parsed pattern (see the module docstring for the rules)."""
+def parse_pattern(
+    raw: Mapping[str, Any], arm: Arm | None = None, source: str = "<pattern>"
+) -> Pattern:
+    """Validate a parsed pattern for `arm` (default: the seed arm); see the module docstring.
+
+    `raw` is what a pattern file holds, as a dict: name, brick_size and a list of bricks
+    with name, from and to ([x, y, z, yaw] of the brick centre, in m and rad).
+    """
+    arm = arm or Arm(load_description())
     _keys(raw, _TOP_KEYS, source)
     name = raw["name"]
     if not isinstance(name, str) or not name:

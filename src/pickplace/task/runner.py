@@ -155,7 +155,7 @@ class Transition:
 
 @dataclass(frozen=True)
 class MotionSettings:
-    """Tolerances and reference of the task's motions."""
+    """Tolerances and reference of the task's motions (docs/robot-description.md, "Tolerances")."""
 
     # [m] for the via points above bricks: they need no precision, and every cm saved there
     # shortens the task; kept below the pattern's clearance margin (3 cm) so that leaving a

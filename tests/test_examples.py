@@ -1,0 +1,63 @@
+"""Every script in examples/ runs to completion (they are the first documentation).
+
+Each runs in a fresh interpreter, as a reader would run it, with fast settings where the
+script offers them; the checks are the facts each script prints.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+TIMEOUT = 120.0  # [s] wall per script; each takes a few seconds
+
+
+def run(name: str, *args: str, cwd: Path) -> str:
+    done = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        cwd=cwd,
+    )
+    assert done.returncode == 0, f"{name} exited {done.returncode}:\n{done.stdout}{done.stderr}"
+    return done.stdout
+
+
+def test_every_example_has_a_test() -> None:
+    tested = {"step_response.py", "model_error_droop.py", "custom_pattern.py", "move_over_zenoh.py"}
+    assert {p.name for p in EXAMPLES.glob("*.py")} == tested
+
+
+def test_step_response(tmp_path: Path) -> None:
+    out = run("step_response.py", "--duration", "3", "--out", str(tmp_path / "step"), cwd=tmp_path)
+    rises = [float(x) for x in re.findall(r"rise ([0-9.]+) s", out)]
+    assert len(rises) == 6 and all(0.5 < r < 1.5 for r in rises)  # the seed: about 1 s
+    assert (tmp_path / "step" / "joints.png").stat().st_size > 10_000
+
+
+def test_model_error_droop_matches_its_prediction(tmp_path: Path) -> None:
+    out = run("model_error_droop.py", "--payload", "0.2", "--duration", "4", cwd=tmp_path)
+    pairs = re.findall(r"droop ([-+0-9.]+) rad, predicted ([-+0-9.]+) rad", out)
+    assert len(pairs) == 3
+    for droop, predicted in ((float(a), float(b)) for a, b in pairs):
+        assert droop == pytest.approx(predicted, abs=2e-4)  # [rad] 4 s is enough to settle
+    assert float(pairs[2][0]) < -0.01  # the payload pulls the forearm down
+
+
+def test_custom_pattern_places_both_bricks(tmp_path: Path) -> None:
+    out = run("custom_pattern.py", "--out", str(tmp_path / "custom"), cwd=tmp_path)
+    assert "exit code 0" in out
+    assert re.search(r"bottom\s+placed", out) and re.search(r"top\s+placed", out)
+    assert (tmp_path / "custom" / "report.json").is_file()
+
+
+@pytest.mark.zenoh
+def test_move_over_zenoh(tmp_path: Path) -> None:
+    out = run("move_over_zenoh.py", "--speed", "10", cwd=tmp_path)
+    assert "goal accepted: True" in out and "result: succeeded" in out
