@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
+import pytest
 
 from pickplace.comm.bus import Bus, Keys
 from pickplace.comm.codec import decode
@@ -39,7 +40,7 @@ from pickplace.nodes.motion_client import GoalHandle, MotionClient
 from pickplace.nodes.robot_node import RobotNode
 from pickplace.nodes.system import InProcessSystem, run_paced, start_robot_side
 
-BUS_KINDS = ("local", "zenoh")
+BUS_KINDS = ("local", pytest.param("zenoh", marks=pytest.mark.zenoh))
 ZENOH_SPEED = 10.0  # simulated seconds per wall second of the paced robot thread
 WALL_TIMEOUT = 20.0  # [s] deadline of any one wait in these tests (they pass far sooner)
 

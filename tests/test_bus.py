@@ -161,6 +161,7 @@ def test_the_local_bus_hands_over_the_object_itself_and_only_to_its_type() -> No
         assert numbers == [Number(2.5)]
 
 
+@pytest.mark.zenoh
 def test_zenoh_delivers_in_order_to_another_peer() -> None:
     with zenoh_pair() as (a, b):
         seen: list[Text] = []
@@ -173,6 +174,7 @@ def test_zenoh_delivers_in_order_to_another_peer() -> None:
         assert numbers() == list(range(200))
 
 
+@pytest.mark.zenoh
 def test_zenoh_drops_a_packet_that_is_not_the_subscribed_type() -> None:
     with zenoh_pair() as (a, b):
         seen: list[Text] = []
@@ -187,6 +189,7 @@ def test_zenoh_drops_a_packet_that_is_not_the_subscribed_type() -> None:
         assert {m.data for m in seen} == {PING, "after"}
 
 
+@pytest.mark.zenoh
 def test_zenoh_subscriber_close_stops_delivery() -> None:
     with zenoh_pair() as (a, b):
         seen: list[Text] = []
@@ -203,6 +206,7 @@ def test_zenoh_subscriber_close_stops_delivery() -> None:
         assert len(seen) == count
 
 
+@pytest.mark.zenoh
 def test_a_failing_zenoh_callback_does_not_stop_delivery() -> None:
     with zenoh_pair() as (a, b):
         seen: list[Text] = []
@@ -222,7 +226,7 @@ def test_a_failing_zenoh_callback_does_not_stop_delivery() -> None:
 # -- request / reply ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", ["local", "zenoh"])
+@pytest.mark.parametrize("kind", ["local", pytest.param("zenoh", marks=pytest.mark.zenoh)])
 def test_request_gets_the_reply(kind: str) -> None:
     with bus_pair(kind) as (server, client):
         server.serve("test/echo", Text, lambda m: Text("echo:" + m.data))
@@ -231,7 +235,7 @@ def test_request_gets_the_reply(kind: str) -> None:
         assert client.request("test/echo", Text(""), Text, 2.0) == Text("echo:")
 
 
-@pytest.mark.parametrize("kind", ["local", "zenoh"])
+@pytest.mark.parametrize("kind", ["local", pytest.param("zenoh", marks=pytest.mark.zenoh)])
 def test_a_request_of_the_wrong_type_is_refused_and_a_wrong_reply_is_an_error(kind: str) -> None:
     with bus_pair(kind) as (server, client):
         server.serve("test/echo", Text, lambda m: Text("echo:" + m.data))
@@ -244,6 +248,7 @@ def test_a_request_of_the_wrong_type_is_refused_and_a_wrong_reply_is_an_error(ki
             client.request("test/odd", Text("x"), Text, 2.0)
 
 
+@pytest.mark.zenoh
 def test_zenoh_answers_a_malformed_request_with_an_error_reply() -> None:
     with zenoh_pair() as (server, client):
         served: list[Text] = []
@@ -267,6 +272,7 @@ def test_local_request_without_a_server_raises_bus_error() -> None:
             bus.request("test/one", Text("x"), Text, 1.0)
 
 
+@pytest.mark.zenoh
 def test_zenoh_request_without_a_server_raises_bus_error() -> None:
     with zenoh_pair() as (_, b):
         start = time.monotonic()
@@ -275,6 +281,7 @@ def test_zenoh_request_without_a_server_raises_bus_error() -> None:
         assert time.monotonic() - start < 2.0
 
 
+@pytest.mark.zenoh
 def test_zenoh_request_to_a_silent_server_times_out() -> None:
     """The server takes the query but answers only after the client's deadline."""
     with zenoh_pair() as (a, b):
@@ -305,7 +312,7 @@ def test_zenoh_request_to_a_silent_server_times_out() -> None:
 # -- liveliness tokens --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", ["local", "zenoh"])
+@pytest.mark.parametrize("kind", ["local", pytest.param("zenoh", marks=pytest.mark.zenoh)])
 def test_tokens_are_watched_with_history_and_deletion(kind: str) -> None:
     with bus_pair(kind) as (owner, watcher):
         early = owner.declare_token("test/alive/early")
@@ -346,6 +353,7 @@ def test_local_tokens_are_counted() -> None:
         assert events[-1] == ("t/x", False)
 
 
+@pytest.mark.zenoh
 def test_a_zenoh_token_goes_when_its_session_closes() -> None:
     endpoint = loopback_endpoint()
     with zenoh_peer(endpoint) as watcher:
@@ -376,6 +384,7 @@ def test_local_wait_until_drives_the_spinners() -> None:
         assert ticks[0] == before
 
 
+@pytest.mark.zenoh
 def test_zenoh_wait_until_times_out() -> None:
     with zenoh_peer(loopback_endpoint()) as bus:
         start = time.monotonic()
@@ -384,12 +393,14 @@ def test_zenoh_wait_until_times_out() -> None:
         assert bus.wait_until(lambda: True, 0.0)
 
 
+@pytest.mark.zenoh
 def test_zenoh_options_default_to_no_multicast_and_check_the_config_file(tmp_path) -> None:
     assert ZenohOptions().multicast_scouting is False
     with pytest.raises(ConfigError, match="does not exist"):
         ZenohBus(ZenohOptions(config_file=str(tmp_path / "missing.json5")))
 
 
+@pytest.mark.zenoh
 def test_a_listen_endpoint_in_use_is_a_config_error() -> None:
     """A second session cannot listen on a loopback port the first holds."""
     port = free_port()

@@ -277,6 +277,8 @@ def robot_process(speed: float, stderr_path: Path) -> Iterator[RobotProcess]:
         robot.drain()
 
 
+@pytest.mark.zenoh
+@pytest.mark.slow
 def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schema) -> None:
     local = demo("row")
     out = tmp_path / "zenoh"
@@ -518,6 +520,7 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
     assert result.exit_code is ExitCode.FAILED
 
 
+@pytest.mark.zenoh
 def test_cli_cancel_needs_an_endpoint_and_reports_no_planner(capsys) -> None:
     assert main(["cancel"]) == 2
     assert "needs --connect" in capsys.readouterr().err

@@ -38,7 +38,10 @@ from pickplace.model.arm import Arm
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
 
-pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+pytestmark = [
+    pytest.mark.zenoh,  # every test here starts processes that talk over Zenoh
+    pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals"),
+]
 
 SPEED = 2.0  # the robot subprocess runs at 2x real time
 START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
@@ -203,6 +206,7 @@ def test_sigkill_of_the_robot_mid_goal_is_reported_lost_within_2_s(spawn) -> Non
         assert robot.popen.wait(timeout=10) == -signal.SIGKILL
 
 
+@pytest.mark.slow
 def test_sigkill_of_the_client_mid_goal_aborts_it_and_the_robot_holds(spawn) -> None:
     robot, endpoint = start_robot(spawn)
     with Observer(endpoint) as observer:

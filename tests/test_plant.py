@@ -20,6 +20,7 @@ LOWER = np.where(DESC.limited, DESC.lower, -np.pi)
 UPPER = np.where(DESC.limited, DESC.upper, np.pi)
 
 
+@pytest.mark.slow
 def test_integration_matches_a_fine_reference_within_1e_6_rad() -> None:
     """One Cash-Karp step per tick (the default) against the same method at 200 steps per
     tick (0.1 ms), over a 20 s closed-loop run with 4 targets.

@@ -1,38 +1,41 @@
 """The statechart figure, measured as drawn: every state and transition shown, nothing overlaps.
 
-The figure is drawn on the Agg canvas and every Text artist's and state box's window extent
-(in pixels) is read back. State names are the texts equal to a state's name; transition
-labels are the other texts naming TaskChart events; anything else (the title) only has to
-keep clear of the labels and stay inside the figure. Two extents "overlap" when they share
-more than OVERLAP_TOLERANCE_PX of width and of height, so touching edges are allowed and a
-shared strip of even one pixel is not.
+The figure is drawn on the Agg canvas and the window extent (in pixels) of every Text artist
+and every state box is read back. State names are the texts equal to a state's name;
+transition labels are the texts made of TaskChart event names; any other text (the title)
+must keep clear of the labels too. A state's box is the smallest box holding its name.
+
+Tolerance: two extents "overlap" when they share more than OVERLAP_TOLERANCE_PX = 0 px of
+width and of height, so touching edges pass and a shared strip of any width fails; "inside"
+allows the same 0 px. Nothing here depends on the layout, so the test judges any drawing.
 """
 
 from __future__ import annotations
 
 import itertools
 import re
+from collections import Counter
+from dataclasses import dataclass
 
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
-from matplotlib.transforms import Bbox
+from matplotlib.transforms import Bbox, BboxBase
 
-from pickplace.task.statechart import TaskChart, statechart_figure, transitions
+from pickplace.task.statechart import TaskChart, statechart_figure
 
-OVERLAP_TOLERANCE_PX = 0.0  # [px] extents may touch but not share any area
-EVENT_NAME = re.compile(r"[a-z_]+")  # a transition event, as the labels spell them
+OVERLAP_TOLERANCE_PX = 0.0  # [px] extents may touch but share no area
+EVENT = re.compile(r"[A-Za-z_]+")  # an event name, as a label spells it
 
 
-def overlap(a: Bbox, b: Bbox) -> bool:
+def overlap(a: BboxBase, b: BboxBase) -> bool:
     """Whether `a` and `b` share more than the tolerance in both directions."""
     dx = min(a.x1, b.x1) - max(a.x0, b.x0)
     dy = min(a.y1, b.y1) - max(a.y0, b.y0)
     return dx > OVERLAP_TOLERANCE_PX and dy > OVERLAP_TOLERANCE_PX
 
 
-def contains(outer: Bbox, inner: Bbox) -> bool:
+def inside(inner: BboxBase, outer: BboxBase) -> bool:
     """Whether `inner` lies in `outer`, up to the tolerance."""
     tol = OVERLAP_TOLERANCE_PX
     return (
@@ -43,119 +46,125 @@ def contains(outer: Bbox, inner: Bbox) -> bool:
     )
 
 
-class Drawn:
-    """The figure's texts and state boxes, with their extents after a real draw."""
-
-    def __init__(self, fig: Figure) -> None:
-        canvas = FigureCanvasAgg(fig)
-        canvas.draw()
-        renderer = canvas.get_renderer()
-        ax = fig.axes[0]
-        self.frame = fig.bbox
-        self.state_names = {s.name: s.id for s in TaskChart.states_map.values()}
-        self.boxes = {
-            p.get_gid(): p.get_window_extent(renderer)
-            for p in ax.patches
-            if isinstance(p, FancyBboxPatch)
-        }
-        self.arrows = [p.get_window_extent(renderer) for p in ax.patches if isinstance(p, FancyArrowPatch)]
-        texts = [(t.get_text(), t.get_window_extent(renderer)) for t in fig.texts + ax.texts]
-        self.names = [(s, e) for s, e in texts if s in self.state_names]
-        self.labels = [(s, e) for s, e in texts if s not in self.state_names and set(events(s)) & all_events()]
-        self.others = [(s, e) for s, e in texts if (s, e) not in self.names + self.labels]
-
-
-def events(label: str) -> list[str]:
-    """The event names in a label ("cancel,\\nno_bricks" -> ["cancel", "no_bricks"])."""
-    return EVENT_NAME.findall(label)
-
-
-def all_events() -> set[str]:
-    return {e for _, _, names in transitions() for e in names.split(", ")}
-
-
-def chart_transitions() -> list[tuple[str, str, str]]:
-    """(source id, target id, event) for every event of every TaskChart transition."""
-    rows = []
+def chart_labels() -> Counter[frozenset[str]]:
+    """The event sets one label each should show: TaskChart's events per (source, target)."""
+    pairs: dict[tuple[str, str], set[str]] = {}
     for state in TaskChart.states_map.values():
         for transition in state.transitions:
-            for event in transition.events:
-                if "." not in str(event):  # "done.state.x" is an alias of "done_state_x"
-                    rows.append((transition.source.id, transition.target.id, str(event)))
-    return rows
+            # "done.state.x" is python-statemachine's alias of the event "done_state_x"
+            names = {str(e) for e in transition.events if "." not in str(e)}
+            if names:
+                pairs.setdefault((transition.source.id, transition.target.id), set()).update(names)
+    return Counter(frozenset(names) for names in pairs.values())
 
 
-def compounds_holding(state_id: str) -> set[str]:
-    return {s.id for s in TaskChart.states_map[state_id].ancestors()}
+@dataclass
+class Drawn:
+    """Extents [px] of what the figure shows after a real Agg draw."""
+
+    frame: BboxBase
+    boxes: list[Bbox]  # one per state box
+    arrows: list[Bbox]
+    names: dict[str, list[Bbox]]  # state id -> extents of the texts showing its name
+    labels: list[tuple[str, Bbox]]  # transition label text, extent
+    others: list[tuple[str, Bbox]]  # any other text, e.g. the title
+
+    def box_of(self, state_id: str) -> Bbox:
+        """The smallest box holding the state's name."""
+        (name,) = self.names[state_id]
+        holding = [b for b in self.boxes if inside(name, b)]
+        assert holding, f"the name of {state_id} lies in no box"
+        return min(holding, key=lambda b: b.width * b.height)
+
+    def is_compound_box(self, box: Bbox) -> bool:
+        return any(b is not box and inside(b, box) for b in self.boxes)
 
 
 @pytest.fixture(scope="module")
 def drawn() -> Drawn:
-    return Drawn(statechart_figure())
+    fig = statechart_figure()
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    patches = [p for ax in fig.axes for p in ax.patches]
+    texts = fig.texts + [t for ax in fig.axes for t in ax.texts]
+    state_of = {s.name: s.id for s in TaskChart.states_map.values()}
+    events = {e for names in chart_labels() for e in names}
+    names: dict[str, list[Bbox]] = {s: [] for s in TaskChart.states_map}
+    labels, others = [], []
+    for text in texts:
+        s, extent = text.get_text(), text.get_window_extent(renderer)
+        if s in state_of:
+            names[state_of[s]].append(extent)
+        elif set(EVENT.findall(s)) <= events and EVENT.findall(s):
+            labels.append((s, extent))
+        else:
+            others.append((s, extent))
+    return Drawn(
+        frame=fig.bbox,
+        boxes=[p.get_window_extent(renderer) for p in patches if isinstance(p, FancyBboxPatch)],
+        arrows=[p.get_window_extent(renderer) for p in patches if isinstance(p, FancyArrowPatch)],
+        names=names,
+        labels=labels,
+        others=others,
+    )
 
 
-def test_the_figure_is_1000_by_600_px(drawn: Drawn) -> None:
-    assert (drawn.frame.width, drawn.frame.height) == (1000, 600)
-
-
-def test_each_state_has_one_box_and_one_name_inside_it(drawn: Drawn) -> None:
-    assert set(drawn.boxes) == {f"state:{s}" for s in TaskChart.states_map}
-    names = [s for s, _ in drawn.names]
-    assert sorted(names) == sorted(drawn.state_names)  # each exactly once
-    for name, extent in drawn.names:
-        assert contains(drawn.boxes[f"state:{drawn.state_names[name]}"], extent), name
+def test_each_state_name_is_drawn_once_inside_its_own_box(drawn: Drawn) -> None:
+    assert len(drawn.boxes) == len(TaskChart.states_map)
+    for state_id, extents in drawn.names.items():
+        assert len(extents) == 1, state_id
+    own = [drawn.box_of(s) for s in TaskChart.states_map]
+    assert len({id(b) for b in own}) == len(own)  # no two states share a box
+    for state in TaskChart.states_map.values():
+        for parent in state.ancestors():
+            assert inside(drawn.box_of(state.id), drawn.box_of(parent.id)), state.id
 
 
 def test_state_names_keep_clear_of_each_other_and_of_other_boxes(drawn: Drawn) -> None:
-    for (a, ea), (b, eb) in itertools.combinations(drawn.names, 2):
-        assert not overlap(ea, eb), (a, b)
-    for name, extent in drawn.names:
-        own = drawn.state_names[name]
-        for gid, box in drawn.boxes.items():
-            state = gid.removeprefix("state:")
-            # a name may lie in the compounds holding its state, never in another box
-            if state != own and state not in compounds_holding(own):
-                assert not overlap(extent, box), (name, state)
+    bad: list[tuple[str, object]] = [
+        (a, b)
+        for (a, [ea]), (b, [eb]) in itertools.combinations(drawn.names.items(), 2)
+        if overlap(ea, eb)
+    ]
+    for state_id, [extent] in drawn.names.items():
+        own = drawn.box_of(state_id)
+        # a name may lie in its own box and in the compounds around it, in no other
+        bad += [
+            (state_id, b)
+            for b in drawn.boxes
+            if b is not own and not inside(own, b) and overlap(extent, b)
+        ]
+    assert bad == []
 
 
-def test_each_transition_event_is_labelled_exactly_once(drawn: Drawn) -> None:
-    labelled = [e for label, _ in drawn.labels for e in events(label)]
-    expected = chart_transitions()
-    assert len(labelled) == len(expected)
-    # a label names events of one (source, target) pair: find it by the label's text
-    by_pair = {}
-    for source, target, names in transitions():
-        by_pair[source, target] = sorted(names.split(", "))
-    label_events = sorted(sorted(events(label)) for label, _ in drawn.labels)
-    assert label_events == sorted(by_pair.values())
-    assert {(s, t) for s, t, _ in expected} == set(by_pair)
-    for source, target, event in expected:
-        assert event in by_pair[source, target], (source, target, event)
-    assert len(drawn.arrows) == len(by_pair)
+def test_each_transition_has_exactly_one_label(drawn: Drawn) -> None:
+    shown = Counter(frozenset(EVENT.findall(s)) for s, _ in drawn.labels)
+    assert shown == chart_labels()
+    assert len(drawn.arrows) == sum(chart_labels().values())
 
 
-def test_no_label_overlaps_another_label_a_name_or_other_text(drawn: Drawn) -> None:
-    assert drawn.labels
-    for (a, ea), (b, eb) in itertools.combinations(drawn.labels, 2):
-        assert not overlap(ea, eb), (a, b)
+def test_no_label_overlaps_another_label_a_state_name_or_other_text(drawn: Drawn) -> None:
+    bad = [
+        (a, b) for (a, ea), (b, eb) in itertools.combinations(drawn.labels, 2) if overlap(ea, eb)
+    ]
+    names = [(s, e) for s, [e] in drawn.names.items()]
     for label, extent in drawn.labels:
-        for other, other_extent in drawn.names + drawn.others:
-            assert not overlap(extent, other_extent), (label, other)
+        bad += [(label, other) for other, e in names + drawn.others if overlap(extent, e)]
+    assert bad == []
 
 
 def test_no_label_overlaps_a_state_box(drawn: Drawn) -> None:
-    # a compound's empty inside is free space: a label may lie wholly in it, but not
-    # across its border
+    bad = []
     for label, extent in drawn.labels:
-        for gid, box in drawn.boxes.items():
-            compound = bool(TaskChart.states_map[gid.removeprefix("state:")].states)
-            if compound and contains(box, extent):
-                continue
-            assert not overlap(extent, box), (label, gid)
+        for box in drawn.boxes:
+            # a compound's free inside is open ground: a label may lie wholly in it, but
+            # may not cross its border
+            if overlap(extent, box) and not (drawn.is_compound_box(box) and inside(extent, box)):
+                bad.append((label, box))
+    assert bad == []
 
 
 def test_everything_lies_inside_the_figure(drawn: Drawn) -> None:
-    extents = [e for _, e in drawn.names + drawn.labels + drawn.others]
-    extents += list(drawn.boxes.values()) + drawn.arrows
-    for extent in extents:
-        assert contains(drawn.frame, extent), extent
+    extents = [e for [e] in drawn.names.values()] + [e for _, e in drawn.labels + drawn.others]
+    assert [e for e in extents + drawn.boxes + drawn.arrows if not inside(e, drawn.frame)] == []

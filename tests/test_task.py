@@ -13,7 +13,6 @@ from collections.abc import Iterable
 
 import numpy as np
 import pytest
-from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 from statemachine import State, StateChart
 from statemachine.exceptions import InvalidDefinition
 
@@ -29,7 +28,7 @@ from pickplace.task.runner import (
     OutcomeStatus,
     TaskRunner,
 )
-from pickplace.task.statechart import Event, TaskChart, TaskState, statechart_figure, transitions
+from pickplace.task.statechart import Event, TaskChart, TaskState, transitions
 
 MAX_STEPS = 200  # no test here needs more steps; a runner that loops would fail, not hang
 
@@ -191,17 +190,6 @@ def test_an_unreachable_state_is_refused_at_class_creation() -> None:
             orphan = State()
             go = a.to(b)
             leave = orphan.to(b)
-
-
-def test_the_statechart_figure_draws_each_state_and_transition() -> None:
-    fig = statechart_figure()
-    patches = fig.axes[0].patches
-    boxes = [p for p in patches if isinstance(p, FancyBboxPatch)]
-    arrows = [p for p in patches if isinstance(p, FancyArrowPatch)]
-    assert len(boxes) == len(TaskChart.states_map)
-    assert len(arrows) == len(transitions())
-    labels = {t.get_text() for t in fig.axes[0].texts}
-    assert {s.name for s in TaskChart.states_map.values()} <= labels
 
 
 # -- runs driven by scripted outcomes -------------------------------------------------------

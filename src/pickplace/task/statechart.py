@@ -110,7 +110,7 @@ _FIGURE_PX = (1000, 600)  # [px] width, height (the demo's statechart.png)
 _GAP_PX = 4.0  # [px] clear space kept around each transition label and between edge and box
 _BENDS = (0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6)  # curvatures tried, straight first
 _ALONG = (0.5, 0.4, 0.6, 0.3, 0.7, 0.2, 0.8)  # where on its edge a label may sit (0 = source)
-_SAMPLES = 101  # points per edge for the overlap checks
+_SAMPLES = 400  # points per edge: under 3 px apart, so the 4 px gap checks miss no line
 
 _Point = tuple[float, float]
 _Rect = tuple[float, float, float, float]  # x0, y0, x1, y1 [px]
@@ -148,7 +148,12 @@ def _overlaps(a: _Rect, b: _Rect) -> bool:
 
 
 def _contains(outer: _Rect, inner: _Rect) -> bool:
-    return outer[0] <= inner[0] and outer[1] <= inner[1] and inner[2] <= outer[2] and inner[3] <= outer[3]
+    return (
+        outer[0] <= inner[0]
+        and outer[1] <= inner[1]
+        and inner[2] <= outer[2]
+        and inner[3] <= outer[3]
+    )
 
 
 def _inside(points: np.ndarray, r: _Rect) -> np.ndarray:
@@ -186,8 +191,8 @@ def _route(
 
     The curve runs centre to centre and is cut where it leaves the source's box and enters
     the target's. Of the curvatures in `bends`, the first wins that keeps the piece out of
-    every other box (enclosing compounds aside) and inside the figure; ties are broken by
-    fewest crossings with the edges `drawn` so far.
+    every other box (enclosing compounds aside), inside the figure and off the edges `drawn`
+    so far; failing that, the one with fewest points in boxes, then fewest crossings.
     """
     a, b = _widened(_box(source), _GAP_PX), _widened(_box(target), _GAP_PX)
     p0 = ((a[0] + a[2]) / 2, (a[1] + a[3]) / 2)
@@ -195,9 +200,11 @@ def _route(
     dx, dy = p1[0] - p0[0], p1[1] - p0[1]
     enclosing = {s.id for s in TaskChart.states_map[source].ancestors()}
     enclosing |= {s.id for s in TaskChart.states_map[target].ancestors()}
-    obstacles = [_widened(_box(k), _GAP_PX) for k in _LAYOUT if k not in enclosing | {source, target}]
+    obstacles = [
+        _widened(_box(k), _GAP_PX) for k in _LAYOUT if k not in enclosing | {source, target}
+    ]
     frame = (_GAP_PX, _GAP_PX, _FIGURE_PX[0] - _GAP_PX, _FIGURE_PX[1] - _GAP_PX)
-    t = np.linspace(0.0, 1.0, 400)
+    t = np.linspace(0.0, 1.0, _SAMPLES)
     best: tuple[tuple[int, int], tuple[_Point, _Point, _Point]] | None = None
     for bend in bends:
         # arc3's control point: the chord's midpoint moved sideways by bend x chord length
@@ -208,7 +215,7 @@ def _route(
         piece = points[(t >= t0) & (t <= t1)]
         hits = sum(int(_inside(piece, r).sum()) for r in obstacles)
         hits += int((~_inside(piece, frame)).sum())
-        crossings = sum(_crossings(piece[::10], other[::10]) for other in drawn)
+        crossings = sum(_crossings(piece[::10], other[::10]) for other in drawn)  # coarse is enough
         # the piece between t0 and t1 is a quadratic Bézier too (de Casteljau)
         start = tuple(_bezier(p0, c, p1, np.array([t0]))[0])
         end = tuple(_bezier(p0, c, p1, np.array([t1]))[0])
@@ -219,7 +226,7 @@ def _route(
         )
         candidate = ((hits, crossings), (start, tuple(control), end))
         if best is None or candidate[0] < best[0]:
-            best = candidate  # type: ignore[assignment]
+            best = candidate
         if hits == 0 and crossings == 0:
             break
     assert best is not None
@@ -259,7 +266,9 @@ def _label_spot(
         if not _contains(frame, clear) or any(_overlaps(clear, r) for r in taken):
             return False
         for k, box in boxes.items():
-            if (k in region and not _contains(box, clear)) or (k not in region and _overlaps(clear, box)):
+            if (k in region and not _contains(box, clear)) or (
+                k not in region and _overlaps(clear, box)
+            ):
                 return False
         return not (avoid_edges and any(_inside(e, clear).any() for e in others))
 
@@ -294,7 +303,9 @@ def statechart_figure() -> Figure:
         e = text.get_window_extent(renderer)
         return (e.x0, e.y0, e.x1, e.y1)
 
-    title = ax.text(10, height - 10, "pickplace task statechart (drawn from TaskChart)", fontsize=11, va="top")
+    title = ax.text(
+        10, height - 10, "pickplace task statechart (drawn from TaskChart)", fontsize=11, va="top"
+    )
     taken = [extent(title)]  # texts that transition labels must keep clear of
     for state in TaskChart.states_map.values():
         x0, y0, x1, y1 = _box(state.id)
@@ -309,7 +320,6 @@ def statechart_figure() -> Figure:
                 edgecolor="0.2",
                 linewidth=1.4 if compound else 1.0,
                 linestyle="--" if compound else "-",
-                gid=f"state:{state.id}",
             )
         )
         name = ax.text(
@@ -320,7 +330,6 @@ def statechart_figure() -> Figure:
             va="center",
             fontsize=10,
             fontweight="bold" if compound else "normal",
-            gid=f"state:{state.id}",
         )
         taken.append(extent(name))
 
@@ -339,10 +348,9 @@ def statechart_figure() -> Figure:
                 mutation_scale=12,
                 color="tab:blue",
                 linewidth=1.0,
-                gid=f"transition:{source}:{target}",
             )
         )
-        pieces.append(_bezier(start, control, end, np.linspace(0.0, 1.0, 400)))
+        pieces.append(_bezier(start, control, end, np.linspace(0.0, 1.0, _SAMPLES)))
 
     for (source, target, events), piece in zip(rows, pieces, strict=True):
         label = ax.text(
@@ -354,8 +362,11 @@ def statechart_figure() -> Figure:
             ha="center",
             va="center",
             linespacing=1.1,
-            bbox={"facecolor": "white", "edgecolor": "none", "pad": 1.0},  # if it must sit on a line
-            gid=f"transition:{source}:{target}",
+            bbox={
+                "facecolor": "white",
+                "edgecolor": "none",
+                "pad": 1.0,
+            },  # if it must sit on a line
         )
         e = extent(label)
         region = {s.id for s in TaskChart.states_map[source].ancestors()}
