@@ -3,8 +3,8 @@
 tau = M(q) Phi + C(q, qd) qd + G(q), with Phi = qdd* + Kp e + Kd de + Ki int(e) and e = q* - q,
 evaluated in one RNEA pass of the controller's own model (RNEA(q, qd, Phi) is exactly that
 sum). de = qd* - qd uses the measured velocity, so a step in q* gives no derivative kick.
-Gains are SI: Kd = seed Kv / dt (docs/robot-description.md, "The Kv column"). The output is clipped per joint to the
-torque limit (saturation acts on tau; see the description file).
+Gains are SI: Kd = seed Kv / dt (docs/robot-description.md, "The Kv column"). The output is
+clipped per joint to the torque limit (saturation acts on tau; see the description file).
 """
 
 from __future__ import annotations
