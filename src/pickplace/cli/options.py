@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 
 
 def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    """Add --robot FILE (another robot description)."""
     parser.add_argument(
         "--robot",
         metavar="FILE",
@@ -22,6 +23,7 @@ def add_robot_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_reference_option(parser: argparse.ArgumentParser) -> None:
+    """Add --reference step|smooth."""
     parser.add_argument(
         "--reference",
         choices=[k.value for k in ReferenceKind],
@@ -32,10 +34,12 @@ def add_reference_option(parser: argparse.ArgumentParser) -> None:
 
 
 def load_arm(path: str | None) -> Arm:
+    """The arm of --robot FILE, or the shipped seed arm."""
     return Arm.default() if path is None else Arm.from_file(path)
 
 
 def positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
     value = float(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
@@ -43,6 +47,7 @@ def positive(text: str) -> float:
 
 
 def non_negative(text: str) -> float:
+    """argparse type: a finite number >= 0."""
     value = float(text)
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
@@ -50,6 +55,7 @@ def non_negative(text: str) -> float:
 
 
 def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
+    """Add --listen, --connect, --zenoh-config, --multicast and --name."""
     group = parser.add_argument_group(
         title or "network (Zenoh; without these, everything runs in process)"
     )
@@ -83,6 +89,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
 
 
 def networked(args: argparse.Namespace) -> bool:
+    """True when a network option was given (else everything runs in process)."""
     return bool(args.listen or args.connect or args.zenoh_config)
 
 
