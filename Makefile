@@ -24,7 +24,7 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest
 
-# the inner loop: no Zenoh sessions, no subprocesses, nothing slow
+# the inner loop: no Zenoh sessions or networked processes, nothing slow
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not zenoh and not slow"
 

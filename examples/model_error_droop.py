@@ -36,7 +36,7 @@ kp = np.array([j.kp for j in arm.description.joints])  # [1/s^2] (6,)
 predicted = -np.linalg.solve(arm.mass_matrix(log.q[-1]), gravity_error) / kp  # [rad] (6,)
 
 print(f"unknown payload {args.payload:g} kg")
-for i in range(3):
+for i in range(6):
     print(f"  joint {i + 1}: droop {droop[i]:+.5f} rad, predicted {predicted[i]:+.5f} rad")
 ee_error = np.linalg.norm(arm.ee_position(log.q[-1]) - arm.ee_position(target))
 print(f"  end effector {ee_error * 1000:.1f} mm from its target")

@@ -459,3 +459,21 @@ def test_a_rest_goal_with_a_bad_timeout_is_invalid(harness: Harness) -> None:
         assert not handle.accepted and handle.code is ErrorCode.INVALID_GOAL
     reply = harness.goal_request(ActionName.REST, GoalRequest("", "x", RestGoal()))
     assert not reply.accepted and reply.code is ErrorCode.INVALID_GOAL
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [
+        MoveToGoal(0.01, 5.0, position=(0.4, 0.1)),  # two values for a 3-vector
+        MoveToGoal("0.01", 5.0, position=(0.4, 0.1, 0.05)),  # type: ignore[arg-type]
+        MoveToGoal(True, 5.0, position=(0.4, 0.1, 0.05)),  # a bool is not a number
+        MoveToGoal(0.01, 5.0, position="abc"),  # type: ignore[arg-type]
+        MoveToGoal(0.01, math.nan, position=(0.4, 0.1, 0.05)),
+    ],
+    ids=["short-position", "text-tolerance", "bool-tolerance", "text-position", "nan-timeout"],
+)
+def test_a_malformed_goal_object_is_refused_alike_on_both_buses(harness: Harness, goal) -> None:
+    # in process nothing is encoded, yet a request meets the checks it would meet on the wire
+    handle = harness.client.send(ActionName.MOVE_TO, goal)
+    assert not handle.accepted and handle.code is ErrorCode.BAD_REQUEST, handle.reason
+    assert harness.client.send(ActionName.MOVE_TO, move()).accepted  # the server is unharmed

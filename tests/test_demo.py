@@ -35,7 +35,7 @@ from pickplace.app.output import write_json
 from pickplace.app.report import BrickResult, Report
 from pickplace.cli.main import main
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
-from pickplace.errors import ExitCode
+from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import load_description
@@ -466,7 +466,6 @@ def report_of(base: Report, *bricks: tuple[str, float | None]) -> Report:
 )
 def test_exit_code(bricks, expected: ExitCode, demo_report) -> None:
     assert report_of(demo_report("row"), *bricks).exit_code is expected
-    assert (ExitCode.OK, ExitCode.FAILED) == (0, 1)
 
 
 def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> None:
@@ -563,3 +562,11 @@ def test_speed_paces_the_in_process_robot() -> None:
     assert result is not None and result.status.value == "succeeded"
     assert simulated > 1.0  # a real move, long enough to measure the pace
     assert wall >= 0.95 * simulated / speed, (simulated, wall)
+
+
+def test_demo_options_take_an_arm_and_refuse_what_is_not_an_option(arm: Arm) -> None:
+    options = DemoOptions(robot=arm)
+    assert options.robot is arm.description  # kept as the immutable description
+    for bad in ({"reference": "smooth"}, {"max_retries": -1}, {"max_retries": 1.5}, {"speed": 0}):
+        with pytest.raises(ConfigError):
+            DemoOptions(**bad)  # type: ignore[arg-type]

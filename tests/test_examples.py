@@ -44,7 +44,7 @@ def test_step_response(tmp_path: Path) -> None:
 def test_model_error_droop_matches_its_prediction(tmp_path: Path) -> None:
     out = run("model_error_droop.py", "--payload", "0.2", "--duration", "4", cwd=tmp_path)
     pairs = re.findall(r"droop ([-+0-9.]+) rad, predicted ([-+0-9.]+) rad", out)
-    assert len(pairs) == 3
+    assert len(pairs) == 6
     for droop, predicted in ((float(a), float(b)) for a, b in pairs):
         assert droop == pytest.approx(predicted, abs=2e-4)  # [rad] 4 s is enough to settle
     assert float(pairs[2][0]) < -0.01  # the payload pulls the forearm down

@@ -256,3 +256,11 @@ def test_unknown_payload_is_in_the_plant_only() -> None:
 def test_bad_plant_options_raise_config_error(kwargs: dict) -> None:
     with pytest.raises(ConfigError, match=next(iter(kwargs))):
         PlantOptions(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "q0", [np.zeros(5), np.full(6, np.nan), [0.0] * 5 + [np.inf], "abc"], ids=str
+)
+def test_a_bad_start_configuration_is_a_config_error(q0) -> None:
+    with pytest.raises(ConfigError, match="start configuration"):
+        ClosedLoop(DESC, q0)

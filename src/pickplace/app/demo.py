@@ -30,7 +30,7 @@ from pickplace.comm.messages import (
     WorldState,
 )
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm
+from pickplace.model.arm import Arm, description_of
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
@@ -57,7 +57,7 @@ def _quiet(line: str) -> None:
 class DemoOptions:
     """How to run the task; the defaults run the seed arm in process, silently."""
 
-    robot: RobotDescription | None = None  # None: the shipped seed arm
+    robot: Arm | RobotDescription | None = None  # None: the seed arm; kept as a description
     reference: ReferenceKind = ReferenceKind.STEP
     max_retries: int = 2  # per phase, before the brick fails
     robot_name: str = DEFAULT_ROBOT_NAME
@@ -68,6 +68,15 @@ class DemoOptions:
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
 
     def __post_init__(self) -> None:
+        if self.robot is not None:  # frozen means frozen: keep the immutable description only
+            object.__setattr__(self, "robot", description_of(self.robot))
+        if not isinstance(self.reference, ReferenceKind):
+            kinds = ", ".join(k.value for k in ReferenceKind)
+            raise ConfigError(
+                f"reference must be a ReferenceKind ({kinds}), got {self.reference!r}"
+            )
+        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int):
+            raise ConfigError(f"retries must be an integer, got {self.max_retries!r}")
         if self.max_retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
         if self.speed is not None and not self.speed > 0:
@@ -85,7 +94,7 @@ def run_demo(
     Raises `ConfigError` when the robot cannot be reached or refuses the bricks.
     """
     options = options or DemoOptions()
-    description = options.robot or load_description()
+    description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
     with ExitStack() as stack:
         bus: Bus
@@ -158,8 +167,8 @@ def run_task(
             if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
                 where = f" brick {order[brick.name]} of {count} ({brick.name})"
             say(
-                f"  t = {transition.t:6.2f} s  {transition.source.label:>8} -> "
-                f"{transition.target.label:<8}{where}"
+                f"  t = {transition.t:6.2f} s  {transition.source.name:>8} -> "
+                f"{transition.target.name:<8}{where}"
             )
 
         runner = TaskRunner(
@@ -256,9 +265,7 @@ def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]
 
         log, name = report.log, report.pattern
         events = [
-            (tr.t, tr.target.label)
-            for tr in report.transitions
-            if tr.target is not TaskState.SELECT
+            (tr.t, tr.target.name) for tr in report.transitions if tr.target is not TaskState.SELECT
         ]
         q_end = log.q[-1] if len(log.t) else report.description.rest_q
         scene = scene_figure(

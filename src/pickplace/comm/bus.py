@@ -32,7 +32,7 @@ class BusError(PickPlaceError):
 
 
 class RequestRefusedError(BusError):
-    """The server answered a request with an `ErrorReply` (it could not read the request)."""
+    """The request is not a valid message: refused before it was sent, or by the server."""
 
 
 class Closeable(abc.ABC):

@@ -93,8 +93,28 @@ _DECODER = json.JSONDecoder(parse_constant=_reject_constant)
 
 
 def encode(message: Any) -> bytes:
-    """The message as versioned JSON bytes."""
-    return _ENCODER.encode({"v": VERSION, **_encoder(type(message))(message)}).encode("utf-8")
+    """The message as versioned JSON bytes; MessageError if it cannot be one (NaN, ...)."""
+    try:
+        body = _encoder(type(message))(message)
+        return _ENCODER.encode({"v": VERSION, **body}).encode("utf-8")
+    except (ValueError, TypeError, AttributeError) as exc:  # NaN, or a field of a wrong type
+        raise MessageError(f"cannot encode {type(message).__name__}: {exc}") from None
+
+
+def check(message: Any) -> None:
+    """Make every check `decode` makes, on the message object itself; raise MessageError.
+
+    For requests handed over in process: they meet the same rules as over Zenoh (field
+    types, lengths, finiteness, text sizes) without being written as JSON.
+    """
+    kind = type(message)
+    if not dataclasses.is_dataclass(kind):
+        raise MessageError(f"{kind.__name__} is not a message")
+    try:
+        plain = _encoder(kind)(message)
+    except (TypeError, AttributeError) as exc:  # e.g. an enum field holding a plain string
+        raise MessageError(f"{kind.__name__}: {exc}") from None
+    _from_json(plain, kind, kind.__name__)
 
 
 def decode(data: bytes, expected: type[M]) -> M:
@@ -129,10 +149,10 @@ def _decoder(kind: Any) -> Decoder:
 
 
 def _decode_float(value: Any, where: str) -> float:
-    if type(value) is float:
+    if isinstance(value, float):  # JSON gives float; a check in process may see numpy's
         if not math.isfinite(value):
             raise MessageError(f"{where}: not finite")
-        return value
+        return float(value)
     if type(value) is int:
         try:
             return float(value)
@@ -141,8 +161,13 @@ def _decode_float(value: Any, where: str) -> float:
     raise MessageError(f"{where}: expected a number, got {type(value).__name__}")
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, float | int) and not isinstance(value, bool)
+
+
 def _decode_floats(value: Any, where: str) -> tuple[float, ...]:
-    if type(value) is not list or not all(type(v) in (float, int) for v in value):
+    # (isinstance, not type: a numpy float checked in process is a float, as JSON would write it)
+    if type(value) is not list or not all(_is_number(v) for v in value):
         raise MessageError(f"{where}: expected a list of numbers")
     try:
         floats = tuple(map(float, value))

@@ -1,8 +1,10 @@
 """`Bus` in one process: the message objects themselves, handed over inline and in order.
 
 Nothing is encoded: messages are frozen dataclasses of plain values, so every subscriber can
-share one object. A waiter drives the registered spinners (the robot's tick), so a run is
-deterministic and goes as fast as the simulation.
+share one object. A request meets the same field checks as over Zenoh (`codec.check`, on the
+object, no JSON), so a server sees the same requests on both buses. A waiter drives the
+registered spinners (the robot's tick), so a run is deterministic and goes as fast as the
+simulation.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pickplace.comm.bus import (
     key_matches,
     refused,
 )
+from pickplace.comm.codec import check
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.errors import ConfigError
 
@@ -56,10 +59,15 @@ class LocalBus(Bus):
         if server is None:
             raise BusError(f"no server answers on {key}")
         kind, handler = server
-        if isinstance(message, kind):
-            reply = handler(message)
-        else:
+        if not isinstance(message, kind):
             reply = ErrorReply(f"expected a {kind.__name__}, got a {type(message).__name__}")
+        else:
+            try:
+                check(message)
+            except MessageError as exc:
+                reply = ErrorReply(str(exc))
+            else:
+                reply = handler(message)
         refused(reply)
         if not isinstance(reply, reply_kind):
             raise MessageError(

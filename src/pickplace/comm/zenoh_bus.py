@@ -20,8 +20,17 @@ from typing import Any
 
 import zenoh
 
-from pickplace.comm.bus import Bus, BusError, CallbackHandle, Closeable, M, Message, refused
-from pickplace.comm.codec import decode, encode
+from pickplace.comm.bus import (
+    Bus,
+    BusError,
+    CallbackHandle,
+    Closeable,
+    M,
+    Message,
+    RequestRefusedError,
+    refused,
+)
+from pickplace.comm.codec import check, decode, encode
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.errors import ConfigError
 
@@ -137,7 +146,12 @@ class ZenohBus(Bus):
         return self._keep(self._session.declare_queryable(key, on_query))
 
     def request(self, key: str, message: Message, reply_kind: type[M], timeout: float) -> M:
-        data = self.request_bytes(key, encode(message), timeout)
+        try:
+            check(message)  # what the server would refuse is refused here, before sending
+            request = encode(message)
+        except MessageError as exc:
+            raise RequestRefusedError(f"the request was not sent: {exc}") from None
+        data = self.request_bytes(key, request, timeout)
         try:
             return decode(data, reply_kind)
         except MessageError as first:

@@ -73,6 +73,17 @@ class PlantOptions:
             raise ConfigError(f"plant option substeps must be an integer >= 1, got {substeps}")
 
 
+def _joint_vector(values: object, what: str) -> np.ndarray:
+    """`values` as a (6,) float array of finite numbers, or a ConfigError naming `what`."""
+    try:
+        array = np.array(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be {N_JOINTS} numbers, got {values!r}") from None
+    if array.shape != (N_JOINTS,) or not np.all(np.isfinite(array)):
+        raise ConfigError(f"{what} must be {N_JOINTS} finite numbers, got {values!r}")
+    return array
+
+
 class Plant:
     """Integrates forward dynamics over each control tick with the torque held constant.
 
@@ -101,8 +112,8 @@ class Plant:
         self._has_friction = bool(np.any(self._viscous) or np.any(self._coulomb))
         # the state (t, q, qd): each tick replaces the arrays, never writes into them
         self.t = 0.0  # [s]
-        self.q = np.array(q0, dtype=np.float64)  # [rad] (6,)
-        self.qd = np.zeros(N_JOINTS) if qd0 is None else np.array(qd0, dtype=np.float64)  # [rad/s]
+        self.q = _joint_vector(q0, "start configuration q0 [rad]")  # [rad] (6,)
+        self.qd = np.zeros(N_JOINTS) if qd0 is None else _joint_vector(qd0, "qd0 [rad/s]")
         self.set_payload(0.0)
         # [N m] (6,) motor output at the end of the last tick. It starts at the torque that holds
         # the initial state (zero acceleration), not at zero: with a motor lag, a motor starting
