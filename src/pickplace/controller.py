@@ -15,9 +15,12 @@ import numpy as np
 import pinocchio as pin
 
 from pickplace.arm import Arm
+from pickplace.controller_kind import ControllerKind
 from pickplace.description import RobotDescription
 from pickplace.errors import ConfigError
 from pickplace.reference import ReferenceSample
+
+__all__ = ["ComputedTorqueController", "ControlOutput", "ControllerKind", "Gains"]
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,12 @@ import numpy as np
 from pickplace import __version__
 from pickplace.arm import Arm
 from pickplace.bus import Bus, BusError, Keys
-from pickplace.clearance import clearance_violations, joint_limit_violations
+from pickplace.clearance import Violation, clearance_violations, joint_limit_violations
 from pickplace.client import MotionClient
+from pickplace.controller_kind import ControllerKind
 from pickplace.errors import ConfigError
 from pickplace.messages import (
+    Brick,
     ErrorReply,
     GoalStatus,
     MessageError,
@@ -36,6 +38,7 @@ from pickplace.messages import (
 )
 from pickplace.output import prepare_dir, write_json, write_png
 from pickplace.pattern import Pattern
+from pickplace.plant import PlantOptions
 from pickplace.recording import Recorder
 from pickplace.reference import ReferenceKind
 from pickplace.task import BrickStatus, Motion, MotionSettings, Outcome, TaskRunner, Transition
@@ -105,6 +108,9 @@ class DemoOptions:
     robot_name: str = "crane"
     quiet: bool = False
     speed: float | None = None  # in process: simulate at most this times real time
+    # in process only: the robot's plant and controller (None: ideal plant, description's)
+    plant_options: PlantOptions | None = None
+    controller: ControllerKind | None = None
 
 
 def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
@@ -195,11 +201,22 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
     return _report(options, runner, recorder, final, t_start, t_end, wall)
 
 
-def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
-    pattern, arm = options.pattern, options.arm
+def build_report(
+    pattern: Pattern,
+    arm: Arm,
+    reference: ReferenceKind,
+    runner: TaskRunner,
+    recorder: Recorder,
+    final: tuple[Brick, ...],
+    t_start: float,
+    t_end: float,
+    wall: float,
+) -> tuple[dict, list[Violation]]:
+    """The report of a finished task (see the README for its fields) and the clearance
+    violations found in its recording; `final` is where the bricks ended."""
     description = arm.description
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final.bricks}
+    final_bricks = {b.name: b for b in final}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
@@ -224,7 +241,7 @@ def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
         "schema_version": REPORT_SCHEMA_VERSION,
         "pickplace_version": __version__,
         "pattern": pattern.name,
-        "reference": options.reference.value,
+        "reference": reference.value,
         "task_time_s": float(t_end - t_start),
         "wall_time_s": float(wall),
         "bricks": bricks,
@@ -240,8 +257,18 @@ def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
             {"t": tr.t, "from": tr.source, "to": tr.target} for tr in runner.transitions
         ],
     }
+    return report, violations
+
+
+def _report(options, runner, recorder, final, t_start, t_end, wall) -> dict:
+    pattern, arm = options.pattern, options.arm
+    description = arm.description
+    report, violations = build_report(
+        pattern, arm, options.reference, runner, recorder, final.bricks, t_start, t_end, wall
+    )
     out = options.out
     if options.figures:
+        log = recorder.log(arm)
         from pickplace.figures import joint_figure, scene_figure, torque_figure
         from pickplace.statechart import statechart_figure
 
@@ -282,7 +309,13 @@ def run_demo(options: DemoOptions, bus_factory=None) -> dict:
     with ExitStack() as stack:
         if bus_factory is None:
             system = stack.enter_context(
-                InProcessSystem(options.arm.description, options.robot_name, speed=options.speed)
+                InProcessSystem(
+                    options.arm.description,
+                    options.robot_name,
+                    plant_options=options.plant_options,
+                    speed=options.speed,
+                    controller=options.controller,
+                )
             )
             bus, keys = system.bus, system.keys
         else:

@@ -18,6 +18,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from pickplace.controller_kind import ControllerKind
 from pickplace.errors import DescriptionError
 
 N_JOINTS = 6
@@ -25,6 +26,7 @@ N_JOINTS = 6
 # Tuples, not sets: missing keys are reported in this order, the same in every process.
 _TOP_KEYS = ("name", "control", "payload", "rest", "joint")
 _CONTROL_KEYS = ("rate_hz", "reach_threshold")
+_CONTROL_OPTIONAL = ("controller",)
 _PAYLOAD_KEYS = ("mass",)
 _REST_KEYS = ("q",)
 _JOINT_REQUIRED = (
@@ -90,6 +92,7 @@ class RobotDescription:
     payload_mass: float  # [kg] point mass at the end effector while carrying
     rest_q: np.ndarray  # [rad] (6,) rest configuration, read-only
     source: str  # where the description was read from
+    controller: ControllerKind = ControllerKind.SEED  # the joint controller it runs with
 
     @property
     def dt(self) -> float:
@@ -159,7 +162,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     reader = _Reader(source)
     reader.keys(raw, "", required=_TOP_KEYS, optional=())
     control = reader.table(raw, "control")
-    reader.keys(control, "control.", required=_CONTROL_KEYS, optional=())
+    reader.keys(control, "control.", required=_CONTROL_KEYS, optional=_CONTROL_OPTIONAL)
     payload = reader.table(raw, "payload")
     reader.keys(payload, "payload.", required=_PAYLOAD_KEYS, optional=())
     rest = reader.table(raw, "rest")
@@ -190,6 +193,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         payload_mass=reader.number(payload, "mass", "payload.mass", non_negative=True),
         rest_q=_readonly(rest_q, (N_JOINTS,)),
         source=source,
+        controller=reader.controller(control),
     )
 
 
@@ -210,6 +214,13 @@ class _Reader:
         for key in table:
             if key not in allowed:
                 self.fail(f"{prefix}{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+    def controller(self, control: Mapping[str, Any]) -> ControllerKind:
+        value = control.get("controller", ControllerKind.SEED.value)
+        kinds = [k.value for k in ControllerKind]
+        if value not in kinds:
+            self.fail("control.controller", f"must be one of {', '.join(kinds)}, got {value!r}")
+        return ControllerKind(value)
 
     def table(self, raw: Mapping[str, Any], key: str) -> Mapping[str, Any]:
         value = raw[key]

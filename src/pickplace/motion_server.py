@@ -66,14 +66,16 @@ GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionN
 Outbox = list[tuple[str, bytes]]  # messages a handler publishes, in order, before unlocking
 
 
-class _GoalRejectedError(PickPlaceError):
+class GoalRejectedError(PickPlaceError):
+    """A goal the server refuses, with the code to answer."""
+
     def __init__(self, code: ErrorCode, reason: str) -> None:
         super().__init__(reason)
         self.code = code
 
 
 @dataclass
-class _Progress:
+class Progress:
     """What one tick of a running goal produced."""
 
     distance: float  # [m]
@@ -82,8 +84,12 @@ class _Progress:
     message: str = ""
 
 
-class _Execution(abc.ABC):
-    """A running goal: started once, then stepped with every joint state."""
+RobotCommand = JointCommand | GripCommand
+
+
+class Execution(abc.ABC):
+    """A running goal: started once, then stepped with every joint state (no bus: the
+    motion server and the direct port both drive it)."""
 
     def __init__(self, request: GoalRequest, action: ActionName, t0: float) -> None:
         self.goal_id = request.goal_id
@@ -92,15 +98,15 @@ class _Execution(abc.ABC):
         self.t0 = t0  # [s] simulated time of acceptance
 
     @abc.abstractmethod
-    def start(self, keys: Keys, state: JointState) -> Outbox:
+    def start(self, state: JointState) -> list[RobotCommand]:
         """Commands that set the goal going."""
 
     @abc.abstractmethod
-    def step(self, state: JointState) -> _Progress:
+    def step(self, state: JointState) -> Progress:
         """Progress at this joint state."""
 
 
-class _Reach(_Execution):
+class Reach(Execution):
     """Drive the joints to `q_target` until the ee is within `tolerance` of `point`."""
 
     def __init__(self, request, action, t0, arm, q_target, tolerance, timeout, reference):
@@ -112,26 +118,25 @@ class _Reach(_Execution):
         self.timeout = timeout
         self.reference = reference
 
-    def start(self, keys: Keys, state: JointState) -> Outbox:
-        command = JointCommand(ReferenceMode.MOVE, self.reference, tuple(self.q_target.tolist()))
-        return [(keys.joint_command, encode(command))]
+    def start(self, state: JointState) -> list[RobotCommand]:
+        return [JointCommand(ReferenceMode.MOVE, self.reference, tuple(self.q_target.tolist()))]
 
-    def step(self, state: JointState) -> _Progress:
+    def step(self, state: JointState) -> Progress:
         distance = float(np.linalg.norm(self.arm.ee_position(np.array(state.q)) - self.point))
         if distance < self.tolerance:
-            return _Progress(distance, GoalStatus.SUCCEEDED, message="reached")
+            return Progress(distance, GoalStatus.SUCCEEDED, message="reached")
         if state.t - self.t0 > self.timeout:
-            return _Progress(
+            return Progress(
                 distance,
                 GoalStatus.ABORTED,
                 ErrorCode.TIMEOUT,
                 f"not within {self.tolerance:g} m after {self.timeout:g} s "
                 f"(still {distance:.4f} m away)",
             )
-        return _Progress(distance)
+        return Progress(distance)
 
 
-class _Grip(_Execution):
+class Grip(Execution):
     """Send one gripper command and wait until the robot reports it done."""
 
     def __init__(self, request, action, t0, goal: GripGoal, seq: int):
@@ -139,21 +144,88 @@ class _Grip(_Execution):
         self.goal = goal
         self.seq = seq
 
-    def start(self, keys: Keys, state: JointState) -> Outbox:
-        return [(keys.grip_command, encode(GripCommand(self.seq, self.goal.action)))]
+    def start(self, state: JointState) -> list[RobotCommand]:
+        return [GripCommand(self.seq, self.goal.action)]
 
-    def step(self, state: JointState) -> _Progress:
+    def step(self, state: JointState) -> Progress:
         if state.grip_seq >= self.seq:
             if self.goal.action is GripAction.OPEN:
-                return _Progress(0.0, GoalStatus.SUCCEEDED, message="released")
+                return Progress(0.0, GoalStatus.SUCCEEDED, message="released")
             if state.held:
-                return _Progress(0.0, GoalStatus.SUCCEEDED, message=f"holding {state.held}")
-            return _Progress(
+                return Progress(0.0, GoalStatus.SUCCEEDED, message=f"holding {state.held}")
+            return Progress(
                 0.0, GoalStatus.ABORTED, ErrorCode.NOTHING_TO_GRIP, "no brick under the gripper"
             )
         if state.t - self.t0 > self.goal.timeout:
-            return _Progress(0.0, GoalStatus.ABORTED, ErrorCode.TIMEOUT, "gripper did not answer")
-        return _Progress(0.0)
+            return Progress(0.0, GoalStatus.ABORTED, ErrorCode.TIMEOUT, "gripper did not answer")
+        return Progress(0.0)
+
+
+def check_goal_type(action: ActionName, request: GoalRequest) -> None:
+    """Raise GoalRejectedError unless the request carries the goal type of `action`."""
+    if not isinstance(request.goal, GOAL_TYPES[action]):
+        expected = GOAL_TYPES[action].__name__
+        raise GoalRejectedError(ErrorCode.INVALID_GOAL, f"{action.value} takes a {expected}")
+
+
+class GoalPlanner:
+    """Turns an accepted goal into its execution: checks, inverse kinematics, the target.
+
+    The motion server's goal logic without its bus (the direct port uses it as it is).
+    """
+
+    def __init__(self, description: RobotDescription) -> None:
+        self.description = description
+        self.arm = Arm(description)
+
+    def plan(self, action: ActionName, request: GoalRequest, state: JointState) -> Execution:
+        """The execution of `request` from `state`; raises GoalRejectedError."""
+        check_goal_type(action, request)
+        goal = request.goal
+        timeout = goal.timeout
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise GoalRejectedError(ErrorCode.INVALID_GOAL, f"timeout must be > 0 s, got {timeout}")
+        q_now = np.array(state.q)
+        if isinstance(goal, GripGoal):
+            return Grip(request, action, state.t, goal, state.grip_seq + 1)
+        if isinstance(goal, RestGoal):
+            return Reach(
+                request,
+                action,
+                state.t,
+                self.arm,
+                np.array(self.description.rest_q),
+                self.description.reach_threshold,
+                timeout,
+                goal.reference,
+            )
+        return self._move_to(request, action, goal, q_now, state.t)
+
+    def _move_to(self, request, action, goal: MoveToGoal, q_now, t0) -> Reach:
+        if not (math.isfinite(goal.tolerance) and goal.tolerance > 0):
+            raise GoalRejectedError(
+                ErrorCode.INVALID_GOAL, f"tolerance must be > 0 m, got {goal.tolerance}"
+            )
+        if (goal.position is None) == (goal.pose is None):
+            raise GoalRejectedError(ErrorCode.INVALID_GOAL, "give exactly one of position or pose")
+        try:
+            if goal.pose is not None:
+                T = validate_pose(np.array(goal.pose).reshape(4, 4))
+            else:
+                T = tool_down_pose(np.array(goal.position), goal.yaw)
+            q_target = self.arm.ik_nearest(T, q_now)
+        except PickPlaceError as exc:
+            raise GoalRejectedError(ErrorCode.UNREACHABLE, str(exc)) from None
+        return Reach(
+            request, action, t0, self.arm, q_target, goal.tolerance, goal.timeout, goal.reference
+        )
+
+
+def end_commands(status: GoalStatus) -> list[RobotCommand]:
+    """What the robot gets when a goal ends: a goal that did not succeed holds the arm."""
+    if status is GoalStatus.SUCCEEDED:
+        return []
+    return [JointCommand(ReferenceMode.HOLD, ReferenceKind.STEP, (0.0,) * 6)]
 
 
 class MotionServer:
@@ -170,14 +242,15 @@ class MotionServer:
         self.bus = bus
         self.keys = keys
         self.description = description
-        self.arm = Arm(description)
+        self._planner = GoalPlanner(description)
+        self.arm = self._planner.arm
         self.retention = retention
         self._wall = wall_clock
         # held while publishing too: a goal accepted just after another ended can then never
         # have its MOVE overtaken by the ended goal's HOLD (the robot keeps the latest)
         self._lock = threading.RLock()
         self._state: JointState | None = None
-        self._active: _Execution | None = None
+        self._active: Execution | None = None
         self._results: OrderedDict[str, tuple[Result, float]] = OrderedDict()
         self._seen: OrderedDict[str, None] = OrderedDict()
         self._handles: list[Closeable] = [bus.subscribe(keys.joint_state, self._on_state)]
@@ -204,7 +277,7 @@ class MotionServer:
                 try:
                     outbox = self._accept(action, request)
                     reply = GoalResponse(request.goal_id, True, ErrorCode.NONE, "accepted")
-                except _GoalRejectedError as rejection:
+                except GoalRejectedError as rejection:
                     reply = GoalResponse(request.goal_id, False, rejection.code, str(rejection))
                 self._send(outbox)
             return encode(reply)
@@ -212,69 +285,25 @@ class MotionServer:
         return handle
 
     def _accept(self, action: ActionName, request: GoalRequest) -> Outbox:
-        """Validate and start the goal (lock held); raises _GoalRejectedError."""
+        """Validate and start the goal (lock held); raises GoalRejectedError."""
         if not request.goal_id or not request.client_id:
-            raise _GoalRejectedError(
+            raise GoalRejectedError(
                 ErrorCode.INVALID_GOAL, "goal_id and client_id must be non-empty"
             )
         if request.goal_id in self._seen:
-            raise _GoalRejectedError(
+            raise GoalRejectedError(
                 ErrorCode.DUPLICATE_GOAL_ID, f"goal id {request.goal_id} was used"
             )
         self._remember(request.goal_id)
-        if not isinstance(request.goal, GOAL_TYPES[action]):
-            expected = GOAL_TYPES[action].__name__
-            raise _GoalRejectedError(ErrorCode.INVALID_GOAL, f"{action.value} takes a {expected}")
+        check_goal_type(action, request)
         state = self._state
         if state is None:
-            raise _GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
+            raise GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
         if self._active is not None:
-            raise _GoalRejectedError(ErrorCode.BUSY, f"goal {self._active.goal_id} is running")
-        execution = self._execution(action, request, state)
+            raise GoalRejectedError(ErrorCode.BUSY, f"goal {self._active.goal_id} is running")
+        execution = self._planner.plan(action, request, state)
         self._active = execution
-        return execution.start(self.keys, state)
-
-    def _execution(self, action: ActionName, request: GoalRequest, state: JointState):
-        goal = request.goal
-        timeout = goal.timeout
-        if not (math.isfinite(timeout) and timeout > 0):
-            raise _GoalRejectedError(
-                ErrorCode.INVALID_GOAL, f"timeout must be > 0 s, got {timeout}"
-            )
-        q_now = np.array(state.q)
-        if isinstance(goal, GripGoal):
-            return _Grip(request, action, state.t, goal, state.grip_seq + 1)
-        if isinstance(goal, RestGoal):
-            return _Reach(
-                request,
-                action,
-                state.t,
-                self.arm,
-                np.array(self.description.rest_q),
-                self.description.reach_threshold,
-                timeout,
-                goal.reference,
-            )
-        return self._move_to(request, action, goal, q_now, state.t)
-
-    def _move_to(self, request, action, goal: MoveToGoal, q_now, t0) -> _Reach:
-        if not (math.isfinite(goal.tolerance) and goal.tolerance > 0):
-            raise _GoalRejectedError(
-                ErrorCode.INVALID_GOAL, f"tolerance must be > 0 m, got {goal.tolerance}"
-            )
-        if (goal.position is None) == (goal.pose is None):
-            raise _GoalRejectedError(ErrorCode.INVALID_GOAL, "give exactly one of position or pose")
-        try:
-            if goal.pose is not None:
-                T = validate_pose(np.array(goal.pose).reshape(4, 4))
-            else:
-                T = tool_down_pose(np.array(goal.position), goal.yaw)
-            q_target = self.arm.ik_nearest(T, q_now)
-        except PickPlaceError as exc:
-            raise _GoalRejectedError(ErrorCode.UNREACHABLE, str(exc)) from None
-        return _Reach(
-            request, action, t0, self.arm, q_target, goal.tolerance, goal.timeout, goal.reference
-        )
+        return self._outbox(execution.start(state))
 
     def _remember(self, goal_id: str) -> None:
         self._seen[goal_id] = None
@@ -312,13 +341,19 @@ class MotionServer:
         self._results[active.goal_id] = (result, self._wall() + self.retention)
         self._expire()
         outbox = [(self.keys.action(active.action.value, "result"), encode(result))]
-        if status is not GoalStatus.SUCCEEDED:
-            outbox.insert(0, self._hold())
-        return outbox
+        return self._outbox(end_commands(status)) + outbox
 
-    def _hold(self) -> tuple[str, bytes]:
-        command = JointCommand(ReferenceMode.HOLD, ReferenceKind.STEP, (0.0,) * 6)
-        return (self.keys.joint_command, encode(command))
+    def _outbox(self, commands: list[RobotCommand]) -> Outbox:
+        """The robot commands, encoded on their keys."""
+        return [
+            (
+                self.keys.joint_command
+                if isinstance(command, JointCommand)
+                else self.keys.grip_command,
+                encode(command),
+            )
+            for command in commands
+        ]
 
     def _expire(self) -> None:
         now = self._wall()

@@ -1,4 +1,4 @@
-"""The robot node: plant, controller and world, stepped one control tick at a time.
+"""The robot node: the `Robot` (plant, controller and world) on the bus, one tick at a time.
 
 It takes joint commands and gripper commands from the bus, and publishes the joint state and
 the clock every tick. It never blocks: whoever runs it calls `tick()` (the local bus's
@@ -7,35 +7,33 @@ spinner in process, or a paced loop in a standalone process).
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
 
 from pickplace.bus import Bus, Closeable, Keys
+from pickplace.controller import ControllerKind
 from pickplace.description import RobotDescription
-from pickplace.ik import LIMIT_TOLERANCE, tool_yaw
 from pickplace.messages import (
     Clock,
     ErrorReply,
-    GripAction,
     GripCommand,
     JointCommand,
     JointState,
     MessageError,
-    ReferenceMode,
     WorldRequest,
     WorldState,
     decode,
     encode,
 )
 from pickplace.plant import PlantOptions
+from pickplace.robot import Robot
 from pickplace.simulation import ClosedLoop
 from pickplace.world import World
 
 
 class RobotNode:
-    """Owns the simulated arm and the bricks; see the module docstring."""
+    """The `Robot` on a bus; see the module docstring."""
 
     def __init__(
         self,
@@ -44,26 +42,28 @@ class RobotNode:
         description: RobotDescription,
         q0: np.ndarray | None = None,
         plant_options: PlantOptions | None = None,
+        controller: ControllerKind | None = None,
     ) -> None:
         self.bus = bus
         self.keys = keys
         self.description = description
-        start = description.rest_q if q0 is None else q0
-        self.loop = ClosedLoop(
-            description, np.array(start, dtype=float), plant_options=plant_options
-        )
-        self.world = World.of([])
-        self._command_pending: JointCommand | None = None  # the latest one wins
-        self._lower, self._upper = description.lower, description.upper
-        self._grip_pending: list[GripCommand] = []
-        self._grip_seq = 0
+        self.robot = Robot(description, q0, plant_options, controller)
         self._lock = threading.Lock()
-        self._last_state = self._state()
         self._handles: list[Closeable] = [
             bus.subscribe(keys.joint_command, self._on_joint_command),
             bus.subscribe(keys.grip_command, self._on_grip_command),
             bus.serve(keys.world, self._on_world),
         ]
+
+    @property
+    def loop(self) -> ClosedLoop:
+        """The robot's closed loop (plant, controller, reference)."""
+        return self.robot.loop
+
+    @property
+    def world(self) -> World:
+        """The robot's bricks."""
+        return self.robot.world
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -72,15 +72,11 @@ class RobotNode:
             command = decode(data, JointCommand)
         except MessageError:
             return  # a malformed command is ignored; the arm keeps its reference
-        q = np.array(command.q)
-        if command.mode is ReferenceMode.MOVE and not np.all(
-            (q >= self._lower - LIMIT_TOLERANCE) & (q <= self._upper + LIMIT_TOLERANCE)
-        ):
-            return  # so is a target outside the joint limits (the motion server never sends one)
         with self._lock:
             # applied at the start of the next tick (the arm does not move before it), so
-            # the sender's request handler is not held up by the reference computation
-            self._command_pending = command
+            # the sender's request handler is not held up by the reference computation; a
+            # target outside the joint limits is ignored
+            self.robot.command(command)
 
     def _on_grip_command(self, data: bytes) -> None:
         try:
@@ -88,7 +84,7 @@ class RobotNode:
         except MessageError:
             return
         with self._lock:
-            self._grip_pending.append(command)
+            self.robot.grip(command)
 
     def _on_world(self, data: bytes) -> bytes:
         try:
@@ -97,66 +93,22 @@ class RobotNode:
             return encode(ErrorReply(str(exc)))
         with self._lock:
             if request.bricks is not None:
-                names = [b.name for b in request.bricks]
-                if len(set(names)) != len(names):
-                    return encode(ErrorReply("duplicate brick names"))
-                if any(not (math.isfinite(b.size) and b.size > 0) for b in request.bricks):
-                    return encode(ErrorReply("brick size must be > 0"))
-                if any(not b.name for b in request.bricks):
-                    return encode(ErrorReply("brick names must be non-empty"))
-                self.release_all()
-                self.world = World.of(list(request.bricks))
+                refused = self.robot.set_bricks(request.bricks)
+                if refused:
+                    return encode(ErrorReply(refused))
             return encode(WorldState(self.world.snapshot(), self.world.held))
 
     def release_all(self) -> None:
         """Drop whatever is held (the payload goes with it)."""
-        self.world.release()
-        self.loop.set_payload(0.0)
+        with self._lock:
+            self.robot.release_all()
 
     # -- stepping --------------------------------------------------------------------------
-
-    def _ee_pose(self) -> tuple[np.ndarray, float]:
-        T = self.loop.plant.arm.fk(self.loop.plant.q)
-        return T[:3, 3].copy(), tool_yaw(T)
-
-    def _apply_grip(self, command: GripCommand) -> None:
-        if command.action is GripAction.CLOSE:
-            ee, _ = self._ee_pose()
-            if self.world.grasp(ee, self.description.reach_threshold):
-                self.loop.set_payload(self.description.payload_mass)
-        else:
-            self.release_all()
-        self._grip_seq = command.seq
-
-    def _state(self) -> JointState:
-        plant, out = self.loop.plant, self.loop.last_output
-        return JointState(
-            t=plant.t,
-            q=tuple(plant.q.tolist()),
-            qd=tuple(plant.qd.tolist()),
-            q_ref=tuple(self.loop.reference.sample(plant.t).q.tolist()),
-            tau=tuple(out.tau.tolist()),
-            saturated=tuple(out.saturated.tolist()),
-            held=self.world.held,
-            grip_seq=self._grip_seq,
-        )
 
     def tick(self) -> JointState:
         """One control period: gripper commands, controller and plant, then publish."""
         with self._lock:
-            command, self._command_pending = self._command_pending, None
-            if command is not None and command.mode is ReferenceMode.HOLD:
-                self.loop.hold()
-            elif command is not None:
-                self.loop.set_target(np.array(command.q), command.reference)
-            for command in self._grip_pending:
-                self._apply_grip(command)
-            self._grip_pending.clear()
-            self.loop.tick()
-            if self.world.held:
-                ee, yaw = self._ee_pose()
-                self.world.carry(ee, yaw)
-            state = self._last_state = self._state()
+            state = self.robot.tick()
         self.bus.publish(self.keys.joint_state, encode(state))
         self.bus.publish(self.keys.clock, encode(Clock(state.t)))
         return state
@@ -164,7 +116,7 @@ class RobotNode:
     def publish_state(self) -> None:
         """Publish the current state without stepping (so listeners learn q at start-up)."""
         with self._lock:
-            state = self._last_state
+            state = self.robot.state
         self.bus.publish(self.keys.joint_state, encode(state))
 
     def close(self) -> None:

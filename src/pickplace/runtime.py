@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 
 from pickplace.bus import Bus, Keys, LocalBus
+from pickplace.controller_kind import ControllerKind
 from pickplace.description import RobotDescription
 from pickplace.errors import ConfigError
 from pickplace.motion_server import MotionServer
@@ -39,9 +40,10 @@ def start_robot_side(
     keys: Keys,
     description: RobotDescription,
     plant_options: PlantOptions | None = None,
+    controller: ControllerKind | None = None,
 ) -> RobotSide:
     """Create the robot node and the motion server on `bus` and publish the first state."""
-    robot = RobotNode(bus, keys, description, plant_options=plant_options)
+    robot = RobotNode(bus, keys, description, plant_options=plant_options, controller=controller)
     server = MotionServer(bus, keys, description)
     robot.publish_state()
     return RobotSide(robot, server)
@@ -60,12 +62,13 @@ class InProcessSystem:
         robot_name: str = DEFAULT_ROBOT_NAME,
         plant_options: PlantOptions | None = None,
         speed: float | None = None,
+        controller: ControllerKind | None = None,
     ) -> None:
         if speed is not None and not speed > 0:
             raise ConfigError(f"speed must be > 0, got {speed}")
         self.bus = LocalBus()
         self.keys = Keys(robot_name)
-        self.side = start_robot_side(self.bus, self.keys, description, plant_options)
+        self.side = start_robot_side(self.bus, self.keys, description, plant_options, controller)
         tick = self.side.robot.tick if speed is None else _paced(self.side.robot, speed)
         self._spinner = self.bus.add_spinner(tick)
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from pickplace.arm import Arm
 from pickplace.controller import ComputedTorqueController, ControlOutput, Gains
+from pickplace.controller_kind import ControllerKind
 from pickplace.description import RobotDescription
 from pickplace.errors import ConfigError
 from pickplace.plant import Plant, PlantOptions
@@ -24,10 +25,14 @@ from pickplace.reference import (
     StopReference,
     make_reference,
 )
+from pickplace.robust_controller import RobustController
 
 
 class ClosedLoop:
-    """A plant driven by the computed-torque controller towards the current reference."""
+    """A plant driven by the computed-torque controller towards the current reference.
+
+    `controller` picks the seed's or the robust controller (default: the description's).
+    """
 
     def __init__(
         self,
@@ -37,12 +42,17 @@ class ClosedLoop:
         plant_options: PlantOptions | None = None,
         gains: Gains | None = None,
         controller_description: RobotDescription | None = None,
+        controller: ControllerKind | None = None,
     ) -> None:
         self.description = description
         self.plant = Plant(description, q0, options=plant_options)
-        self.controller = ComputedTorqueController(
-            Arm(controller_description or description), gains
-        )
+        model = Arm(controller_description or description)
+        kind = description.controller if controller is None else controller
+        self.controller: ComputedTorqueController | RobustController
+        if kind is ControllerKind.ROBUST:
+            self.controller = RobustController(model, gains)
+        else:
+            self.controller = ComputedTorqueController(model, gains)
         self.reference: Reference = StepReference(self.plant.q.copy(), 0.0)
         self.last_output = ControlOutput(np.zeros(6), np.zeros(6, dtype=bool))
 

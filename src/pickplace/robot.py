@@ -1,0 +1,137 @@
+"""The robot itself, with no bus: closed loop, bricks and gripper, one control tick at a time.
+
+`RobotNode` puts it on a bus; a direct port (sweeps) drives it in the same process. Commands
+take effect at the start of the next tick: a joint command replaces any pending one (the
+latest wins), gripper commands are carried out in order before the controller runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pickplace.controller import ControllerKind
+from pickplace.description import RobotDescription
+from pickplace.ik import LIMIT_TOLERANCE, tool_yaw
+from pickplace.messages import (
+    Brick,
+    GripAction,
+    GripCommand,
+    JointCommand,
+    JointState,
+    ReferenceMode,
+)
+from pickplace.plant import PlantOptions
+from pickplace.simulation import ClosedLoop
+from pickplace.world import World
+
+
+class Robot:
+    """The simulated arm and the bricks; see the module docstring."""
+
+    def __init__(
+        self,
+        description: RobotDescription,
+        q0: np.ndarray | None = None,
+        plant_options: PlantOptions | None = None,
+        controller: ControllerKind | None = None,
+    ) -> None:
+        self.description = description
+        start = description.rest_q if q0 is None else q0
+        self.loop = ClosedLoop(
+            description,
+            np.array(start, dtype=float),
+            plant_options=plant_options,
+            controller=controller,
+        )
+        self.world = World.of([])
+        self._command_pending: JointCommand | None = None  # the latest one wins
+        self._lower, self._upper = description.lower, description.upper
+        self._grip_pending: list[GripCommand] = []
+        self._grip_seq = 0
+        self.state = self._state()
+
+    def command(self, command: JointCommand) -> bool:
+        """Take a joint command for the next tick; False (ignored) for a target outside the
+        joint limits (the motion server never sends one)."""
+        q = np.array(command.q)
+        if command.mode is ReferenceMode.MOVE and not np.all(
+            (q >= self._lower - LIMIT_TOLERANCE) & (q <= self._upper + LIMIT_TOLERANCE)
+        ):
+            return False
+        self._command_pending = command
+        return True
+
+    def grip(self, command: GripCommand) -> None:
+        """Queue a gripper command for the next tick."""
+        self._grip_pending.append(command)
+
+    def set_bricks(self, bricks: tuple[Brick, ...]) -> str:
+        """Replace the bricks (nothing held); "" or why they were refused."""
+        names = [b.name for b in bricks]
+        if len(set(names)) != len(names):
+            return "duplicate brick names"
+        if any(not (math.isfinite(b.size) and b.size > 0) for b in bricks):
+            return "brick size must be > 0"
+        if any(not b.name for b in bricks):
+            return "brick names must be non-empty"
+        self.release_all()
+        self.world = World.of(list(bricks))
+        return ""
+
+    def release_all(self) -> None:
+        """Drop whatever is held (the payload goes with it)."""
+        self.world.release()
+        self.loop.set_payload(0.0)
+
+    def _ee_pose(self) -> tuple[np.ndarray, float]:
+        T = self.loop.plant.arm.fk(self.loop.plant.q)
+        return T[:3, 3].copy(), tool_yaw(T)
+
+    def _apply_grip(self, command: GripCommand) -> None:
+        if command.action is GripAction.CLOSE:
+            ee, _ = self._ee_pose()
+            if self.world.grasp(ee, self.description.reach_threshold):
+                self.loop.set_payload(self.description.payload_mass)
+        else:
+            self.release_all()
+        self._grip_seq = command.seq
+
+    def _state(self) -> JointState:
+        plant, out = self.loop.plant, self.loop.last_output
+        return JointState(
+            t=plant.t,
+            q=tuple(plant.q.tolist()),
+            qd=tuple(plant.qd.tolist()),
+            q_ref=tuple(self.loop.reference.sample(plant.t).q.tolist()),
+            tau=tuple(out.tau.tolist()),
+            saturated=tuple(out.saturated.tolist()),
+            held=self.world.held,
+            grip_seq=self._grip_seq,
+        )
+
+    def apply_pending(self) -> None:
+        """Start of a tick: the pending joint command, then the gripper commands."""
+        command, self._command_pending = self._command_pending, None
+        if command is not None and command.mode is ReferenceMode.HOLD:
+            self.loop.hold()
+        elif command is not None:
+            self.loop.set_target(np.array(command.q), command.reference)
+        for grip in self._grip_pending:
+            self._apply_grip(grip)
+        self._grip_pending.clear()
+
+    def finish_tick(self) -> JointState:
+        """End of a tick (after the plant stepped): carry the held brick; the new state."""
+        if self.world.held:
+            ee, yaw = self._ee_pose()
+            self.world.carry(ee, yaw)
+        self.state = self._state()
+        return self.state
+
+    def tick(self) -> JointState:
+        """One control period: commands, controller and plant; the state after it."""
+        self.apply_pending()
+        self.loop.tick()
+        return self.finish_tick()
