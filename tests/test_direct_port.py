@@ -1,0 +1,105 @@
+"""The bus-free direct port against `run_demo`: same joint trajectory, same report.
+
+`run_demo` runs in process on the local bus; its Recorder (the real class, with one hook that
+keeps a reference to it) holds every joint state its client received. The direct port's
+recorder must hold the same states: q within 1e-9 rad at every tick, and the report must be
+equal field for field except the wall time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pickplace.demo as demo_module
+from pickplace.arm import Arm
+from pickplace.controller_kind import ControllerKind
+from pickplace.demo import DemoOptions, run_demo
+from pickplace.description import RobotDescription
+from pickplace.direct_port import DirectRun, RunSpec
+from pickplace.pattern import load_pattern
+from pickplace.plant import PlantOptions
+from pickplace.recording import Recorder
+
+TRAJECTORY_TOLERANCE = 1e-9  # [rad]
+
+CASES = {
+    "ideal plant, seed controller": (None, None),
+    # 2 % mass error and 50 g unknown: the seed's descents fail and retry (failures covered)
+    "model error, seed controller": (
+        PlantOptions(mass_scale=1.02, unknown_payload=0.05),
+        ControllerKind.SEED,
+    ),
+    "model error, friction, lag, robust controller": (
+        PlantOptions(
+            mass_scale=0.85,
+            unknown_payload=0.4,
+            viscous_friction=(0.5,) * 6,
+            coulomb_friction=(0.2,) * 6,
+            motor_time_constant=0.01,
+        ),
+        ControllerKind.ROBUST,
+    ),
+}
+
+
+def _demo_states(monkeypatch, options: DemoOptions) -> tuple[dict, Recorder]:
+    recorders: list[Recorder] = []
+
+    class KeptRecorder(Recorder):
+        def __init__(self) -> None:
+            super().__init__()
+            recorders.append(self)
+
+    monkeypatch.setattr(demo_module, "Recorder", KeptRecorder)
+    report = run_demo(options)
+    assert len(recorders) == 1
+    return report, recorders[0]
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_direct_port_matches_run_demo(
+    case: str, description: RobotDescription, tmp_path: Path, monkeypatch
+) -> None:
+    plant_options, controller = CASES[case]
+    arm = Arm(description)
+    pattern = load_pattern("row", arm)
+    options = DemoOptions(
+        pattern=pattern,
+        arm=arm,
+        out=tmp_path,
+        figures=False,
+        quiet=True,
+        plant_options=plant_options,
+        controller=controller,
+    )
+    demo_report, demo_recorder = _demo_states(monkeypatch, options)
+
+    run = DirectRun(RunSpec(pattern, description, plant_options, controller))
+    direct_report = run.run()
+
+    demo_states, direct_states = demo_recorder.states, run.port.recorder.states
+    assert len(direct_states) == len(demo_states) > 1000  # a row task is > 20 s at 50 Hz
+    t_demo = np.array([s.t for s in demo_states])
+    t_direct = np.array([s.t for s in direct_states])
+    np.testing.assert_array_equal(t_direct, t_demo)
+    q_demo = np.array([s.q for s in demo_states])
+    q_direct = np.array([s.q for s in direct_states])
+    assert np.max(np.abs(q_direct - q_demo)) <= TRAJECTORY_TOLERANCE
+    assert [s.held for s in direct_states] == [s.held for s in demo_states]
+
+    demo_report.pop("wall_time_s")
+    direct_report.pop("wall_time_s")
+    assert direct_report == demo_report
+
+
+def test_cases_cover_success_and_failure(description: RobotDescription) -> None:
+    """The parity cases above are not all the easy path: the seed with model error fails."""
+    arm = Arm(description)
+    pattern = load_pattern("row", arm)
+    plant_options, controller = CASES["model error, seed controller"]
+    report = DirectRun(RunSpec(pattern, description, plant_options, controller)).run()
+    assert any(b["status"] != "placed" for b in report["bricks"])
+    assert any(b["attempts"] > 1 for b in report["bricks"])
