@@ -13,6 +13,7 @@ import numpy as np
 
 from pickplace import __version__
 from pickplace.arm import Arm
+from pickplace.controller_kind import ControllerKind
 from pickplace.errors import ConfigError, PickPlaceError
 from pickplace.reference import ReferenceKind
 
@@ -37,6 +38,20 @@ def _add_reference_option(parser: argparse.ArgumentParser) -> None:
         help="step: q* jumps to the target (the seed's); smooth: quintic, all joints "
         "arriving together (default: step)",
     )
+
+
+def _add_controller_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind],
+        default=None,
+        help="seed: the seed's computed torque; robust: plus a disturbance observer "
+        "(default: the description's, seed)",
+    )
+
+
+def _controller(args: argparse.Namespace) -> ControllerKind | None:
+    return None if args.controller is None else ControllerKind(args.controller)
 
 
 def _load_arm(path: str | None) -> Arm:
@@ -246,7 +261,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
     with _open_zenoh(args) as bus:
-        side = start_robot_side(bus, keys, arm.description)
+        side = start_robot_side(bus, keys, arm.description, controller=_controller(args))
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
             f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
@@ -359,6 +374,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--speed applies in process; a remote robot runs at the speed "
             "`pickplace robot --speed N` was started with"
         )
+    if _networked(args) and args.controller is not None:
+        raise ConfigError(
+            "--controller applies in process; a remote robot runs the controller "
+            "`pickplace robot --controller` was started with"
+        )
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     options = DemoOptions(
@@ -370,6 +390,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         max_retries=args.retries,
         robot_name=args.name,
         speed=args.speed,
+        controller=_controller(args),
     )
     factory = (lambda: _open_zenoh(args)) if _networked(args) else None
     report = run_demo(options, factory)
@@ -487,6 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="simulate at N times real time (default: 1)",
     )
+    _add_controller_option(robot)
     robot.set_defaults(run=cmd_robot)
 
     move = sub.add_parser("move", help="move the end effector to X Y Z (tool down)")
@@ -550,6 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
+    _add_controller_option(demo)
     demo.set_defaults(run=cmd_demo)
 
     cancel = sub.add_parser(
@@ -565,6 +588,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall seconds to wait for the planner's answer (default: 2)",
     )
     cancel.set_defaults(run=cmd_cancel)
+
+    from pickplace.cli_sweep import add_parser as add_sweep
+
+    add_sweep(sub)
     return parser
 
 

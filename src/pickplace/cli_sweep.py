@@ -1,0 +1,157 @@
+"""`pickplace sweep`: the Monte Carlo study's command (parser and run)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tomllib
+
+from pickplace.arm import Arm
+from pickplace.controller_kind import ControllerKind
+from pickplace.errors import ConfigError
+from pickplace.reference import ReferenceKind
+
+DEFAULT_RUNS = 100
+MAX_CHUNK = 50  # runs per chunk at most: a lost worker loses little, progress stays live
+
+
+def add_parser(subparsers) -> None:
+    """Register `sweep` on the CLI's subcommands."""
+    from pickplace.sweep import Variation
+
+    names = ", ".join(v.value for v in Variation)
+    sweep = subparsers.add_parser(
+        "sweep",
+        help="run N randomised tasks; write runs.csv, summary.json and sweep.png",
+        description="Monte Carlo study of the task: each run draws its parameters from "
+        "(--seed, run index), so results do not depend on --jobs or the backend.",
+    )
+    sweep.add_argument(
+        "--robot",
+        metavar="FILE",
+        help="robot description TOML (default: the shipped seed arm, crane.toml)",
+    )
+    sweep.add_argument(
+        "--runs", type=int, default=DEFAULT_RUNS, metavar="N", help="number of runs (100)"
+    )
+    sweep.add_argument(
+        "--pattern",
+        default="row",
+        help="a shipped pattern (row, tower, pyramid) or a TOML file (default: row)",
+    )
+    sweep.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="NAME=LO:HI",
+        help=f"draw NAME uniformly in [LO, HI] per run (repeatable); NAME is one of {names}",
+    )
+    sweep.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind],
+        default=None,
+        help="joint controller of every run (default: the description's, seed)",
+    )
+    sweep.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
+    sweep.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="J",
+        help="local worker processes (default: the number of CPUs)",
+    )
+    sweep.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on an existing Dask distributed cluster (pip install 'pickplace[cluster]')",
+    )
+    sweep.add_argument(
+        "--chunk", type=int, default=None, metavar="K", help="runs per chunk (default: auto)"
+    )
+    sweep.add_argument(
+        "--reference",
+        choices=[k.value for k in ReferenceKind],
+        default=ReferenceKind.STEP.value,
+        help="step (the seed's) or smooth references (default: step)",
+    )
+    sweep.add_argument(
+        "--retries",
+        type=int,
+        default=2,
+        metavar="N",
+        help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
+    )
+    sweep.add_argument(
+        "--out", default="out/sweep", metavar="DIR", help="output folder (default: out/sweep)"
+    )
+    sweep.set_defaults(run=cmd_sweep)
+
+
+def _chunk_size(runs: int, workers: int) -> int:
+    # about four chunks per worker, so an uneven split still keeps every worker busy
+    return max(1, min(MAX_CHUNK, math.ceil(runs / (4 * workers))))
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run the sweep and write its three files (nothing on bad input or interruption)."""
+    from tqdm import tqdm
+
+    from pickplace.output import prepare_dir, write_atomic, write_json, write_png
+    from pickplace.pattern import load_pattern, resolve_pattern
+    from pickplace.sweep import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
+    from pickplace.sweep_backends import DaskCluster, ProcessPool
+    from pickplace.sweep_figures import sweep_figure
+
+    ranges = tuple(parse_vary(text) for text in args.vary)
+    if args.jobs is not None and args.scheduler is not None:
+        raise ConfigError("give --jobs or --scheduler, not both")
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError(f"--chunk must be >= 1, got {args.chunk}")
+    if args.retries < 0:
+        raise ConfigError(f"--retries must be >= 0, got {args.retries}")
+    arm = Arm.default() if args.robot is None else Arm.from_file(args.robot)
+    description = arm.description
+    pattern = load_pattern(args.pattern, arm)  # checked here, once, with a clear message
+    path = resolve_pattern(args.pattern)
+    raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    controller = (
+        description.controller if args.controller is None else ControllerKind(args.controller)
+    )
+    config = SweepConfig(
+        description=description,
+        pattern_raw=raw,
+        pattern_source=pattern.source,
+        runs=args.runs,
+        ranges=ranges,
+        controller=controller,
+        seed=args.seed,
+        reference=ReferenceKind(args.reference),
+        max_retries=args.retries,
+    )
+    out = prepare_dir(args.out)
+    if args.scheduler is not None:
+        backend: DaskCluster | ProcessPool = DaskCluster(args.scheduler)
+        workers = 8  # unknown here; enough chunks for a small cluster
+    else:
+        jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+        backend = ProcessPool(jobs)
+        workers = jobs
+    size = args.chunk or _chunk_size(config.runs, workers)
+    quiet = not sys.stderr.isatty()
+    with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
+        rows = run_sweep(config, backend, size, bar.update)
+    summary = summarize(config, rows)
+    write_atomic(out / "runs.csv", runs_csv(rows))
+    write_png(out / "sweep.png", sweep_figure(summary, rows))
+    write_json(out / "summary.json", summary)  # last: its presence means a complete sweep
+    bricks, tasks = summary["brick_success"], summary["task_success"]
+    print(
+        f"{config.runs} runs of {raw['name']!r}, {controller.value} controller: bricks "
+        f"{100 * bricks['rate']:.2f} % within {1000 * description.reach_threshold:g} mm "
+        f"(95 % CI {100 * bricks['wilson95'][0]:.2f}-{100 * bricks['wilson95'][1]:.2f} %), "
+        f"tasks {100 * tasks['rate']:.2f} %"
+    )
+    print(f"wrote {out / 'runs.csv'}, {out / 'summary.json'}, {out / 'sweep.png'}")
+    return 0

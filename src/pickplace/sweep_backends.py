@@ -1,0 +1,87 @@
+"""Where a sweep's chunks of runs are computed: this process, a local process pool, or an
+existing Dask distributed cluster (`--scheduler tcp://HOST:PORT`, extra `pickplace[cluster]`).
+
+Every backend runs the same `run_chunk` on the same chunks; rows carry their run index and
+are sorted afterwards, so the order in which chunks finish never shows in the results.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from typing import Any
+
+from pickplace.errors import ConfigError
+from pickplace.sweep import Progress, SweepConfig, run_chunk
+
+Rows = list[dict[str, Any]]
+DASK_CONNECT_TIMEOUT = 10.0  # [s] wall to reach the scheduler
+
+
+def serial(config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress) -> Rows:
+    """Every chunk in this process, in order."""
+    rows: Rows = []
+    for chunk in chunks:
+        rows += run_chunk(config, chunk)
+        progress(len(chunk))
+    return rows
+
+
+class ProcessPool:
+    """A local pool of `jobs` worker processes (spawned: no state shared with this one)."""
+
+    def __init__(self, jobs: int) -> None:
+        if jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, got {jobs}")
+        self.jobs = jobs
+
+    def __call__(
+        self, config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress
+    ) -> Rows:
+        if self.jobs == 1:
+            return serial(config, chunks, progress)
+        rows: Rows = []
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(self.jobs, mp_context=context) as pool:
+            futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    rows += future.result()
+                    progress(len(futures[future]))
+            except BaseException:
+                for future in futures:
+                    future.cancel()
+                raise
+        return rows
+
+
+class DaskCluster:
+    """An existing Dask distributed scheduler at `address` (tcp://HOST:PORT)."""
+
+    def __init__(self, address: str) -> None:
+        if not address.startswith("tcp://") or ":" not in address[len("tcp://") :]:
+            raise ConfigError(f"--scheduler must be tcp://HOST:PORT, got {address!r}")
+        self.address = address
+
+    def __call__(
+        self, config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress
+    ) -> Rows:
+        try:
+            from distributed import Client, as_completed
+        except ImportError:
+            raise ConfigError(
+                "--scheduler needs Dask distributed: pip install 'pickplace[cluster]'"
+            ) from None
+        try:
+            client = Client(self.address, timeout=DASK_CONNECT_TIMEOUT)
+        except OSError as exc:
+            raise ConfigError(f"cannot reach the Dask scheduler {self.address}: {exc}") from None
+        rows: Rows = []
+        with client:
+            # pure=False: a chunk is computed once per sweep, never served from a cache
+            futures = [client.submit(run_chunk, config, chunk, pure=False) for chunk in chunks]
+            sizes = {future.key: len(chunk) for future, chunk in zip(futures, chunks, strict=True)}
+            for future in as_completed(futures):
+                rows += future.result()
+                progress(sizes[future.key])
+        return rows
