@@ -1,0 +1,235 @@
+"""`pickplace sweep`: bad --vary input, determinism across --jobs and backends, and a small
+sweep's summary.json against numbers recomputed here from its runs.csv.
+
+Runs are kept few and short (row, a handful of runs) so the file stays fast; the pool and
+Dask tests start worker processes and are marked slow.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from pathlib import Path
+
+import pytest
+
+from pickplace.cli import main
+from pickplace.sweep import Variation
+
+VARY = [
+    "--vary",
+    "mass_scale=0.97:1.03",
+    "--vary",
+    "unknown_payload=0:0.05",
+    "--vary",
+    "brick_jitter=0:0.01",
+    "--vary",
+    "brick_yaw_jitter=0:0.2",
+]
+RUNS = 6
+
+
+def _sweep(out: Path, *extra: str, runs: int = RUNS) -> None:
+    code = main(["sweep", "--runs", str(runs), "--out", str(out), *VARY, *extra])
+    assert code == 0
+    for name in ("runs.csv", "summary.json", "sweep.png"):
+        assert (out / name).is_file()
+
+
+@pytest.mark.parametrize(
+    ("spec", "needle"),
+    [
+        ("gravity=0:1", "unknown parameter 'gravity'"),
+        ("mass_scale=1.2:0.8", "LO 1.2 is above HI 0.8"),
+        ("mass_scale=nan:1.1", "no NaN or inf"),
+        ("unknown_payload=0:nan", "no NaN or inf"),
+        ("unknown_payload=0:inf", "no NaN or inf"),
+        ("unknown_payload", "expected NAME=LO:HI"),
+        ("unknown_payload=0-1", "expected NAME=LO:HI"),
+        ("motor_lag=a:b", "must be numbers"),
+        ("motor_lag=-0.1:0.1", "must be >= 0"),
+        ("mass_scale=0:1", "mass_scale must be > 0"),
+    ],
+)
+def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    code = main(["sweep", "--runs", "3", "--vary", spec, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1
+    assert needle in lines[0] and spec in lines[0]
+    assert "Traceback" not in captured.err
+    assert not out.exists()  # nothing half-written: the folder is not even made
+
+
+def test_same_parameter_twice_is_refused(tmp_path: Path, capsys) -> None:
+    code = main(
+        [
+            "sweep",
+            "--vary",
+            "motor_lag=0:0.01",
+            "--vary",
+            "motor_lag=0:0.02",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 2
+    assert "once" in capsys.readouterr().err
+
+
+def _read_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _wilson(k: int, n: int) -> tuple[float, float]:
+    # textbook form: (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)
+    z = statistics.NormalDist().inv_cdf(0.975)
+    p = k / n
+    root = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    denominator = 1 + z * z / n
+    return (p + z * z / (2 * n) - root) / denominator, (p + z * z / (2 * n) + root) / denominator
+
+
+def _spearman(x: list[float], y: list[float]) -> float:
+    def ranks(values: list[float]) -> list[float]:
+        out = [0.0] * len(values)
+        order = sorted(range(len(values)), key=lambda i: values[i])
+        i = 0
+        while i < len(order):
+            j = i
+            while j + 1 < len(order) and values[order[j + 1]] == values[order[i]]:
+                j += 1
+            for k in range(i, j + 1):
+                out[order[k]] = (i + j) / 2 + 1
+            i = j + 1
+        return out
+
+    return statistics.correlation(ranks(x), ranks(y))
+
+
+def test_summary_matches_its_runs_csv(tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    _sweep(out, "--jobs", "1", runs=8)
+    rows = _read_rows(out / "runs.csv")
+    summary = json.loads((out / "summary.json").read_text())
+    assert [int(r["run"]) for r in rows] == list(range(8))
+    assert summary["runs"] == 8
+
+    ok = sum(int(r["bricks_ok"]) for r in rows)
+    total = sum(int(r["bricks"]) for r in rows)
+    assert total == 8 * 4  # row has four bricks
+    bricks = summary["brick_success"]
+    assert (bricks["successes"], bricks["trials"]) == (ok, total)
+    assert bricks["rate"] == pytest.approx(ok / total, abs=1e-15)
+    assert bricks["wilson95"] == pytest.approx(_wilson(ok, total), abs=1e-12)
+    tasks = sum(r["task_ok"] == "true" for r in rows)
+    assert summary["task_success"]["successes"] == tasks
+    assert summary["task_success"]["wilson95"] == pytest.approx(_wilson(tasks, 8), abs=1e-12)
+
+    # brick success is a placement within the reach threshold, counted per brick column
+    names = [c[: -len("_status")] for c in rows[0] if c.endswith("_status")]
+    for r in rows:
+        placed = [r[f"{n}_status"] == "placed" and float(r[f"{n}_error_m"]) < 0.01 for n in names]
+        assert sum(placed) == int(r["bricks_ok"])
+
+    errors = [float(r[f"{n}_error_m"]) for r in rows for n in names if r[f"{n}_error_m"]]
+    cuts = statistics.quantiles(errors, n=100, method="inclusive")
+    assert summary["placement_error_m"]["p50"] == pytest.approx(cuts[49], rel=1e-12)
+    assert summary["placement_error_m"]["p95"] == pytest.approx(cuts[94], rel=1e-12)
+    assert summary["placement_error_m"]["max"] == max(errors)
+    times = [float(r["task_time_s"]) for r in rows]
+    cuts = statistics.quantiles(times, n=100, method="inclusive")
+    assert summary["task_time_s"]["p50"] == pytest.approx(cuts[49], rel=1e-12)
+
+    for name in ("mass_scale", "unknown_payload", "brick_jitter", "brick_yaw_jitter"):
+        sens = summary["sensitivity"][name]
+        x = [float(r[name]) for r in rows]
+        y = [int(r["bricks_ok"]) / int(r["bricks"]) for r in rows]
+        if len(set(y)) > 1:
+            assert sens["spearman_rho"] == pytest.approx(_spearman(x, y), abs=1e-12)
+        else:
+            assert sens["spearman_rho"] is None
+        assert sum(b["runs"] for b in sens["bins"]) == 8
+        assert sum(b["brick_success"]["successes"] for b in sens["bins"]) == ok
+        low, high = sens["low"], sens["high"]
+        assert all(low <= v <= high for v in x)
+    # parameters that were not varied keep their nominal values
+    assert all(float(r["viscous_friction"]) == 0.0 for r in rows)
+    assert all(float(r["motor_lag"]) == 0.0 for r in rows)
+    assert set(summary["vary"]) == {
+        "mass_scale",
+        "unknown_payload",
+        "brick_jitter",
+        "brick_yaw_jitter",
+    }
+
+
+def test_parameters_depend_on_seed_and_index_only(tmp_path: Path) -> None:
+    """Run i's draws are the same in a 3-run and a 6-run sweep; another seed changes them."""
+    _sweep(tmp_path / "a", "--jobs", "1", runs=3)
+    _sweep(tmp_path / "b", "--jobs", "1", "--chunk", "2", runs=RUNS)
+    _sweep(tmp_path / "c", "--jobs", "1", "--seed", "7", runs=3)
+    a, b, c = (_read_rows(tmp_path / d / "runs.csv") for d in "abc")
+    assert a == b[:3]
+    columns = [v.value for v in Variation]
+    assert all(a[i][k] != c[i][k] for i in range(3) for k in ("mass_scale", "unknown_payload"))
+    assert columns == list(a[0])[1 : 1 + len(columns)]
+
+
+@pytest.mark.slow
+def test_runs_csv_is_the_same_for_any_jobs(tmp_path: Path) -> None:
+    _sweep(tmp_path / "one", "--jobs", "1")
+    _sweep(tmp_path / "two", "--jobs", "2", "--chunk", "1")
+    _sweep(tmp_path / "three", "--jobs", "2", "--chunk", "4")
+    one = (tmp_path / "one" / "runs.csv").read_bytes()
+    assert (tmp_path / "two" / "runs.csv").read_bytes() == one
+    assert (tmp_path / "three" / "runs.csv").read_bytes() == one
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_the_local_results(tmp_path: Path) -> None:
+    """A LocalCluster on 127.0.0.1 (port chosen free now), two worker processes; stopped."""
+    from distributed import LocalCluster
+    from nodes_helpers import free_port
+
+    port = free_port()
+    cluster = LocalCluster(
+        host="127.0.0.1",
+        scheduler_port=port,
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        worker_dashboard_address=None,
+    )
+    try:
+        assert cluster.scheduler_address == f"tcp://127.0.0.1:{port}"
+        _sweep(tmp_path / "dask", "--scheduler", cluster.scheduler_address, "--chunk", "2")
+    finally:
+        cluster.close()
+    _sweep(tmp_path / "local", "--jobs", "1")
+    local = (tmp_path / "local" / "runs.csv").read_bytes()
+    assert (tmp_path / "dask" / "runs.csv").read_bytes() == local
+    dask_summary = json.loads((tmp_path / "dask" / "summary.json").read_text())
+    local_summary = json.loads((tmp_path / "local" / "summary.json").read_text())
+    assert dask_summary == local_summary
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
+    from nodes_helpers import free_port
+
+    import pickplace.sweep_backends
+
+    monkeypatch.setattr(pickplace.sweep_backends, "DASK_CONNECT_TIMEOUT", 1.0)  # not 10 s
+
+    address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
+    code = main(["sweep", "--runs", "2", "--scheduler", address, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and "Dask scheduler" in err[0]
+    assert not (tmp_path / "o" / "runs.csv").exists()
