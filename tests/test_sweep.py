@@ -154,6 +154,8 @@ def test_summary_matches_its_runs_csv(tmp_path: Path) -> None:
             assert sens["spearman_rho"] == pytest.approx(_spearman(x, y), abs=1e-12)
         else:
             assert sens["spearman_rho"] is None
+        times = [float(r["task_time_s"]) for r in rows]
+        assert sens["spearman_rho_task_time"] == pytest.approx(_spearman(x, times), abs=1e-12)
         assert sum(b["runs"] for b in sens["bins"]) == 8
         assert sum(b["brick_success"]["successes"] for b in sens["bins"]) == ok
         low, high = sens["low"], sens["high"]
@@ -233,3 +235,47 @@ def test_unreachable_scheduler_is_one_line(tmp_path: Path, capsys, monkeypatch) 
     assert code == 2
     assert len(err) == 1 and "Dask scheduler" in err[0]
     assert not (tmp_path / "o" / "runs.csv").exists()
+
+
+def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
+    """A row of the sweep equals the row made from `run_demo`'s report for the same drawn
+    parameters (jittered bricks, model error, robust controller), through the real CLI's
+    config and the worker's `run_chunk`."""
+    import tomllib
+
+    from pickplace.arm import Arm
+    from pickplace.controller_kind import ControllerKind
+    from pickplace.demo import DemoOptions, run_demo
+    from pickplace.pattern import resolve_pattern
+    from pickplace.sweep import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
+    from pickplace.sweep import run_spec as make_spec
+
+    arm = Arm.default()
+    path = resolve_pattern("row")
+    config = SweepConfig(
+        description=arm.description,
+        pattern_raw=tomllib.loads(path.read_text(encoding="utf-8")),
+        pattern_source=str(path),
+        runs=3,
+        ranges=tuple(parse_vary(v) for v in VARY[1::2]),
+        controller=ControllerKind.ROBUST,
+        seed=5,
+    )
+    index = 2
+    swept = run_chunk(config, (index,))[0]
+    params = draw_parameters(config, index, arm)
+    spec = make_spec(config, params)
+    assert params.pattern is not None
+    assert params.pattern.bricks[0].start != tuple(config.pattern_raw["brick"][0]["from"])
+    report = run_demo(
+        DemoOptions(
+            pattern=params.pattern,
+            arm=arm,
+            out=tmp_path,
+            figures=False,
+            quiet=True,
+            plant_options=spec.plant_options,
+            controller=spec.controller,
+        )
+    )
+    assert run_row(config, params, report) == swept

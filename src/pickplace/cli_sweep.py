@@ -96,7 +96,7 @@ def _chunk_size(runs: int, workers: int) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run the sweep and write its three files (nothing on bad input or interruption)."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # type: ignore[import-untyped]
 
     from pickplace.output import prepare_dir, write_atomic, write_json, write_png
     from pickplace.pattern import load_pattern, resolve_pattern

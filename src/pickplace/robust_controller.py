@@ -20,7 +20,7 @@ disturbance). The estimate belongs to the plant, not to a goal, so a new target 
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
+import pinocchio as pin  # type: ignore[import-untyped]
 
 from pickplace.arm import Arm
 from pickplace.controller import ControlOutput, Gains

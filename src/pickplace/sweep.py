@@ -103,7 +103,6 @@ class SweepConfig:
     seed: int = 0
     reference: ReferenceKind = ReferenceKind.STEP
     max_retries: int = 2
-    batched: bool = False  # step the plants of a chunk together (see batch)
 
     def __post_init__(self) -> None:
         if self.runs < 1:
@@ -227,12 +226,7 @@ def run_chunk(config: SweepConfig, indices: Sequence[int]) -> list[dict[str, Any
     arm = Arm(config.description)
     params = [draw_parameters(config, i, arm) for i in indices]
     specs = [run_spec(config, p) for p in params]
-    if config.batched and len(specs) > 1:
-        from pickplace.batch import run_batched
-
-        reports = run_batched(specs)
-    else:
-        reports = [DirectRun(spec).run() for spec in specs]
+    reports = [DirectRun(spec).run() for spec in specs]
     return [run_row(config, p, r) for p, r in zip(params, reports, strict=True)]
 
 
@@ -291,11 +285,13 @@ def _rate(successes: int, trials: int) -> dict[str, Any]:
 
 
 def _percentiles(values: Sequence[float]) -> dict[str, float | None]:
-    if not values:
-        return {f"p{p}": None for p in PERCENTILES} | {"max": None}
-    array = np.array(values, dtype=np.float64)
-    out: dict[str, float | None] = {f"p{p}": float(np.percentile(array, p)) for p in PERCENTILES}
-    out["max"] = float(array.max())
+    out: dict[str, float | None] = {f"p{p}": None for p in PERCENTILES}
+    out["max"] = None
+    if values:
+        array = np.array(values, dtype=np.float64)
+        for p in PERCENTILES:
+            out[f"p{p}"] = float(np.percentile(array, p))
+        out["max"] = float(array.max())
     return out
 
 
@@ -324,7 +320,8 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float | None:
 
 def sensitivity(rows: Sequence[dict[str, Any]], r: VaryRange) -> dict[str, Any]:
     """How brick success depends on one varied parameter: Spearman's rho between the value
-    and a run's fraction of bricks placed, and the brick success rate in equal-width bins."""
+    and a run's fraction of bricks placed (and its task time), and the brick success rate
+    in equal-width bins of the value."""
     x = np.array([row[r.variation.value] for row in rows], dtype=np.float64)
     ok = np.array([row["bricks_ok"] for row in rows], dtype=np.float64)
     total = np.array([row["bricks"] for row in rows], dtype=np.float64)
@@ -344,7 +341,14 @@ def sensitivity(rows: Sequence[dict[str, Any]], r: VaryRange) -> dict[str, Any]:
                 "brick_success": _rate(int(ok[inside].sum()), bricks),
             }
         )
-    return {"low": r.low, "high": r.high, "spearman_rho": spearman(x, ok / total), "bins": bins}
+    times = np.array([row["task_time_s"] for row in rows], dtype=np.float64)
+    return {
+        "low": r.low,
+        "high": r.high,
+        "spearman_rho": spearman(x, ok / total),
+        "spearman_rho_task_time": spearman(x, times),
+        "bins": bins,
+    }
 
 
 def summarize(config: SweepConfig, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
