@@ -22,21 +22,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from pickplace.arm import Arm
-from pickplace.controller_kind import ControllerKind
-from pickplace.demo import DemoOptions, run_demo
-from pickplace.pattern import load_pattern, resolve_pattern
-from pickplace.plant import PlantOptions
-from pickplace.sweep import SweepConfig, parse_vary, run_chunk, run_sweep
-from pickplace.sweep_backends import ProcessPool
+from pickplace.app.demo import DemoOptions, run_demo
+from pickplace.app.sweep import SweepConfig, parse_vary, run_chunk, run_sweep
+from pickplace.app.sweep_backends import ProcessPool
+from pickplace.model.arm import Arm
+from pickplace.model.controller_kind import ControllerKind
+from pickplace.sim.plant import PlantOptions
+from pickplace.task.pattern import load_pattern, resolve_pattern
 
 SINGLE_RUNS = 40
 DEMO_RUNS = 8
@@ -75,22 +73,16 @@ def _single(config: SweepConfig) -> float:
 def _demo() -> float:
     arm = Arm.default()
     pattern = load_pattern("row", arm)
-    options = PlantOptions(mass_scale=1.1, unknown_payload=0.2)
-    with tempfile.TemporaryDirectory() as tmp:
-        demo = DemoOptions(
-            pattern=pattern,
-            arm=arm,
-            out=Path(tmp),
-            figures=False,
-            quiet=True,
-            plant_options=options,
-            controller=ControllerKind.ROBUST,
-        )
-        run_demo(demo)
-        t0 = time.perf_counter()
-        for _ in range(DEMO_RUNS):
-            run_demo(demo)
-        return DEMO_RUNS / (time.perf_counter() - t0)
+    demo = DemoOptions(
+        robot=arm.description,
+        plant_options=PlantOptions(mass_scale=1.1, unknown_payload=0.2),
+        controller=ControllerKind.ROBUST,
+    )
+    run_demo(pattern, demo)
+    t0 = time.perf_counter()
+    for _ in range(DEMO_RUNS):
+        run_demo(pattern, demo)
+    return DEMO_RUNS / (time.perf_counter() - t0)
 
 
 def _pool(config: SweepConfig, jobs: int) -> float:

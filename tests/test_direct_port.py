@@ -8,20 +8,19 @@ equal field for field except the wall time.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-import pickplace.demo as demo_module
-from pickplace.arm import Arm
-from pickplace.controller_kind import ControllerKind
-from pickplace.demo import DemoOptions, run_demo
-from pickplace.description import RobotDescription
-from pickplace.direct_port import DirectRun, RunSpec
-from pickplace.pattern import load_pattern
-from pickplace.plant import PlantOptions
-from pickplace.recording import Recorder
+import pickplace.app.demo as demo_module
+from pickplace.app.demo import DemoOptions, run_demo
+from pickplace.app.direct_run import DirectRun, RunSpec
+from pickplace.app.report import Report
+from pickplace.app.state_recorder import Recorder
+from pickplace.model.controller_kind import ControllerKind
+from pickplace.model.description import RobotDescription
+from pickplace.sim.plant import PlantOptions
+from pickplace.task.pattern import Pattern, load_pattern
+from pickplace.task.runner import BrickStatus
 
 TRAJECTORY_TOLERANCE = 1e-9  # [rad]
 
@@ -45,7 +44,7 @@ CASES = {
 }
 
 
-def _demo_states(monkeypatch, options: DemoOptions) -> tuple[dict, Recorder]:
+def _demo_states(monkeypatch, pattern: Pattern, options: DemoOptions) -> tuple[Report, Recorder]:
     recorders: list[Recorder] = []
 
     class KeptRecorder(Recorder):
@@ -54,33 +53,24 @@ def _demo_states(monkeypatch, options: DemoOptions) -> tuple[dict, Recorder]:
             recorders.append(self)
 
     monkeypatch.setattr(demo_module, "Recorder", KeptRecorder)
-    report = run_demo(options)
+    report = run_demo(pattern, options)
     assert len(recorders) == 1
     return report, recorders[0]
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_direct_port_matches_run_demo(
-    case: str, description: RobotDescription, tmp_path: Path, monkeypatch
+    case: str, description: RobotDescription, monkeypatch
 ) -> None:
     plant_options, controller = CASES[case]
-    arm = Arm(description)
-    pattern = load_pattern("row", arm)
-    options = DemoOptions(
-        pattern=pattern,
-        arm=arm,
-        out=tmp_path,
-        figures=False,
-        quiet=True,
-        plant_options=plant_options,
-        controller=controller,
-    )
-    demo_report, demo_recorder = _demo_states(monkeypatch, options)
+    pattern = load_pattern("row", description)
+    options = DemoOptions(robot=description, plant_options=plant_options, controller=controller)
+    demo_report, demo_recorder = _demo_states(monkeypatch, pattern, options)
 
     run = DirectRun(RunSpec(pattern, description, plant_options, controller))
     direct_report = run.run()
 
-    demo_states, direct_states = demo_recorder.states, run.port.recorder.states
+    demo_states, direct_states = demo_recorder.states, run.recorder.states
     assert len(direct_states) == len(demo_states) > 1000  # a row task is > 20 s at 50 Hz
     t_demo = np.array([s.t for s in demo_states])
     t_direct = np.array([s.t for s in direct_states])
@@ -90,16 +80,20 @@ def test_direct_port_matches_run_demo(
     assert np.max(np.abs(q_direct - q_demo)) <= TRAJECTORY_TOLERANCE
     assert [s.held for s in direct_states] == [s.held for s in demo_states]
 
-    demo_report.pop("wall_time_s")
-    direct_report.pop("wall_time_s")
-    assert direct_report == demo_report
+    demo_json, direct_json = demo_report.to_json(), direct_report.to_json()
+    demo_json.pop("wall_time_s")
+    direct_json.pop("wall_time_s")
+    assert direct_json == demo_json
+    assert direct_report.final_bricks == demo_report.final_bricks
+    assert direct_report.violations == demo_report.violations
 
 
 def test_cases_cover_success_and_failure(description: RobotDescription) -> None:
     """The parity cases above are not all the easy path: the seed with model error fails."""
-    arm = Arm(description)
-    pattern = load_pattern("row", arm)
+    pattern = load_pattern("row", description)
     plant_options, controller = CASES["model error, seed controller"]
     report = DirectRun(RunSpec(pattern, description, plant_options, controller)).run()
-    assert any(b["status"] != "placed" for b in report["bricks"])
-    assert any(b["attempts"] > 1 for b in report["bricks"])
+    assert any(b.status is not BrickStatus.PLACED for b in report.bricks)
+    assert any(b.attempts > 1 for b in report.bricks)
+    nominal = DirectRun(RunSpec(pattern, description)).run()
+    assert nominal.all_placed

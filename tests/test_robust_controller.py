@@ -13,17 +13,17 @@ import tomllib
 import numpy as np
 import pytest
 
-from pickplace.controller_kind import ControllerKind
-from pickplace.description import (
+from pickplace.errors import DescriptionError
+from pickplace.model.controller_kind import ControllerKind
+from pickplace.model.description import (
     RobotDescription,
     default_description_path,
     load_description,
     parse_description,
 )
-from pickplace.errors import DescriptionError
-from pickplace.plant import PlantOptions
-from pickplace.robust_controller import RobustController
-from pickplace.simulation import ClosedLoop
+from pickplace.sim.closed_loop import ClosedLoop
+from pickplace.sim.plant import PlantOptions
+from pickplace.sim.robust_controller import RobustController
 
 HOLD_TICKS = 1000  # 20 s at 50 Hz: the slowest decay, exp(-kd t / 2) on j3, is e^-50 by then
 TARGET = np.array([0.4, 1.1, -1.3, 0.2, -0.3, 0.1])  # [rad] arm reaching out, inside limits

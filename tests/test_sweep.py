@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from pickplace.app.sweep import Variation
 from pickplace.cli import main
-from pickplace.sweep import Variation
 
 VARY = [
     "--vary",
@@ -225,9 +225,9 @@ def test_dask_cluster_gives_the_local_results(tmp_path: Path) -> None:
 def test_unreachable_scheduler_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
     from nodes_helpers import free_port
 
-    import pickplace.sweep_backends
+    import pickplace.app.sweep_backends
 
-    monkeypatch.setattr(pickplace.sweep_backends, "DASK_CONNECT_TIMEOUT", 1.0)  # not 10 s
+    monkeypatch.setattr(pickplace.app.sweep_backends, "DASK_CONNECT_TIMEOUT", 1.0)  # not 10 s
 
     address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
     code = main(["sweep", "--runs", "2", "--scheduler", address, "--out", str(tmp_path / "o")])
@@ -243,12 +243,12 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     config and the worker's `run_chunk`."""
     import tomllib
 
-    from pickplace.arm import Arm
-    from pickplace.controller_kind import ControllerKind
-    from pickplace.demo import DemoOptions, run_demo
-    from pickplace.pattern import resolve_pattern
-    from pickplace.sweep import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
-    from pickplace.sweep import run_spec as make_spec
+    from pickplace.app.demo import DemoOptions, run_demo
+    from pickplace.app.sweep import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
+    from pickplace.app.sweep import run_spec as make_spec
+    from pickplace.model.arm import Arm
+    from pickplace.model.controller_kind import ControllerKind
+    from pickplace.task.pattern import resolve_pattern
 
     arm = Arm.default()
     path = resolve_pattern("row")
@@ -268,14 +268,9 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     assert params.pattern is not None
     assert params.pattern.bricks[0].start != tuple(config.pattern_raw["brick"][0]["from"])
     report = run_demo(
+        params.pattern,
         DemoOptions(
-            pattern=params.pattern,
-            arm=arm,
-            out=tmp_path,
-            figures=False,
-            quiet=True,
-            plant_options=spec.plant_options,
-            controller=spec.controller,
-        )
+            robot=arm.description, plant_options=spec.plant_options, controller=spec.controller
+        ),
     )
-    assert run_row(config, params, report) == swept
+    assert run_row(config, params, report.to_json()) == swept
