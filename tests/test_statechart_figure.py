@@ -58,14 +58,10 @@ class Drawn:
             for p in ax.patches
             if isinstance(p, FancyBboxPatch)
         }
-        self.arrows = [
-            p.get_window_extent(renderer) for p in ax.patches if isinstance(p, FancyArrowPatch)
-        ]
+        self.arrows = [p.get_window_extent(renderer) for p in ax.patches if isinstance(p, FancyArrowPatch)]
         texts = [(t.get_text(), t.get_window_extent(renderer)) for t in fig.texts + ax.texts]
         self.names = [(s, e) for s, e in texts if s in self.state_names]
-        self.labels = [
-            (s, e) for s, e in texts if s not in self.state_names and set(events(s)) & all_events()
-        ]
+        self.labels = [(s, e) for s, e in texts if s not in self.state_names and set(events(s)) & all_events()]
         self.others = [(s, e) for s, e in texts if (s, e) not in self.names + self.labels]
 
 

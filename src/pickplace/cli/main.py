@@ -18,15 +18,8 @@ from pickplace.cli import arm, cancel, demo, move, robot, step, sweep
 from pickplace.errors import ExitCode, PickPlaceError
 from pickplace.version import __version__
 
-SUBCOMMANDS = (
-    arm,
-    step,
-    robot,
-    move,
-    demo,
-    sweep,
-    cancel,
-)  # modules, in the order --help lists them
+# modules, in the order --help lists them
+SUBCOMMANDS = (arm, step, robot, move, demo, sweep, cancel)
 
 
 class _Parser(argparse.ArgumentParser):
