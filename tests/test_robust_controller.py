@@ -102,3 +102,20 @@ def test_robust_controller_holds_on_the_ideal_plant() -> None:
     description = load_description()
     loop = _settle(description, ControllerKind.ROBUST, PlantOptions())
     assert np.max(np.abs(TARGET - loop.plant.q)) < 1e-9
+
+
+def test_demo_runs_the_controller_asked_for(tmp_path, capsys) -> None:
+    """`pickplace demo --controller robust` places every brick; the flag is refused with a
+    remote robot (whose controller was chosen when it started), before any connection."""
+    import json
+
+    from pickplace.cli.main import main
+
+    assert main(["demo", "--controller", "robust", "--no-figures", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert all(b["status"] == "placed" for b in report["bricks"])
+    capsys.readouterr()
+    code = main(["demo", "--controller", "robust", "--connect", "tcp/127.0.0.1:9"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and "--controller applies in process" in err[0]

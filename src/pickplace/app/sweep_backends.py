@@ -12,9 +12,15 @@ import multiprocessing
 from typing import Any
 
 from pickplace.app.sweep import Progress, SweepConfig, run_chunk
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, PickPlaceError
 
 Rows = list[dict[str, Any]]
+
+
+class SweepFailedError(PickPlaceError):
+    """The sweep could not finish: a worker process died or the cluster failed."""
+
+
 DASK_CONNECT_TIMEOUT = 10.0  # [s] wall to reach the scheduler
 
 
@@ -48,6 +54,8 @@ class ProcessPool:
                 for future in concurrent.futures.as_completed(futures):
                     rows += future.result()
                     progress(len(futures[future]))
+            except concurrent.futures.process.BrokenProcessPool as exc:
+                raise SweepFailedError(f"a worker process died: {exc}") from None
             except BaseException:
                 for future in futures:
                     future.cancel()
@@ -81,7 +89,14 @@ class DaskCluster:
             # pure=False: a chunk is computed once per sweep, never served from a cache
             futures = [client.submit(run_chunk, config, chunk, pure=False) for chunk in chunks]
             sizes = {future.key: len(chunk) for future, chunk in zip(futures, chunks, strict=True)}
-            for future in as_completed(futures):
-                rows += future.result()
-                progress(sizes[future.key])
+            try:
+                for future in as_completed(futures):
+                    rows += future.result()
+                    progress(sizes[future.key])
+            except PickPlaceError:
+                raise  # a run's own error (e.g. a jitter no draw satisfies): one clear line
+            except Exception as exc:  # lost scheduler or workers, a cancelled chunk
+                raise SweepFailedError(
+                    f"the Dask cluster at {self.address} failed: {type(exc).__name__}: {exc}"
+                ) from None
         return rows

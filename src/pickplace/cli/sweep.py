@@ -91,7 +91,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     from pickplace.app.output import prepare_dir, write_atomic, write_json, write_png
     from pickplace.app.sweep import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
-    from pickplace.app.sweep_backends import DaskCluster, ProcessPool
+    from pickplace.app.sweep_backends import DaskCluster, ProcessPool, SweepFailedError
     from pickplace.app.sweep_figures import sweep_figure
     from pickplace.task.pattern import load_pattern, resolve_pattern
 
@@ -131,8 +131,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         workers = jobs
     size = args.chunk or _chunk_size(config.runs, workers)
     quiet = not sys.stderr.isatty()
-    with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
-        rows = run_sweep(config, backend, size, bar.update)
+    try:
+        with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
+            rows = run_sweep(config, backend, size, bar.update)
+    except SweepFailedError as exc:
+        print(f"pickplace: sweep failed, nothing written: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
     summary = summarize(config, rows)
     write_atomic(out / "runs.csv", runs_csv(rows))
     write_png(out / "sweep.png", sweep_figure(summary, rows))
