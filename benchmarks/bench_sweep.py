@@ -47,6 +47,7 @@ VARY = (
     "brick_yaw_jitter=0:0.2",
 )
 BATCH = 1000  # configurations per batched dynamics call
+PER_RUN_MODELS = 16  # runs (and threads) in the one-model-per-run measurement
 
 
 def _config(runs: int) -> SweepConfig:
@@ -94,8 +95,12 @@ def _pool(config: SweepConfig, jobs: int) -> float:
     return wall
 
 
-def _dynamics() -> tuple[float, float, float]:
-    arm = Arm.default()
+def _dynamics() -> tuple[float, float, float, float]:
+    """[us] per configuration: abaInParallel on one shared model with 1 and 2 threads; with
+    one model per run (threads = runs, the only way its models[thread_id] gives each column
+    its own masses); one pin.aba call from Python."""
+    description = Arm.default().description
+    arm = Arm(description)
     rng = np.random.default_rng(0)
     q = rng.uniform(-1, 1, (6, BATCH))
     v = rng.uniform(-1, 1, (6, BATCH))
@@ -108,12 +113,23 @@ def _dynamics() -> tuple[float, float, float]:
         for _ in range(20):
             pin.abaInParallel(threads, pool, q, v, tau)
         per.append((time.perf_counter() - t0) / (20 * BATCH) * 1e6)
+    runs = PER_RUN_MODELS
+    own = pin.ModelPool(arm.model, runs)
+    for i in range(runs):
+        scaled = Arm(description.scaled(0.8 + 0.4 * i / runs)).model
+        for j in range(1, scaled.njoints):
+            own.getModel(i).inertias[j] = scaled.inertias[j]
+    pin.abaInParallel(runs, own, q[:, :runs], v[:, :runs], tau[:, :runs])
+    t0 = time.perf_counter()
+    for _ in range(50):
+        pin.abaInParallel(runs, own, q[:, :runs], v[:, :runs], tau[:, :runs])
+    own_models = (time.perf_counter() - t0) / (50 * runs) * 1e6
     model, data = arm.model, arm.data
     t0 = time.perf_counter()
     for i in range(BATCH):
         pin.aba(model, data, q[:, i], v[:, i], tau[:, i])
     single = (time.perf_counter() - t0) / BATCH * 1e6
-    return per[0], per[1], single
+    return per[0], per[1], own_models, single
 
 
 def main() -> None:
