@@ -152,10 +152,11 @@ def main() -> None:
         f"sweep engine, {args.runs} tasks on {jobs} worker processes: {wall:.1f} s wall, "
         f"{rate:.1f} tasks/s, {rate / single:.2f}x the single-run path"
     )
-    one, two, alone = _dynamics()
+    one, two, own, alone = _dynamics()
     print(
-        f"forward dynamics per configuration: abaInParallel {one:.2f} us (1 thread), "
-        f"{two:.2f} us (2 threads); one pin.aba call {alone:.2f} us"
+        f"forward dynamics per configuration: abaInParallel on one shared model {one:.2f} us "
+        f"(1 thread), {two:.2f} us (2 threads); with one model per run ({PER_RUN_MODELS} runs, "
+        f"{PER_RUN_MODELS} threads) {own:.2f} us; one pin.aba call from Python {alone:.2f} us"
     )
     projected = TARGET_RUNS / rate
     verdict = "PASS" if projected <= TARGET_WALL else "FAIL"
