@@ -30,7 +30,13 @@ def run(name: str, *args: str, cwd: Path) -> str:
 
 
 def test_every_example_has_a_test() -> None:
-    tested = {"step_response.py", "model_error_droop.py", "custom_pattern.py", "move_over_zenoh.py"}
+    tested = {
+        "step_response.py",
+        "model_error_droop.py",
+        "custom_pattern.py",
+        "move_over_zenoh.py",
+        "robust_under_model_error.py",
+    }
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -48,6 +54,15 @@ def test_model_error_droop_matches_its_prediction(tmp_path: Path) -> None:
     for droop, predicted in ((float(a), float(b)) for a, b in pairs):
         assert droop == pytest.approx(predicted, abs=2e-4)  # [rad] 4 s is enough to settle
     assert float(pairs[2][0]) < -0.01  # the payload pulls the forearm down
+
+
+def test_robust_controller_places_what_the_seed_drops(tmp_path: Path) -> None:
+    out = run("robust_under_model_error.py", cwd=tmp_path)
+    seed = re.search(r"seed: (\d) of 4 bricks placed.*exit code (\d)", out)
+    robust = re.search(r"robust: (\d) of 4 bricks placed.*exit code (\d)", out)
+    assert seed and robust, out
+    assert seed.group(1) == "0" and seed.group(2) == "1"  # 20 % heavier, 0.5 kg unknown
+    assert robust.group(1) == "4" and robust.group(2) == "0"
 
 
 def test_custom_pattern_places_both_bricks(tmp_path: Path) -> None:

@@ -36,6 +36,15 @@ def _sweep(out: Path, *extra: str, runs: int = RUNS) -> None:
     assert code == 0
     for name in ("runs.csv", "summary.json", "sweep.png"):
         assert (out / name).is_file()
+    assert (out / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_no_progress_bar_without_a_terminal(tmp_path: Path, capsys) -> None:
+    """pytest's stderr is not a TTY: the sweep must not draw its bar there."""
+    _sweep(tmp_path / "quiet", "--jobs", "1", runs=2)
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    assert "2 runs of 'row'" in captured.out
 
 
 @pytest.mark.parametrize(

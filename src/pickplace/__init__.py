@@ -9,13 +9,15 @@ The working set of the library, by layer (each subpackage imports only those bef
 - `pickplace.comm`: typed messages, the bus interface, the in-process and Zenoh buses;
 - `pickplace.nodes`: the robot node, the motion server, `MotionClient`, `InProcessSystem`;
 - `pickplace.task`: patterns, the statechart and the task runner;
-- `pickplace.app`: `run_demo` and its `Report`, figures and output files;
+- `pickplace.app`: `run_demo` and its `Report`, figures and output files, one run on the
+  direct (bus-free) port (`run_direct`) and the sweep;
 - `pickplace.cli`: the `pickplace` command, a thin shell over the rest.
 
 Examples that use it are in the project's `examples/` folder.
 """
 
 from pickplace.app.demo import DemoOptions, run_demo, write_outputs
+from pickplace.app.direct_run import RunSpec, run_direct
 from pickplace.app.report import BrickResult, Report
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.messages import MessageError
@@ -29,6 +31,7 @@ from pickplace.errors import (
 )
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import GoalHandle, MotionClient
@@ -51,6 +54,7 @@ __all__ = [
     "BusError",
     "ClosedLoop",
     "ConfigError",
+    "ControllerKind",
     "DemoOptions",
     "DescriptionError",
     "ExitCode",
@@ -68,6 +72,7 @@ __all__ = [
     "Report",
     "RequestRefusedError",
     "RobotDescription",
+    "RunSpec",
     "SimulationLog",
     "StepMetrics",
     "TaskState",
@@ -77,6 +82,7 @@ __all__ = [
     "load_description",
     "load_pattern",
     "run_demo",
+    "run_direct",
     "simulate",
     "step_metrics",
     "write_outputs",
