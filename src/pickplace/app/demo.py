@@ -31,10 +31,13 @@ from pickplace.comm.messages import (
 )
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm, description_of
+from pickplace.model.brick import Brick
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
+from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.client_port import ClientPort
 from pickplace.task.pattern import Pattern
@@ -66,6 +69,9 @@ class DemoOptions:
     figures: bool = True  # with `out`: also the four PNGs
     handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
+    # in process only: the robot's plant and controller (None: ideal plant; the description's)
+    plant_options: PlantOptions | None = None
+    controller: ControllerKind | None = None
 
     def __post_init__(self) -> None:
         if self.robot is not None:  # frozen means frozen: keep the immutable description only
@@ -100,7 +106,13 @@ def run_demo(
         bus: Bus
         if bus_factory is None:
             system = stack.enter_context(
-                InProcessSystem(description, options.robot_name, speed=options.speed)
+                InProcessSystem(
+                    description,
+                    options.robot_name,
+                    plant_options=options.plant_options,
+                    speed=options.speed,
+                    controller=options.controller,
+                )
             )
             bus, keys = system.bus, system.keys
         else:
@@ -201,22 +213,33 @@ def run_task(
         t_end = runner.port.now()
         final = _world(bus, keys, WorldRequest())
     wall = time.perf_counter() - wall_start
-    return _report(pattern, description, options, runner, recorder, final, t_end - t_start, wall)
+    return build_report(
+        pattern,
+        description,
+        options.reference,
+        runner,
+        recorder,
+        final.bricks,
+        t_end - t_start,
+        wall,
+    )
 
 
-def _report(
+def build_report(
     pattern: Pattern,
     description: RobotDescription,
-    options: DemoOptions,
+    reference: ReferenceKind,
     runner: TaskRunner,
     recorder: Recorder,
-    final: WorldState,
+    final: tuple[Brick, ...],
     task_time: float,
     wall: float,
 ) -> Report:
+    """The report of a finished task from its runner and recording; `final` is where the
+    bricks ended (the bus path and the direct port both build it here)."""
     arm = Arm(description)
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final.bricks}
+    final_bricks = {b.name: b for b in final}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
@@ -233,7 +256,7 @@ def _report(
         schema_version=REPORT_SCHEMA_VERSION,
         pickplace_version=__version__,
         pattern=pattern.name,
-        reference=options.reference,
+        reference=reference,
         task_time_s=float(task_time),
         wall_time_s=float(wall),
         bricks=tuple(bricks),
@@ -246,7 +269,7 @@ def _report(
         transitions=tuple(runner.transitions),
         reach_threshold_m=description.reach_threshold,
         log=log,
-        final_bricks=tuple(final.bricks),
+        final_bricks=tuple(final),
         goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
         violations=tuple(violations),
         description=description,

@@ -14,11 +14,12 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.cli import arm, cancel, demo, move, robot, step
+from pickplace.cli import arm, cancel, demo, move, robot, step, sweep
 from pickplace.errors import ExitCode, PickPlaceError
 from pickplace.version import __version__
 
-SUBCOMMANDS = (arm, step, robot, move, demo, cancel)  # modules, in the order --help lists them
+# modules, in the order --help lists them
+SUBCOMMANDS = (arm, step, robot, move, demo, sweep, cancel)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -7,6 +7,7 @@ import math
 from typing import TYPE_CHECKING
 
 from pickplace.model.arm import Arm
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -105,3 +106,19 @@ def open_zenoh(args: argparse.Namespace) -> ZenohBus:
             multicast_scouting=args.multicast,
         )
     )
+
+
+def add_controller_option(parser: argparse.ArgumentParser) -> None:
+    """`--controller seed|robust` (default: the description's)."""
+    parser.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind],
+        default=None,
+        help="seed: the seed's computed torque; robust: plus a disturbance observer "
+        "(default: the description's, seed)",
+    )
+
+
+def controller_of(args: argparse.Namespace) -> ControllerKind | None:
+    """The `--controller` asked for, or None for the description's."""
+    return None if args.controller is None else ControllerKind(args.controller)

@@ -6,7 +6,9 @@ import argparse
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_controller_option,
     add_robot_option,
+    controller_of,
     load_arm,
     networked,
     open_zenoh,
@@ -31,7 +33,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
     with open_zenoh(args) as bus:
-        side = start_robot_side(bus, keys, arm.description)
+        side = start_robot_side(bus, keys, arm.description, controller=controller_of(args))
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
             f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
@@ -57,4 +59,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="simulate at N times real time (default: 1)",
     )
+    add_controller_option(robot)
     robot.set_defaults(run=cmd_robot)

@@ -16,6 +16,7 @@ from pickplace.comm.bus import Bus, Keys
 from pickplace.comm.local_bus import LocalBus
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.nodes.motion_server import MotionServer
 from pickplace.nodes.robot_node import RobotNode
@@ -42,9 +43,12 @@ def start_robot_side(
     keys: Keys,
     robot: Arm | RobotDescription,
     plant_options: PlantOptions | None = None,
+    controller: ControllerKind | None = None,
 ) -> RobotSide:
-    """Create the robot node and the motion server on `bus` and publish the first state."""
-    node = RobotNode(bus, keys, robot, plant_options=plant_options)
+    """Create the robot node and the motion server on `bus` and publish the first state.
+
+    `controller` None runs the description's controller."""
+    node = RobotNode(bus, keys, robot, plant_options=plant_options, controller=controller)
     server = MotionServer(bus, keys, robot)
     node.publish_state()
     return RobotSide(node, server)
@@ -63,12 +67,13 @@ class InProcessSystem:
         robot_name: str = DEFAULT_ROBOT_NAME,
         plant_options: PlantOptions | None = None,
         speed: float | None = None,
+        controller: ControllerKind | None = None,
     ) -> None:
         if speed is not None and not speed > 0:
             raise ConfigError(f"speed must be > 0, got {speed}")
         self.bus = LocalBus()
         self.keys = Keys(robot_name)
-        self.side = start_robot_side(self.bus, self.keys, robot, plant_options)
+        self.side = start_robot_side(self.bus, self.keys, robot, plant_options, controller)
         robot_node = self.side.robot
         tick = robot_node.tick if speed is None else _paced(robot_node, speed)
         self._spinner = self.bus.add_spinner(tick)
