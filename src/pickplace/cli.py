@@ -7,6 +7,7 @@ import math
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
@@ -36,6 +37,16 @@ def _add_reference_option(parser: argparse.ArgumentParser) -> None:
         default=ReferenceKind.STEP.value,
         help="step: q* jumps to the target (the seed's); smooth: quintic, all joints "
         "arriving together (default: step)",
+    )
+
+
+def _add_record_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--record",
+        metavar="FILE.mcap",
+        default=None,
+        help="record the run as MCAP (ROS 2 profile, CDR): joint states, TF, bricks, "
+        "task states, URDF; Foxglove, Lichtblick and ros2 bag open it",
     )
 
 
@@ -370,6 +381,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         max_retries=args.retries,
         robot_name=args.name,
         speed=args.speed,
+        record=None if args.record is None else Path(args.record),
     )
     factory = (lambda: _open_zenoh(args)) if _networked(args) else None
     report = run_demo(options, factory)
@@ -377,7 +389,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     written = ["report.json"] + (
         [] if args.no_figures else ["joints.png", "torques.png", "scene.png", "statechart.png"]
     )
-    print(f"wrote {', '.join(str(options.out / w) for w in written)}")
+    files = [str(options.out / w) for w in written] + [str(args.record)] * bool(args.record)
+    print(f"wrote {', '.join(files)}")
     return exit_code(report, arm.description.reach_threshold)
 
 
@@ -550,6 +563,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
+    _add_record_option(demo)
     demo.set_defaults(run=cmd_demo)
 
     cancel = sub.add_parser(

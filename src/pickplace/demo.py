@@ -11,6 +11,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,7 @@ from pickplace.errors import ConfigError
 from pickplace.messages import (
     ErrorReply,
     GoalStatus,
+    JointState,
     MessageError,
     TaskCancelRequest,
     TaskCancelResponse,
@@ -34,6 +36,7 @@ from pickplace.messages import (
     decode,
     encode,
 )
+from pickplace.observer import RunObserver
 from pickplace.output import prepare_dir, write_json, write_png
 from pickplace.pattern import Pattern
 from pickplace.recording import Recorder
@@ -105,6 +108,7 @@ class DemoOptions:
     robot_name: str = "crane"
     quiet: bool = False
     speed: float | None = None  # in process: simulate at most this times real time
+    record: Path | None = None  # write the run into this MCAP file
 
 
 def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
@@ -122,8 +126,13 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
         raise ConfigError(f"the robot refused the bricks: {error.message}") from None
 
 
-def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
-    """Run the pattern against the robot on `bus`; the report as a dict (also written)."""
+def run_task(
+    bus: Bus, keys: Keys, options: DemoOptions, observers: Sequence[RunObserver] = ()
+) -> dict:
+    """Run the pattern against the robot on `bus`; the report as a dict (also written).
+
+    `observers` see the bricks, every recorded joint state and every transition.
+    """
     pattern = options.pattern
     recorder = Recorder()
     wall_start = time.perf_counter()
@@ -132,7 +141,17 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
         _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
-        client.add_state_listener(recorder.add)
+        goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
+        t_now = client.last_state.t if client.last_state is not None else 0.0
+        for observer in observers:
+            observer.start(t_now, pattern.start_bricks(), goals)
+
+        def on_state(state: JointState) -> None:
+            if recorder.add(state):  # observers see exactly the states of the log
+                for observer in observers:
+                    observer.joint_state(state)
+
+        client.add_state_listener(on_state)
         recorder.recording = True
         count = len(pattern.bricks)
         order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
@@ -146,6 +165,11 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
                 f"  t = {transition.t:6.2f} s  {transition.source.upper():>8} -> "
                 f"{transition.target.upper():<8}{where}"
             )
+            if observers:
+                handled = brick.name if where else ""
+                statuses = {name: r.status.value for name, r in runner.records.items()}
+                for observer in observers:
+                    observer.task_state(transition.t, transition.target, handled, statuses)
 
         runner = TaskRunner(
             pattern,
@@ -191,6 +215,8 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
             recorder.recording = False
         t_end = runner.port.now()
         final = _world(bus, keys, WorldRequest())
+        for observer in observers:
+            observer.finish(t_end, final.bricks)
     wall = time.perf_counter() - wall_start
     return _report(options, runner, recorder, final, t_start, t_end, wall)
 
@@ -280,6 +306,14 @@ def run_demo(options: DemoOptions, bus_factory=None) -> dict:
 
     prepare_dir(options.out)
     with ExitStack() as stack:
+        observers: list[RunObserver] = []
+        if options.record is not None:
+            from pickplace.mcap_recording import DemoRecorder, McapRecording
+
+            # first, so the writer starts up while the robot does; closed by the stack on
+            # every way out, last: the file is complete whatever happens
+            recording = McapRecording(options.record, options.arm.description)
+            observers.append(DemoRecorder(stack.enter_context(recording)))
         if bus_factory is None:
             system = stack.enter_context(
                 InProcessSystem(options.arm.description, options.robot_name, speed=options.speed)
@@ -287,7 +321,7 @@ def run_demo(options: DemoOptions, bus_factory=None) -> dict:
             bus, keys = system.bus, system.keys
         else:
             bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
-        return run_task(bus, keys, options)
+        return run_task(bus, keys, options, observers)
 
 
 def summary(report: dict) -> str:

@@ -19,11 +19,13 @@ class Recorder:
         self._lock = threading.Lock()
         self.recording = False
 
-    def add(self, state: JointState) -> None:
-        """Keep `state` while recording (a MotionClient state listener)."""
+    def add(self, state: JointState) -> bool:
+        """Keep `state` while recording (a MotionClient state listener); True if kept."""
         if self.recording:
             with self._lock:
                 self._states.append(state)
+            return True
+        return False
 
     @property
     def states(self) -> list[JointState]:

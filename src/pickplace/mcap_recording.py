@@ -1,0 +1,406 @@
+"""Recording a run as one MCAP file in the ROS 2 ecosystem's format (profile ros2, CDR).
+
+Foxglove, Lichtblick and `ros2 bag` open it. Topics, all stamped with the robot's simulated
+time (a run starts near t = 0, so the clock reads 1970):
+
+- /robot_description, std_msgs/msg/String: once, the URDF (`pickplace urdf`);
+- /joint_states, sensor_msgs/msg/JointState: every tick, q, qd and tau as position,
+  velocity and effort;
+- /joint_reference, sensor_msgs/msg/JointState: every tick, the controller's reference as
+  position (our addition: the joint figures need it);
+- /tf, tf2_msgs/msg/TFMessage: every tick, each link's frame in its parent's, base_link,
+  link1..link6, ee (the URDF's links);
+- /bricks, visualization_msgs/msg/MarkerArray: at the start every brick and goal outline,
+  then the bricks that moved or changed status;
+- /task/state, std_msgs/msg/String: every transition, "<state>" or "<state> <brick>".
+
+Brick markers: namespace "bricks", one CUBE per brick (id = its index in the pattern, `text`
+= its name, colour = its status); goal outlines: namespace "goals", a LINE_LIST per brick in
+the goal's frame (its pose = the goal's centre and yaw, the points the cube's edges).
+
+Here the messages are made (CDR, see pickplace.cdr); the writer process
+(pickplace.mcap_writer, through pickplace.recording_process) puts them in the file with
+rosbags, beside the run. The file is complete whenever the recording is closed, which the
+demo does on every way out.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from pickplace.arm import EE_FRAME, Arm
+from pickplace.cdr import CdrTemplate, CdrWriter
+from pickplace.description import RobotDescription
+from pickplace.ik import tool_yaw
+from pickplace.messages import Brick, JointState
+from pickplace.recording_process import WriterProcess
+from pickplace.urdf import link_name, to_urdf
+from pickplace.world import World
+
+BASE_FRAME = "base_link"
+EE_LINK = "ee"  # the URDF's end-effector link
+BRICKS_NS = "bricks"
+GOALS_NS = "goals"
+GOAL_LINE_WIDTH = 0.003  # [m]
+
+
+class Topic(enum.Enum):
+    """The recording's topics."""
+
+    ROBOT_DESCRIPTION = "/robot_description"
+    JOINT_STATES = "/joint_states"
+    JOINT_REFERENCE = "/joint_reference"
+    TF = "/tf"
+    BRICKS = "/bricks"
+    TASK_STATE = "/task/state"
+
+
+class MsgType(enum.Enum):
+    """The ROS 2 message types used."""
+
+    STRING = "std_msgs/msg/String"
+    JOINT_STATE = "sensor_msgs/msg/JointState"
+    TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+    MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+
+
+TOPIC_TYPES: Mapping[Topic, MsgType] = {
+    Topic.ROBOT_DESCRIPTION: MsgType.STRING,
+    Topic.JOINT_STATES: MsgType.JOINT_STATE,
+    Topic.JOINT_REFERENCE: MsgType.JOINT_STATE,
+    Topic.TF: MsgType.TF_MESSAGE,
+    Topic.BRICKS: MsgType.MARKER_ARRAY,
+    Topic.TASK_STATE: MsgType.STRING,
+}
+
+# RGBA of a brick by status (BrickStatus values; "held" while in the gripper)
+STATUS_COLOURS: Mapping[str, tuple[float, float, float, float]] = {
+    "pending": (0.95, 0.55, 0.10, 1.0),  # orange
+    "held": (0.20, 0.45, 0.95, 1.0),  # blue
+    "placed": (0.20, 0.70, 0.25, 1.0),  # green
+    "failed": (0.85, 0.15, 0.15, 1.0),  # red
+    "skipped": (0.55, 0.55, 0.55, 1.0),  # grey
+}
+GOAL_COLOUR = (0.10, 0.60, 0.20, 1.0)
+
+
+def nanoseconds(t: float) -> int:
+    """[ns] of simulated time `t` [s] (never negative: MCAP log times are unsigned)."""
+    return max(0, round(t * 1e9))
+
+
+def cube_edges(size: float) -> np.ndarray:
+    """[m] (24, 3) the 12 edges of a cube of edge `size` about its centre, as point pairs."""
+    h = 0.5 * size
+    corners = [np.array([x, y, z]) for x in (-h, h) for y in (-h, h) for z in (-h, h)]
+    pairs = [
+        (a, b)
+        for i, a in enumerate(corners)
+        for b in corners[i + 1 :]
+        if np.count_nonzero(a != b) == 1
+    ]
+    return np.array([p for pair in pairs for p in pair])
+
+
+MARKER_CUBE = 1  # visualization_msgs/msg/Marker type constants
+MARKER_LINE_LIST = 5
+MARKER_ADD = 0
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """The fields of a visualization_msgs/msg/Marker this project sets (the rest are empty)."""
+
+    ns: str
+    id: int
+    type: int  # MARKER_CUBE or MARKER_LINE_LIST
+    pose: tuple[float, ...]  # [m, -] position x, y, z, orientation x, y, z, w
+    scale: tuple[float, float, float]  # [m] size (CUBE) or line width in x (LINE_LIST)
+    color: tuple[float, float, float, float]  # RGBA in [0, 1]
+    text: str = ""  # the brick's name
+    points: tuple[tuple[float, float, float], ...] = ()  # [m] in the marker's frame
+
+
+def brick_pose(brick: Brick) -> tuple[float, ...]:
+    """(7,) position and quaternion of a brick (a turn by its yaw about z)."""
+    half = 0.5 * brick.yaw
+    return (*brick.position, 0.0, 0.0, math.sin(half), math.cos(half))
+
+
+def encode_string(text: str) -> bytes:
+    """std_msgs/msg/String as CDR."""
+    cdr = CdrWriter()
+    cdr.string(text)
+    return cdr.data()
+
+
+def joint_state_template(
+    names: Sequence[str],
+    position: Sequence[float],
+    velocity: Sequence[float] = (),
+    effort: Sequence[float] = (),
+) -> CdrTemplate:
+    """sensor_msgs/msg/JointState; fill(ns, groups): one group per non-empty array."""
+    cdr = CdrWriter()
+    stamp = cdr.header(0, "")
+    cdr.strings(names)
+    groups = [cdr.float64_sequence(values) for values in (position, velocity, effort)]
+    used = [g for g, v in zip(groups, (position, velocity, effort), strict=True) if len(v)]
+    return CdrTemplate(cdr, [stamp], used)
+
+
+def encode_joint_state(
+    ns: int,
+    names: Sequence[str],
+    position: Sequence[float],
+    velocity: Sequence[float] = (),
+    effort: Sequence[float] = (),
+) -> bytes:
+    """sensor_msgs/msg/JointState as CDR, stamped `ns` [ns]."""
+    template = joint_state_template(names, position, velocity, effort)
+    return template.fill(ns, [v for v in (position, velocity, effort) if len(v)])
+
+
+def tf_template(parents: Sequence[str], children: Sequence[str]) -> CdrTemplate:
+    """tf2_msgs/msg/TFMessage, child in parent; fill(ns, poses): each x, y, z, qx, qy, qz, qw."""
+    cdr = CdrWriter()
+    cdr.uint32(len(parents))
+    stamps, poses = [], []
+    for parent, child in zip(parents, children, strict=True):
+        stamps.append(cdr.header(0, parent))
+        cdr.string(child)
+        poses.append(cdr.float64s((0.0,) * 7))  # Vector3 translation, Quaternion rotation
+    return CdrTemplate(cdr, stamps, poses)
+
+
+def encode_tf(
+    ns: int, parents: Sequence[str], children: Sequence[str], poses: Sequence[Sequence[float]]
+) -> bytes:
+    """tf2_msgs/msg/TFMessage as CDR: child in parent, each pose x, y, z, qx, qy, qz, qw."""
+    return tf_template(parents, children).fill(ns, poses)
+
+
+def encode_marker_array(ns: int, frame: str, markers: Sequence[MarkerSpec]) -> bytes:
+    """visualization_msgs/msg/MarkerArray (ROS 2 Jazzy's Marker) as CDR."""
+    cdr = CdrWriter()
+    cdr.uint32(len(markers))
+    for m in markers:
+        cdr.header(ns, frame)
+        cdr.string(m.ns)
+        cdr.int32(m.id)
+        cdr.int32(m.type)
+        cdr.int32(MARKER_ADD)
+        cdr.float64s(m.pose)
+        cdr.float64s(m.scale)
+        cdr.float32s(m.color)
+        cdr.time(0)  # lifetime: forever
+        cdr.boolean(False)  # frame_locked
+        cdr.uint32(len(m.points))
+        for point in m.points:
+            cdr.float64s(point)
+        cdr.uint32(0)  # colors
+        cdr.string("")  # texture_resource
+        cdr.header(0, "")  # texture: sensor_msgs/CompressedImage, empty
+        cdr.string("")
+        cdr.uint8_sequence(b"")
+        cdr.uint32(0)  # uv_coordinates
+        cdr.string(m.text)
+        cdr.string("")  # mesh_resource
+        cdr.string("")  # mesh_file: visualization_msgs/MeshFile, empty
+        cdr.uint8_sequence(b"")
+        cdr.boolean(False)  # mesh_use_embedded_materials
+    return cdr.data()
+
+
+def brick_marker(index: int, brick: Brick, status: str) -> MarkerSpec:
+    """The CUBE of a brick, coloured by `status`."""
+    s = brick.size
+    return MarkerSpec(
+        BRICKS_NS,
+        index,
+        MARKER_CUBE,
+        brick_pose(brick),
+        (s, s, s),
+        STATUS_COLOURS[status],
+        brick.name,
+    )
+
+
+def goal_marker(index: int, goal: Brick) -> MarkerSpec:
+    """The outline (12 edges) of a goal, in the goal's frame."""
+    edges = tuple((float(x), float(y), float(z)) for x, y, z in cube_edges(goal.size))
+    return MarkerSpec(
+        GOALS_NS,
+        index,
+        MARKER_LINE_LIST,
+        brick_pose(goal),
+        (GOAL_LINE_WIDTH, 0.0, 0.0),
+        GOAL_COLOUR,
+        goal.name,
+        edges,
+    )
+
+
+class McapRecording:
+    """The MCAP file of one run being written; methods write one message each (one thread
+    at a time).
+
+    `path` is where the finished file goes (replaced if it exists); errors about it are
+    raised here, before anything is written.
+    """
+
+    def __init__(self, path: str | Path, description: RobotDescription) -> None:
+        self._index = {topic: i for i, topic in enumerate(Topic)}
+        self._writer = WriterProcess(
+            path, [(topic.value, TOPIC_TYPES[topic].value) for topic in Topic]
+        )
+        self.path = self._writer.path
+        self._closed = False
+        self._described = False
+        self._urdf = to_urdf(description)
+        self._joint_names = [j.name for j in description.joints]
+        self.arm = Arm(description)
+        self._model, self._data = self.arm.model, self.arm.data
+        ee_frame = self._model.frames[self._model.getFrameId(EE_FRAME)]
+        self._ee_in_last = tuple(pin.SE3ToXYZQUAT(ee_frame.placement).tolist())
+        last = self._model.njoints - 1
+        self._children = [link_name(i) for i in range(1, last + 1)] + [EE_LINK]
+        self._parents = [link_name(i - 1) for i in range(1, last + 1)] + [link_name(last)]
+        six = (0.0,) * len(self._joint_names)
+        self._joint_states = joint_state_template(self._joint_names, six, six, six)
+        self._joint_reference = joint_state_template(self._joint_names, six)
+        self._tf = tf_template(self._parents, self._children)
+        self.counts: dict[Topic, int] = dict.fromkeys(Topic, 0)
+
+    # -- context manager --------------------------------------------------------------------
+
+    def __enter__(self) -> McapRecording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Finish the file (summary, footer) and move it into place; idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+
+    # -- messages ---------------------------------------------------------------------------
+
+    def _write(self, topic: Topic, ns: int, data: bytes) -> None:
+        if not self._described:  # the URDF first, stamped with the first message's time
+            self._described = True
+            self._write(Topic.ROBOT_DESCRIPTION, ns, encode_string(self._urdf))
+        self._writer.write(self._index[topic], ns, data)
+        self.counts[topic] += 1
+
+    def write_joint_state(self, state: JointState) -> None:
+        """/joint_states, /joint_reference and /tf of one tick."""
+        ns = nanoseconds(state.t)
+        self._write(
+            Topic.JOINT_STATES, ns, self._joint_states.fill(ns, (state.q, state.qd, state.tau))
+        )
+        self._write(Topic.JOINT_REFERENCE, ns, self._joint_reference.fill(ns, (state.q_ref,)))
+        pin.forwardKinematics(self._model, self._data, np.array(state.q))
+        poses = [pin.SE3ToXYZQUAT(m).tolist() for m in self._data.liMi[1:]]
+        poses.append(self._ee_in_last)
+        self._write(Topic.TF, ns, self._tf.fill(ns, poses))
+
+    def write_task_state(self, t: float, state: str, brick: str) -> None:
+        """/task/state: the state entered at `t` [s] and the brick handled ("" for none)."""
+        self._write(Topic.TASK_STATE, nanoseconds(t), encode_string(f"{state} {brick}".strip()))
+
+    def write_bricks(
+        self,
+        t: float,
+        bricks: Sequence[tuple[int, Brick, str]],
+        goals: Sequence[tuple[int, Brick]] = (),
+    ) -> None:
+        """/bricks: markers of (id, brick, status) and goal outlines (id, goal brick)."""
+        markers = [brick_marker(i, b, s) for i, b, s in bricks]
+        markers += [goal_marker(i, g) for i, g in goals]
+        ns = nanoseconds(t)
+        self._write(Topic.BRICKS, ns, encode_marker_array(ns, BASE_FRAME, markers))
+
+
+class DemoRecorder:
+    """A RunObserver writing the demo into an McapRecording (see pickplace.observer).
+
+    The bricks are followed from the joint states alone, as the robot moves them (a
+    pickplace.world.World driven by the `held` field and the arm's kinematics), so this works
+    as well for a robot behind Zenoh; the robot's own final world closes the recording.
+    One lock: joint states arrive on the bus's thread, transitions on the planner's.
+    """
+
+    def __init__(self, recording: McapRecording) -> None:
+        self.recording = recording
+        self._arm = recording.arm
+        self._lock = threading.Lock()
+        self._world = World.of([])
+        self._index: dict[str, int] = {}
+        self._status: dict[str, str] = {}
+
+    def start(self, t: float, bricks: Sequence[Brick], goals: Sequence[Brick]) -> None:
+        """The first /bricks message: every brick and every goal outline."""
+        with self._lock:
+            self._world = World.of(list(bricks))
+            self._index = {b.name: i for i, b in enumerate(bricks)}
+            self._status = {b.name: "pending" for b in bricks}
+            self.recording.write_bricks(
+                t, [(i, b, "pending") for i, b in enumerate(bricks)], list(enumerate(goals))
+            )
+
+    def _shown(self, names: Sequence[str]) -> list[tuple[int, Brick, str]]:
+        return [
+            (
+                self._index[n],
+                self._world.bricks[n],
+                "held" if n == self._world.held else self._status[n],
+            )
+            for n in names
+        ]
+
+    def joint_state(self, state: JointState) -> None:
+        """Joints, frames, and the held brick if it moved, was grasped or released."""
+        with self._lock:
+            self.recording.write_joint_state(state)
+            before = self._world.held
+            changed: list[str] = []
+            if state.held != before:
+                if before:
+                    self._world.release()  # it drops onto its support, as on the robot
+                    changed.append(before)
+                if state.held in self._world.bricks:
+                    self._world.held = state.held
+            if self._world.held:
+                T = self._arm.fk(np.array(state.q))
+                self._world.carry(T[:3, 3], tool_yaw(T))
+                changed.append(self._world.held)
+            if changed:
+                self.recording.write_bricks(state.t, self._shown(changed))
+
+    def task_state(self, t: float, state: str, brick: str, statuses: Mapping[str, str]) -> None:
+        """/task/state, and /bricks for the bricks whose status changed."""
+        with self._lock:
+            self.recording.write_task_state(t, state, brick)
+            changed = [n for n, s in statuses.items() if self._status.get(n) != s]
+            self._status.update(statuses)
+            if changed:
+                self.recording.write_bricks(t, self._shown(changed))
+
+    def finish(self, t: float, bricks: Sequence[Brick]) -> None:
+        """The robot's own final world: every brick where it is."""
+        with self._lock:
+            for b in bricks:
+                if b.name in self._index:
+                    self._world.bricks[b.name] = b
+            self.recording.write_bricks(t, self._shown([b.name for b in bricks]))
