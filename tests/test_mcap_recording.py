@@ -1,8 +1,9 @@
-"""--record: the MCAP file, read back with an independent reader (mcap + mcap-ros2-support).
+"""--record: the MCAP file, read back with independent readers (mcap + mcap-ros2-support,
+and rosbags' MCAP reader).
 
-The CDR bytes are checked against rosbags' own serializer; the file's content against what
-the run itself saw (its joint states, transitions and final world), the arm's kinematics and
-`pickplace urdf`.
+The CDR bytes and the message definitions are checked against rosbags' own; the file's
+content against what the run itself saw (its joint states, transitions and final world),
+the arm's kinematics and `pickplace urdf`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import pinocchio as pin
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
 
 from pickplace.arm import Arm
@@ -37,6 +39,7 @@ from pickplace.mcap_recording import (
     encode_string,
     encode_tf,
     goal_marker,
+    type_definitions,
 )
 from pickplace.messages import Brick, JointState
 from pickplace.pattern import load_pattern
@@ -167,6 +170,18 @@ def test_marker_array_bytes_equal_rosbags() -> None:
     assert encode_marker_array(ns, "base_link", [cube, goal]) == bytes(expected)
 
 
+def test_shipped_type_definitions_equal_rosbags() -> None:
+    shipped = type_definitions()
+    assert set(shipped) == {
+        "std_msgs/msg/String",
+        "sensor_msgs/msg/JointState",
+        "tf2_msgs/msg/TFMessage",
+        "visualization_msgs/msg/MarkerArray",
+    }
+    for kind, text in shipped.items():
+        assert text == STORE.generate_msgdef(kind, ros_version=2)[0]
+
+
 # -- a recorded demo --------------------------------------------------------------------------
 
 
@@ -227,6 +242,25 @@ def test_counts_and_types_per_topic(recorded_row) -> None:
     # bricks: the first (all), one per carried tick, one per release and status change, the end
     held_ticks = sum(1 for s in seen.states if s.held)
     assert counts["/bricks"] >= 1 + held_ticks + 1
+
+
+def test_rosbags_reads_the_same_file(recorded_row) -> None:
+    path, seen, _ = recorded_row
+    messages, _, _ = read_mcap(path)
+    reader = McapReader(path)
+    reader.open()
+    try:
+        counts: Counter[str] = Counter()
+        first_positions = []
+        for connection, _, raw in reader.messages(reader.connections):
+            counts[connection.topic] += 1
+            if connection.topic == "/joint_states" and len(first_positions) < 50:
+                msg = STORE.deserialize_cdr(raw, connection.msgtype)
+                first_positions.append(list(msg.position))
+    finally:
+        reader.close()
+    assert counts == {topic: len(v) for topic, v in messages.items()}
+    assert first_positions == [list(s.q) for s in seen.states[:50]]
 
 
 def test_joint_states_equal_the_runs_log(recorded_row) -> None:
@@ -391,20 +425,20 @@ def test_ctrl_c_leaves_a_complete_recording(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_killed_run_still_leaves_a_complete_recording(tmp_path: Path) -> None:
+def test_killed_run_leaves_no_half_file(tmp_path: Path) -> None:
     proc = _demo(tmp_path, "--speed", "4")
     try:
         _wait_for_line(proc, "-> PLACE", time.monotonic() + 30)
-        os.kill(proc.pid, signal.SIGKILL)  # no finally, no handler: the writer sees its stdin end
+        os.kill(proc.pid, signal.SIGKILL)  # no handler runs: nothing can finish the file
         proc.wait(timeout=10)
     finally:
         proc.kill()
-    path = tmp_path / "run.mcap"
-    deadline = time.monotonic() + 30
-    while not path.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    messages, _, _ = read_mcap(path)
-    counts = Counter({k: len(v) for k, v in messages.items()})
-    assert counts["/robot_description"] == 1
-    assert counts["/joint_states"] > 10
-    assert abs(counts["/joint_states"] - counts["/tf"]) <= 1  # the kill may cut a tick
+    assert not (tmp_path / "run.mcap").exists()  # absent, never a half file
+
+
+def test_a_run_refused_before_it_starts_leaves_no_file(tmp_path: Path, capsys) -> None:
+    record = tmp_path / "r.mcap"
+    argv = ["demo", "--no-figures", "--out", str(tmp_path), "--record", str(record)]
+    assert main([*argv, "--pattern", str(tmp_path / "missing.toml")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []

@@ -105,21 +105,26 @@ class CdrWriter:
 class CdrTemplate:
     """A message of fixed layout serialized once; `fill` writes only what changes.
 
-    Offsets are payload offsets as CdrWriter returns them; the encapsulation header is
-    accounted for here.
+    `stamps` are the payload offsets of its stamps, `doubles` (offset, count) of each group
+    of consecutive doubles, as CdrWriter returns them; the encapsulation header is accounted
+    for here.
     """
 
-    def __init__(self, writer: CdrWriter, stamps: Sequence[int], doubles: Sequence[int]) -> None:
+    def __init__(
+        self, writer: CdrWriter, stamps: Sequence[int], doubles: Sequence[tuple[int, int]]
+    ) -> None:
+        head = len(CDR_LE_HEADER)
         self._data = writer.data()
-        self._stamps = [len(CDR_LE_HEADER) + o for o in stamps]
-        self._doubles = [len(CDR_LE_HEADER) + o for o in doubles]
+        self._stamps = [head + o for o in stamps]
+        self._doubles = [(head + o, struct.Struct(f"<{n}d").pack_into) for o, n in doubles]
 
     def fill(self, ns: int, values: Sequence[Sequence[float]]) -> bytes:
         """The message stamped `ns` [ns] everywhere, with `values[i]` at double group i."""
         buf = bytearray(self._data)
-        sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+        sec, nsec = divmod(ns, 1_000_000_000)
+        pack_time = _TIME.pack_into
         for offset in self._stamps:
-            _TIME.pack_into(buf, offset, sec, nsec)
-        for offset, group in zip(self._doubles, values, strict=True):
-            struct.pack_into(f"<{len(group)}d", buf, offset, *group)
+            pack_time(buf, offset, sec, nsec)
+        for (offset, pack), group in zip(self._doubles, values, strict=True):
+            pack(buf, offset, *group)
         return bytes(buf)

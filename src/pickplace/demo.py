@@ -310,8 +310,8 @@ def run_demo(options: DemoOptions, bus_factory=None) -> dict:
         if options.record is not None:
             from pickplace.mcap_recording import DemoRecorder, McapRecording
 
-            # first, so the writer starts up while the robot does; closed by the stack on
-            # every way out, last: the file is complete whatever happens
+            # closed by the stack on every way out, last: the file is complete whatever
+            # happens to the run
             recording = McapRecording(options.record, options.arm.description)
             observers.append(DemoRecorder(stack.enter_context(recording)))
         if bus_factory is None:

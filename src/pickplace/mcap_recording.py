@@ -18,30 +18,36 @@ Brick markers: namespace "bricks", one CUBE per brick (id = its index in the pat
 = its name, colour = its status); goal outlines: namespace "goals", a LINE_LIST per brick in
 the goal's frame (its pose = the goal's centre and yaw, the points the cube's edges).
 
-Here the messages are made (CDR, see pickplace.cdr); the writer process
-(pickplace.mcap_writer, through pickplace.recording_process) puts them in the file with
-rosbags, beside the run. The file is complete whenever the recording is closed, which the
-demo does on every way out.
+The messages are packed as CDR from fixed templates (pickplace.cdr) and written with
+pickplace.mcap_file, both for speed (a tick costs about 20 us here); their definitions are
+rosbags' for ROS 2 Jazzy (data/ros2_jazzy_types.json, made by tools/ros2_types.py, checked
+by the tests), and the tests check the bytes against rosbags' serializer. The file is
+complete whenever the recording is closed, which the demo does on every way out.
 """
 
 from __future__ import annotations
 
 import enum
+import json
 import math
+import tempfile
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
+from pickplace import __version__
 from pickplace.arm import EE_FRAME, Arm
 from pickplace.cdr import CdrTemplate, CdrWriter
 from pickplace.description import RobotDescription
+from pickplace.errors import ConfigError
 from pickplace.ik import tool_yaw
+from pickplace.mcap_file import McapFile
 from pickplace.messages import Brick, JointState
-from pickplace.recording_process import WriterProcess
 from pickplace.urdf import link_name, to_urdf
 from pickplace.world import World
 
@@ -152,9 +158,9 @@ def joint_state_template(
     cdr = CdrWriter()
     stamp = cdr.header(0, "")
     cdr.strings(names)
-    groups = [cdr.float64_sequence(values) for values in (position, velocity, effort)]
-    used = [g for g, v in zip(groups, (position, velocity, effort), strict=True) if len(v)]
-    return CdrTemplate(cdr, [stamp], used)
+    arrays = [v for v in (position, velocity, effort)]
+    groups = [(cdr.float64_sequence(v), len(v)) for v in arrays]
+    return CdrTemplate(cdr, [stamp], [g for g in groups if g[1]])
 
 
 def encode_joint_state(
@@ -177,7 +183,7 @@ def tf_template(parents: Sequence[str], children: Sequence[str]) -> CdrTemplate:
     for parent, child in zip(parents, children, strict=True):
         stamps.append(cdr.header(0, parent))
         cdr.string(child)
-        poses.append(cdr.float64s((0.0,) * 7))  # Vector3 translation, Quaternion rotation
+        poses.append((cdr.float64s((0.0,) * 7), 7))  # Vector3 translation, Quaternion rotation
     return CdrTemplate(cdr, stamps, poses)
 
 
@@ -188,17 +194,19 @@ def encode_tf(
     return tf_template(parents, children).fill(ns, poses)
 
 
-def encode_marker_array(ns: int, frame: str, markers: Sequence[MarkerSpec]) -> bytes:
-    """visualization_msgs/msg/MarkerArray (ROS 2 Jazzy's Marker) as CDR."""
+def marker_array_template(frame: str, markers: Sequence[MarkerSpec]) -> CdrTemplate:
+    """visualization_msgs/msg/MarkerArray (ROS 2 Jazzy's Marker); fill(ns, poses): the
+    markers' poses (7 each), everything else as in `markers`."""
     cdr = CdrWriter()
     cdr.uint32(len(markers))
+    stamps, poses = [], []
     for m in markers:
-        cdr.header(ns, frame)
+        stamps.append(cdr.header(0, frame))
         cdr.string(m.ns)
         cdr.int32(m.id)
         cdr.int32(m.type)
         cdr.int32(MARKER_ADD)
-        cdr.float64s(m.pose)
+        poses.append((cdr.float64s(m.pose), 7))
         cdr.float64s(m.scale)
         cdr.float32s(m.color)
         cdr.time(0)  # lifetime: forever
@@ -217,7 +225,12 @@ def encode_marker_array(ns: int, frame: str, markers: Sequence[MarkerSpec]) -> b
         cdr.string("")  # mesh_file: visualization_msgs/MeshFile, empty
         cdr.uint8_sequence(b"")
         cdr.boolean(False)  # mesh_use_embedded_materials
-    return cdr.data()
+    return CdrTemplate(cdr, stamps, poses)
+
+
+def encode_marker_array(ns: int, frame: str, markers: Sequence[MarkerSpec]) -> bytes:
+    """visualization_msgs/msg/MarkerArray (ROS 2 Jazzy's Marker) as CDR."""
+    return marker_array_template(frame, markers).fill(ns, [m.pose for m in markers])
 
 
 def brick_marker(index: int, brick: Brick, status: str) -> MarkerSpec:
@@ -249,29 +262,55 @@ def goal_marker(index: int, goal: Brick) -> MarkerSpec:
     )
 
 
+def check_record_path(path: Path) -> Path:
+    """`path` if an MCAP file can be written there; ConfigError naming the problem if not."""
+    if path.is_dir():
+        raise ConfigError(f"--record {path}: is a folder, not a file")
+    if not path.parent.is_dir():
+        raise ConfigError(f"--record {path}: folder {path.parent} does not exist")
+    try:
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--record {path}: cannot write there: {exc.strerror}") from None
+    return path
+
+
+def type_definitions() -> dict[str, str]:
+    """{ROS 2 type: its ros2msg definition} as shipped in data/ros2_jazzy_types.json."""
+    text = resources.files("pickplace").joinpath("data/ros2_jazzy_types.json").read_text("utf-8")
+    return json.loads(text)
+
+
 class McapRecording:
     """The MCAP file of one run being written; methods write one message each (one thread
     at a time).
 
     `path` is where the finished file goes (replaced if it exists); errors about it are
-    raised here, before anything is written.
+    raised here, before anything is written. A recording closed before any message was
+    written leaves no file.
     """
 
     def __init__(self, path: str | Path, description: RobotDescription) -> None:
-        self._index = {topic: i for i, topic in enumerate(Topic)}
-        self._writer = WriterProcess(
-            path, [(topic.value, TOPIC_TYPES[topic].value) for topic in Topic]
-        )
-        self.path = self._writer.path
+        self.path = check_record_path(Path(path))
+        self._file: McapFile | None = None  # opened with the first message
+        self._channels: dict[Topic, int] = {}
         self._closed = False
         self._described = False
         self._urdf = to_urdf(description)
         self._joint_names = [j.name for j in description.joints]
         self.arm = Arm(description)
-        self._model, self._data = self.arm.model, self.arm.data
-        ee_frame = self._model.frames[self._model.getFrameId(EE_FRAME)]
+        model = self.arm.model
+        ee_frame = model.frames[model.getFrameId(EE_FRAME)]
         self._ee_in_last = tuple(pin.SE3ToXYZQUAT(ee_frame.placement).tolist())
-        last = self._model.njoints - 1
+        # every joint turns about its own z (pickplace.arm builds them so): link i in link
+        # i-1 is the joint's fixed placement, then Rz(q_i); its translation is the fixed one
+        self._fixed = [
+            tuple(pin.SE3ToXYZQUAT(model.jointPlacements[i]).tolist())
+            for i in range(1, model.njoints)
+        ]
+        self._cubes: dict[tuple[int, str, float, str], CdrTemplate] = {}
+        last = model.njoints - 1
         self._children = [link_name(i) for i in range(1, last + 1)] + [EE_LINK]
         self._parents = [link_name(i - 1) for i in range(1, last + 1)] + [link_name(last)]
         six = (0.0,) * len(self._joint_names)
@@ -279,6 +318,22 @@ class McapRecording:
         self._joint_reference = joint_state_template(self._joint_names, six)
         self._tf = tf_template(self._parents, self._children)
         self.counts: dict[Topic, int] = dict.fromkeys(Topic, 0)
+
+    def _open(self) -> McapFile:
+        try:
+            mcap = McapFile(self.path, "ros2", f"pickplace {__version__}")
+            definitions = type_definitions()
+            schemas = {
+                kind: mcap.add_schema(kind.value, "ros2msg", definitions[kind.value].encode())
+                for kind in MsgType
+            }
+            for topic in Topic:
+                self._channels[topic] = mcap.add_channel(
+                    topic.value, schemas[TOPIC_TYPES[topic]], "cdr"
+                )
+        except OSError as exc:
+            raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
+        return mcap
 
     # -- context manager --------------------------------------------------------------------
 
@@ -292,15 +347,22 @@ class McapRecording:
         """Finish the file (summary, footer) and move it into place; idempotent."""
         if not self._closed:
             self._closed = True
-            self._writer.close()
+            if self._file is not None:
+                try:
+                    self._file.close()
+                except OSError as exc:
+                    raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
 
     # -- messages ---------------------------------------------------------------------------
 
     def _write(self, topic: Topic, ns: int, data: bytes) -> None:
-        if not self._described:  # the URDF first, stamped with the first message's time
-            self._described = True
+        if self._file is None:  # the URDF first, stamped with the first message's time
+            self._file = self._open()
             self._write(Topic.ROBOT_DESCRIPTION, ns, encode_string(self._urdf))
-        self._writer.write(self._index[topic], ns, data)
+        try:
+            self._file.write(self._channels[topic], ns, data)
+        except OSError as exc:
+            raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
         self.counts[topic] += 1
 
     def write_joint_state(self, state: JointState) -> None:
@@ -310,10 +372,19 @@ class McapRecording:
             Topic.JOINT_STATES, ns, self._joint_states.fill(ns, (state.q, state.qd, state.tau))
         )
         self._write(Topic.JOINT_REFERENCE, ns, self._joint_reference.fill(ns, (state.q_ref,)))
-        pin.forwardKinematics(self._model, self._data, np.array(state.q))
-        poses = [pin.SE3ToXYZQUAT(m).tolist() for m in self._data.liMi[1:]]
+        self._write(Topic.TF, ns, self._tf.fill(ns, self.link_poses(state.q)))
+
+    def link_poses(self, q: Sequence[float]) -> list[tuple[float, ...]]:
+        """(7,) pose of each link in its parent at `q` [rad], then the ee in link6."""
+        poses: list[tuple[float, ...]] = []
+        for (x, y, z, ax, ay, az, aw), angle in zip(self._fixed, q, strict=True):
+            s, c = math.sin(0.5 * angle), math.cos(0.5 * angle)
+            # quaternion product a * (0, 0, s, c)
+            poses.append(
+                (x, y, z, ax * c + ay * s, ay * c - ax * s, az * c + aw * s, aw * c - az * s)
+            )
         poses.append(self._ee_in_last)
-        self._write(Topic.TF, ns, self._tf.fill(ns, poses))
+        return poses
 
     def write_task_state(self, t: float, state: str, brick: str) -> None:
         """/task/state: the state entered at `t` [s] and the brick handled ("" for none)."""
@@ -326,9 +397,18 @@ class McapRecording:
         goals: Sequence[tuple[int, Brick]] = (),
     ) -> None:
         """/bricks: markers of (id, brick, status) and goal outlines (id, goal brick)."""
+        ns = nanoseconds(t)
+        if len(bricks) == 1 and not goals:  # a carried brick, every tick: from a template
+            index, brick, status = bricks[0]
+            key = (index, brick.name, brick.size, status)
+            if key not in self._cubes:
+                self._cubes[key] = marker_array_template(
+                    BASE_FRAME, [brick_marker(index, brick, status)]
+                )
+            self._write(Topic.BRICKS, ns, self._cubes[key].fill(ns, [brick_pose(brick)]))
+            return
         markers = [brick_marker(i, b, s) for i, b, s in bricks]
         markers += [goal_marker(i, g) for i, g in goals]
-        ns = nanoseconds(t)
         self._write(Topic.BRICKS, ns, encode_marker_array(ns, BASE_FRAME, markers))
 
 
