@@ -394,6 +394,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return exit_code(report, arm.description.reach_threshold)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Redraw a recording's figures (and serve it in the live view with --view)."""
+    from pickplace.output import prepare_dir
+    from pickplace.replay import load_recording, write_figures
+
+    arm = _load_arm(args.robot)
+    path = Path(args.file)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    replay = load_recording(path, arm)
+    out = prepare_dir(args.out)
+    written = write_figures(replay, arm, out, f"replay of {path.name}")
+    log = replay.log
+    print(
+        f"{path}: {len(log.t)} joint states over {log.t[-1] - log.t[0]:.2f} s, "
+        f"{len(replay.transitions)} transitions, {len(replay.bricks)} bricks"
+    )
+    print(f"wrote {', '.join(str(w) for w in written)}")
+    return EXIT_OK
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage mistake is one line (no usage dump) and exit code 2."""
 
@@ -565,6 +586,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_record_option(demo)
     demo.set_defaults(run=cmd_demo)
+
+    replay = sub.add_parser(
+        "replay", help="redraw joints.png, torques.png and scene.png from an MCAP recording"
+    )
+    _add_robot_option(replay)
+    replay.add_argument("file", metavar="FILE.mcap", help="a recording (demo --record)")
+    replay.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    replay.set_defaults(run=cmd_replay)
 
     cancel = sub.add_parser(
         "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"

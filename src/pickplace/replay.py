@@ -1,0 +1,209 @@
+"""`pickplace replay`: a recording (ours, or any MCAP with the same ROS 2 topics) back into a
+run's log, bricks and transitions, and the run's figures redrawn from them.
+
+Read from the file (the mcap package's reader and mcap-ros2-support's decoder, so any
+compression and any definition of the types that has the fields used):
+- /joint_states (sensor_msgs/msg/JointState): t from the header stamp, q, qd, tau from
+  position, velocity, effort, joints matched by name to the robot description's when the
+  names are theirs, else taken in order;
+- /joint_reference (same type, optional; ours): the reference; NaN where missing;
+- /task/state (std_msgs/msg/String, optional): the transitions, "<state> [brick]";
+- /bricks (visualization_msgs/msg/MarkerArray, optional): the last CUBE of each (ns, id)
+  is a brick where it ended, each LINE_LIST of namespace "goals" a goal outline.
+The end-effector path comes from the robot description's kinematics (`--robot`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pickplace.arm import Arm
+from pickplace.errors import ConfigError
+from pickplace.messages import Brick
+from pickplace.simulation import SimulationLog
+
+JOINT_STATES = "/joint_states"
+JOINT_REFERENCE = "/joint_reference"
+TASK_STATE = "/task/state"
+BRICKS = "/bricks"
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
+STRING_TYPE = "std_msgs/msg/String"
+MARKER_ARRAY_TYPE = "visualization_msgs/msg/MarkerArray"
+EXPECTED_TYPES = {
+    JOINT_STATES: JOINT_STATE_TYPE,
+    JOINT_REFERENCE: JOINT_STATE_TYPE,
+    TASK_STATE: STRING_TYPE,
+    BRICKS: MARKER_ARRAY_TYPE,
+}
+MARKER_CUBE, MARKER_LINE_LIST = 1, 5
+MAGIC = b"\x89MCAP0\r\n"  # at the start and the end of every complete MCAP file
+GOALS_NS = "goals"
+
+
+@dataclass(frozen=True)
+class Replay:
+    """What a recording holds, as the demo's figures take it."""
+
+    log: SimulationLog
+    transitions: tuple[tuple[float, str, str], ...]  # (t [s], state, brick)
+    bricks: tuple[Brick, ...]  # where they ended
+    goals: tuple[Brick, ...]
+    urdf: str  # /robot_description, "" if absent
+
+    def events(self) -> list[tuple[float, str]]:
+        """The state changes as the joint figures mark them (SELECT left out, as the demo)."""
+        return [(t, state.upper()) for t, state, _ in self.transitions if state != "select"]
+
+
+def _stamp(header: Any) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def _yaw(q: Any) -> float:
+    """[rad] the turn about z of quaternion q (its yaw, for a turn about z alone)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _order(names: Sequence[str], wanted: Sequence[str]) -> list[int]:
+    """Indices into `names` of the joints `wanted`, by name if all are there, else 0..5."""
+    if all(n in names for n in wanted):
+        return [list(names).index(n) for n in wanted]
+    if len(names) < len(wanted):
+        raise ConfigError(f"{JOINT_STATES} has {len(names)} joints, the robot {len(wanted)}")
+    return list(range(len(wanted)))
+
+
+def _vector(values: Sequence[float], order: list[int]) -> list[float]:
+    if len(values) == 0:
+        return [math.nan] * len(order)
+    return [float(values[i]) for i in order]
+
+
+def _read(path: Path) -> dict[str, list[tuple[int, Any]]]:
+    """{topic: [(log time [ns], decoded message)]} of the topics replay uses; ConfigError if
+    the file is not a readable recording."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    try:
+        with path.open("rb") as handle:
+            head = handle.read(len(MAGIC))
+            handle.seek(0, 2)
+            size = handle.tell()
+            handle.seek(max(0, size - len(MAGIC)))
+            tail = handle.read()
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if head != MAGIC:
+        raise ConfigError(f"{path} is not an MCAP file (no MCAP magic at its start)")
+    if tail != MAGIC or size < 2 * len(MAGIC):
+        raise ConfigError(f"{path} is not a complete MCAP file (no end magic: truncated?)")
+    wanted: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in EXPECTED_TYPES}
+    wanted["/robot_description"] = []
+    try:
+        with path.open("rb") as handle:
+            reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+            for schema, channel, message, decoded in reader.iter_decoded_messages(
+                topics=list(wanted)
+            ):
+                expected = EXPECTED_TYPES.get(channel.topic, STRING_TYPE)
+                if schema is None or schema.name != expected:
+                    got = schema.name if schema is not None else "no schema"
+                    raise ConfigError(f"{path}: {channel.topic} has type {got}, not {expected}")
+                wanted[channel.topic].append((message.log_time, decoded))
+    except ConfigError:
+        raise
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except Exception as exc:  # any failure of the reader means "not a readable recording"
+        why = str(exc) or type(exc).__name__
+        raise ConfigError(f"{path} is not a readable MCAP recording: {why}") from None
+    if not wanted[JOINT_STATES]:
+        raise ConfigError(f"{path} has no {JOINT_STATES} ({JOINT_STATE_TYPE}) messages")
+    return wanted
+
+
+def load_recording(path: str | Path, arm: Arm) -> Replay:
+    """The run recorded in `path`, for `arm`'s description; ConfigError if unreadable."""
+    path = Path(path)
+    topics = _read(path)
+    wanted = [j.name for j in arm.description.joints]
+    states = [m for _, m in topics[JOINT_STATES]]
+    order = _order(list(states[0].name), wanted)
+    t = np.array([_stamp(m.header) for m in states])
+    q = np.array([_vector(m.position, order) for m in states], dtype=np.float64)
+    if not np.all(np.isfinite(q)):
+        raise ConfigError(f"{path}: {JOINT_STATES} without finite positions")
+    qd = np.array([_vector(m.velocity, order) for m in states], dtype=np.float64)
+    tau = np.array([_vector(m.effort, order) for m in states], dtype=np.float64)
+    references = {_stamp(m.header): m for _, m in topics[JOINT_REFERENCE]}
+    q_ref = np.array(
+        [
+            _vector(references[ti].position, order) if ti in references else [math.nan] * 6
+            for ti in t
+        ],
+        dtype=np.float64,
+    ).reshape(-1, len(wanted))
+    log = SimulationLog(
+        t=t,
+        q=q,
+        qd=qd,
+        q_ref=q_ref,
+        tau=tau,
+        saturated=np.zeros(q.shape, dtype=bool),
+        ee=np.array([arm.ee_position(row) for row in q]).reshape(-1, 3),
+        target_index=np.full(len(t), -1, dtype=np.int64),
+        targets=np.zeros((0, len(wanted))),
+        reached_t=np.zeros(0),
+    )
+    transitions = []
+    for log_time, message in topics[TASK_STATE]:  # a String has no header: its log time
+        state, _, brick = str(message.data).partition(" ")
+        transitions.append((log_time * 1e-9, state, brick))
+    bricks, goals = _bricks([m for _, m in topics[BRICKS]])
+    descriptions = topics["/robot_description"]
+    urdf = str(descriptions[0][1].data) if descriptions else ""
+    return Replay(log, tuple(transitions), bricks, goals, urdf)
+
+
+def _bricks(arrays: Sequence[Any]) -> tuple[tuple[Brick, ...], tuple[Brick, ...]]:
+    last: dict[tuple[str, int], Any] = {}
+    for array in arrays:
+        for marker in array.markers:
+            last[(marker.ns, marker.id)] = marker
+    bricks, goals = [], []
+    for (ns, index), m in sorted(last.items()):
+        name = str(m.text) or f"{ns}/{index}"
+        p = m.pose.position
+        if m.type == MARKER_CUBE:
+            size = float(m.scale.x)
+            bricks.append(Brick(name, size, _yaw(m.pose.orientation), (p.x, p.y, p.z)))
+        elif m.type == MARKER_LINE_LIST and ns == GOALS_NS and len(m.points):
+            xs = [pt.x for pt in m.points]
+            size = float(max(xs) - min(xs))
+            goals.append(Brick(name, size, _yaw(m.pose.orientation), (p.x, p.y, p.z)))
+    return tuple(bricks), tuple(goals)
+
+
+def write_figures(replay: Replay, arm: Arm, out: Path, title: str) -> list[Path]:
+    """joints.png, torques.png and scene.png of the replay in `out`; the paths written."""
+    from pickplace.figures import joint_figure, scene_figure, torque_figure
+    from pickplace.output import write_png
+
+    events = replay.events()
+    return [
+        write_png(out / "joints.png", joint_figure(replay.log, events, f"Joint angles: {title}")),
+        write_png(out / "torques.png", torque_figure(replay.log, events, f"Torques: {title}")),
+        write_png(
+            out / "scene.png",
+            scene_figure(
+                arm, replay.log.q[-1], replay.bricks, replay.goals, f"{title}: end of the recording"
+            ),
+        ),
+    ]

@@ -1,0 +1,145 @@
+"""`pickplace replay`: a recorded demo gives back its figures' data; bad files get exit 2."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pickplace.arm import Arm
+from pickplace.cli import main
+from pickplace.demo import DemoOptions, run_task
+from pickplace.figures import joint_figure, torque_figure
+from pickplace.mcap_recording import DemoRecorder, McapRecording
+from pickplace.messages import Brick, JointState
+from pickplace.pattern import load_pattern
+from pickplace.recording import Recorder
+from pickplace.replay import load_recording
+from pickplace.runtime import InProcessSystem
+
+
+class Seen:
+    """A RunObserver keeping the run's joint states, transitions and final bricks."""
+
+    def __init__(self) -> None:
+        self.recorder = Recorder()
+        self.recorder.recording = True
+        self.transitions: list[tuple[float, str, str]] = []
+        self.final: list[Brick] = []
+        self.goals: list[Brick] = []
+
+    def start(self, t: float, bricks: Sequence[Brick], goals: Sequence[Brick]) -> None:
+        self.goals = list(goals)
+
+    def joint_state(self, state: JointState) -> None:
+        self.recorder.add(state)
+
+    def task_state(self, t: float, state: str, brick: str, statuses: Mapping[str, str]) -> None:
+        self.transitions.append((t, state, brick))
+
+    def finish(self, t: float, bricks: Sequence[Brick]) -> None:
+        self.final = list(bricks)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Seen, dict]:
+    tmp = tmp_path_factory.mktemp("replay")
+    arm = Arm.default()
+    options = DemoOptions(
+        pattern=load_pattern("tower", arm), arm=arm, out=tmp, figures=False, quiet=True
+    )
+    seen = Seen()
+    path = tmp / "tower.mcap"
+    with InProcessSystem(arm.description) as system, McapRecording(path, arm.description) as rec:
+        report = run_task(system.bus, system.keys, options, [DemoRecorder(rec), seen])
+    return path, seen, report
+
+
+def _lines(fig) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(line.get_xdata(), line.get_ydata()) for ax in fig.axes for line in ax.get_lines()]
+
+
+def test_replay_reproduces_the_figures_data(recorded) -> None:
+    path, seen, report = recorded
+    arm = Arm.default()
+    replay = load_recording(path, arm)
+    original = seen.recorder.log(arm)
+    np.testing.assert_allclose(replay.log.t, original.t, rtol=0, atol=1e-9)  # ns stamps
+    for name in ("q", "qd", "q_ref", "tau", "ee"):
+        np.testing.assert_array_equal(getattr(replay.log, name), getattr(original, name))
+    events = [(t, s.upper()) for t, s, _ in seen.transitions if s != "select"]
+    assert [s for _, s in replay.events()] == [s for _, s in events]
+    np.testing.assert_allclose([t for t, _ in replay.events()], [t for t, _ in events], atol=1e-9)
+    assert [s for _, s, _ in replay.transitions] == [tr["to"] for tr in report["transitions"]]
+    for draw in (joint_figure, torque_figure):
+        a, b = _lines(draw(original, events)), _lines(draw(replay.log, replay.events()))
+        assert len(a) == len(b) > 3
+        for (xa, ya), (xb, yb) in zip(a, b, strict=True):
+            np.testing.assert_allclose(np.asarray(xb, float), np.asarray(xa, float), atol=1e-9)
+            np.testing.assert_array_equal(np.asarray(yb, float), np.asarray(ya, float))
+    # the scene: the bricks where the robot says they ended, the goals as planned
+    final = {b.name: b for b in seen.final}
+    assert {b.name for b in replay.bricks} == set(final)
+    for brick in replay.bricks:
+        assert brick.position == final[brick.name].position
+        assert brick.size == pytest.approx(final[brick.name].size, abs=1e-12)
+        assert brick.yaw == pytest.approx(final[brick.name].yaw, abs=1e-9)
+    assert len(replay.goals) == len(seen.goals)
+    for goal, planned in zip(replay.goals, seen.goals, strict=True):
+        assert goal.name == planned.name
+        np.testing.assert_allclose(goal.position, planned.position, atol=1e-12)
+        assert goal.size == pytest.approx(planned.size, abs=1e-12)
+
+
+def test_replay_command_writes_the_figures(recorded, tmp_path: Path, capsys) -> None:
+    path, seen, _ = recorded
+    out = tmp_path / "figs"
+    assert main(["replay", str(path), "--out", str(out)]) == 0
+    for name in ("joints.png", "torques.png", "scene.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) > 10_000
+    assert f"{len(seen.recorder.states)} joint states" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "flipped", "scrambled"])
+def test_unreadable_files_are_refused_with_exit_2(
+    recorded, tmp_path: Path, capsys, damage: str
+) -> None:
+    path, _, _ = recorded
+    data = path.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    if damage == "truncated":
+        bad.write_bytes(data[: len(data) // 2])
+    elif damage == "garbage":
+        bad.write_bytes(np.random.default_rng(5).bytes(4096))
+    elif damage == "empty":
+        bad.write_bytes(b"")
+    elif damage == "flipped":  # the end magic broken
+        bad.write_bytes(data[:-3] + b"xyz")
+    else:  # 300 bytes in the middle of the first chunk overwritten
+        middle = len(data) // 3
+        bad.write_bytes(data[:middle] + b"\xff" * 300 + data[middle + 300 :])
+    out = tmp_path / "out"
+    assert main(["replay", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0], err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_missing_file_and_wrong_topics_are_refused(tmp_path: Path, capsys) -> None:
+    assert main(["replay", str(tmp_path / "none.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    # a valid MCAP without joint states
+    from pickplace.mcap_file import McapFile
+
+    other = tmp_path / "other.mcap"
+    mcap = McapFile(other, "ros2", "test")
+    schema = mcap.add_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+    channel = mcap.add_channel("/chatter", schema, "cdr")
+    mcap.write(channel, 1, b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00")
+    mcap.close()
+    assert main(["replay", str(other), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no /joint_states" in err[0]
