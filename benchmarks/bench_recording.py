@@ -28,7 +28,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 def run(out: Path, record: Path | None) -> tuple[float, float]:
     """(wall [s], CPU [s]) of one demo run."""
-    argv = [sys.executable, "-m", "pickplace.cli", "demo", "--pattern", "row", "--no-figures"]
+    argv = [sys.executable, "-m", "pickplace", "demo", "--pattern", "row", "--no-figures"]
     argv += ["--out", str(out)] + (["--record", str(record)] if record else [])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()

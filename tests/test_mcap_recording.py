@@ -26,10 +26,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
 
-from pickplace.arm import Arm
-from pickplace.cli import main
-from pickplace.demo import DemoOptions, run_task
-from pickplace.mcap_recording import (
+from pickplace.app.demo import DemoOptions, run_task
+from pickplace.app.mcap_recording import (
     STATUS_COLOURS,
     DemoRecorder,
     MarkerSpec,
@@ -41,9 +39,12 @@ from pickplace.mcap_recording import (
     goal_marker,
     type_definitions,
 )
-from pickplace.messages import Brick, JointState
-from pickplace.pattern import load_pattern
-from pickplace.runtime import InProcessSystem
+from pickplace.cli.main import main
+from pickplace.comm.messages import JointState
+from pickplace.model.arm import Arm
+from pickplace.model.brick import Brick
+from pickplace.nodes.system import InProcessSystem
+from pickplace.task.pattern import load_pattern
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types
@@ -211,13 +212,19 @@ def recorded_row(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Collec
     """The row demo in process, recorded, with what the planner saw."""
     tmp = tmp_path_factory.mktemp("rec")
     arm = Arm.default()
-    options = DemoOptions(
-        pattern=load_pattern("row", arm), arm=arm, out=tmp, figures=False, quiet=True
-    )
+    pattern = load_pattern("row", arm)
+    options = DemoOptions(robot=arm.description)
     collector = Collector()
     path = tmp / "row.mcap"
     with InProcessSystem(arm.description) as system, McapRecording(path, arm.description) as rec:
-        report = run_task(system.bus, system.keys, options, [DemoRecorder(rec), collector])
+        report = run_task(
+            system.bus,
+            system.keys,
+            pattern,
+            arm.description,
+            options,
+            [DemoRecorder(rec), collector],
+        )
     return path, collector, report
 
 
@@ -238,7 +245,7 @@ def test_counts_and_types_per_topic(recorded_row) -> None:
     counts = {topic: len(v) for topic, v in messages.items()}
     assert counts["/robot_description"] == 1
     assert counts["/joint_states"] == counts["/joint_reference"] == counts["/tf"] == ticks
-    assert counts["/task/state"] == len(report["transitions"])
+    assert counts["/task/state"] == len(report.transitions)
     # bricks: the first (all), one per carried tick, one per release and status change, the end
     held_ticks = sum(1 for s in seen.states if s.held)
     assert counts["/bricks"] >= 1 + held_ticks + 1
@@ -320,7 +327,7 @@ def test_task_states_and_bricks(recorded_row) -> None:
     messages, _, _ = read_mcap(path)
     assert [m.data for _, m in messages["/task/state"]] == seen.transitions
     assert [m.data.split()[0] for _, m in messages["/task/state"]] == [
-        tr["to"] for tr in report["transitions"]
+        tr.target.value for tr in report.transitions
     ]
     assert "pick b1" in seen.transitions
     bricks = messages["/bricks"]
@@ -381,7 +388,7 @@ def _demo(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
         [
             sys.executable,
             "-m",
-            "pickplace.cli",
+            "pickplace.cli.main",
             "demo",
             "--no-figures",
             "--out",

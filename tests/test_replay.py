@@ -8,16 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pickplace.arm import Arm
-from pickplace.cli import main
-from pickplace.demo import DemoOptions, run_task
-from pickplace.figures import joint_figure, torque_figure
-from pickplace.mcap_recording import DemoRecorder, McapRecording
-from pickplace.messages import Brick, JointState
-from pickplace.pattern import load_pattern
-from pickplace.recording import Recorder
-from pickplace.replay import load_recording
-from pickplace.runtime import InProcessSystem
+from pickplace.app.demo import DemoOptions, run_task
+from pickplace.app.figures import joint_figure, torque_figure
+from pickplace.app.mcap_recording import DemoRecorder, McapRecording
+from pickplace.app.replay import load_recording
+from pickplace.app.state_recorder import Recorder
+from pickplace.cli.main import main
+from pickplace.comm.messages import JointState
+from pickplace.model.arm import Arm
+from pickplace.model.brick import Brick
+from pickplace.nodes.system import InProcessSystem
+from pickplace.task.pattern import load_pattern
 
 
 class Seen:
@@ -47,13 +48,14 @@ class Seen:
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Seen, dict]:
     tmp = tmp_path_factory.mktemp("replay")
     arm = Arm.default()
-    options = DemoOptions(
-        pattern=load_pattern("tower", arm), arm=arm, out=tmp, figures=False, quiet=True
-    )
+    pattern = load_pattern("tower", arm)
+    options = DemoOptions(robot=arm.description)
     seen = Seen()
     path = tmp / "tower.mcap"
     with InProcessSystem(arm.description) as system, McapRecording(path, arm.description) as rec:
-        report = run_task(system.bus, system.keys, options, [DemoRecorder(rec), seen])
+        report = run_task(
+            system.bus, system.keys, pattern, arm.description, options, [DemoRecorder(rec), seen]
+        )
     return path, seen, report
 
 
@@ -72,7 +74,7 @@ def test_replay_reproduces_the_figures_data(recorded) -> None:
     events = [(t, s.upper()) for t, s, _ in seen.transitions if s != "select"]
     assert [s for _, s in replay.events()] == [s for _, s in events]
     np.testing.assert_allclose([t for t, _ in replay.events()], [t for t, _ in events], atol=1e-9)
-    assert [s for _, s, _ in replay.transitions] == [tr["to"] for tr in report["transitions"]]
+    assert [s for _, s, _ in replay.transitions] == [tr.target.value for tr in report.transitions]
     for draw in (joint_figure, torque_figure):
         a, b = _lines(draw(original, events)), _lines(draw(replay.log, replay.events()))
         assert len(a) == len(b) > 3
@@ -132,7 +134,7 @@ def test_missing_file_and_wrong_topics_are_refused(tmp_path: Path, capsys) -> No
     assert main(["replay", str(tmp_path / "none.mcap")]) == 2
     assert "no such file" in capsys.readouterr().err
     # a valid MCAP without joint states
-    from pickplace.mcap_file import McapFile
+    from pickplace.app.mcap_file import McapFile
 
     other = tmp_path / "other.mcap"
     mcap = McapFile(other, "ros2", "test")
