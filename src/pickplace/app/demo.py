@@ -15,10 +15,14 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pickplace.app.observer import RunObserver
+
+if TYPE_CHECKING:  # matplotlib and the animation load only when figures are drawn
+    from pickplace.app.animation import AnimationFrames
 from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
@@ -46,7 +50,7 @@ from pickplace.version import __version__
 
 WORLD_TIMEOUT = 5.0  # [s] wall: for the robot to answer a world request
 SERVER_WAIT = 5.0  # [s] wall: for the robot to appear
-FIGURES = ("joints.png", "torques.png", "scene.png", "statechart.png")
+FIGURES = ("joints.png", "torques.png", "scene.png", "statechart.png", "task.gif")
 
 BusFactory = Callable[[], Bus]  # opens the bus to a robot elsewhere (a context manager)
 
@@ -94,6 +98,12 @@ def run_demo(
     out = prepare_dir(options.out) if options.out is not None else None
     with ExitStack() as stack:
         observers = list(options.observers)
+        animation = None
+        if out is not None and options.figures:
+            from pickplace.app.animation import AnimationFrames
+
+            animation = AnimationFrames(Arm(description))
+            observers.append(animation)
         if options.record is not None:
             from pickplace.app.mcap_recording import DemoRecorder, McapRecording
 
@@ -111,7 +121,7 @@ def run_demo(
             bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
         report = run_task(bus, keys, pattern, description, options, observers)
     if out is not None:
-        write_outputs(report, out, options.figures)
+        write_outputs(report, out, options.figures, animation)
     return report
 
 
@@ -283,8 +293,11 @@ def _report(
     )
 
 
-def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]:
-    """Write the figures (if asked) and then report.json into `out`; the paths written.
+def write_outputs(
+    report: Report, out: Path, figures: bool = True, animation: AnimationFrames | None = None
+) -> list[Path]:
+    """Write the figures (if asked; task.gif with `animation`) and then report.json into
+    `out`; the paths written.
 
     report.json comes last: its presence means the run's outputs are complete.
     """
@@ -313,5 +326,13 @@ def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]
             write_png(out / "scene.png", scene),
             write_png(out / "statechart.png", statechart_figure()),
         ]
+        if animation is not None:
+            from pickplace.app.animation import write_animation
+
+            arm = Arm(report.description)
+            path = out / "task.gif"
+            written.append(
+                write_animation(animation.frames, animation.goals, arm, path, report.pattern)
+            )
     written.append(write_json(out / "report.json", report.to_json()))
     return written

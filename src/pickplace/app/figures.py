@@ -91,7 +91,8 @@ def arm_points(arm: Arm, q: np.ndarray) -> np.ndarray:
     return np.array(points)
 
 
-def _cube_faces(brick: Brick) -> list[np.ndarray]:
+def cube_faces(brick: Brick) -> list[np.ndarray]:
+    """[m] the six faces (4, 3) of a brick, each a loop of corners."""
     half = 0.5 * brick.size
     c, s = math.cos(brick.yaw), math.sin(brick.yaw)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -122,7 +123,7 @@ def scene_figure(
     for brick in bricks:
         ax.add_collection3d(
             Poly3DCollection(
-                _cube_faces(brick),
+                cube_faces(brick),
                 facecolor="tab:orange",
                 edgecolor="0.3",
                 alpha=0.9,
@@ -136,7 +137,7 @@ def scene_figure(
             ha="center",
         )
     for goal in goals:
-        for face in _cube_faces(goal):
+        for face in cube_faces(goal):
             loop = np.vstack([face, face[:1]])
             ax.plot(
                 loop[:, 0], loop[:, 1], loop[:, 2], color="tab:green", linewidth=0.6, linestyle="--"

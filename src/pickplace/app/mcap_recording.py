@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from pickplace.app.brick_tracker import BrickTracker
 from pickplace.app.cdr import CdrTemplate, CdrWriter
 from pickplace.app.mcap_file import McapFile
 from pickplace.comm.messages import JointState
@@ -47,9 +48,7 @@ from pickplace.errors import ConfigError
 from pickplace.model.arm import EE_FRAME, Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription
-from pickplace.model.ik import tool_yaw
 from pickplace.model.urdf import link_name, to_urdf
-from pickplace.sim.world import World
 from pickplace.version import __version__
 
 BASE_FRAME = "base_link"
@@ -418,24 +417,22 @@ class McapRecording:
 class DemoRecorder:
     """A RunObserver writing the demo into an McapRecording (see pickplace.app.observer).
 
-    The bricks are followed from the joint states alone, as the robot moves them (a
-    pickplace.world.World driven by the `held` field and the arm's kinematics), so this works
-    as well for a robot behind Zenoh; the robot's own final world closes the recording.
-    One lock: joint states arrive on the bus's thread, transitions on the planner's.
+    The bricks are followed from the joint states (pickplace.app.brick_tracker); the robot's
+    own final world closes the recording. One lock: joint states arrive on the bus's
+    thread, transitions on the planner's.
     """
 
     def __init__(self, recording: McapRecording) -> None:
         self.recording = recording
-        self._arm = recording.arm
         self._lock = threading.Lock()
-        self._world = World.of([])
+        self._bricks = BrickTracker(recording.arm)
         self._index: dict[str, int] = {}
         self._status: dict[str, str] = {}
 
     def start(self, t: float, bricks: Sequence[Brick], goals: Sequence[Brick]) -> None:
         """The first /bricks message: every brick and every goal outline."""
         with self._lock:
-            self._world = World.of(list(bricks))
+            self._bricks = BrickTracker(self.recording.arm, bricks)
             self._index = {b.name: i for i, b in enumerate(bricks)}
             self._status = {b.name: "pending" for b in bricks}
             self.recording.write_bricks(
@@ -443,12 +440,9 @@ class DemoRecorder:
             )
 
     def _shown(self, names: Sequence[str]) -> list[tuple[int, Brick, str]]:
+        held = self._bricks.held
         return [
-            (
-                self._index[n],
-                self._world.bricks[n],
-                "held" if n == self._world.held else self._status[n],
-            )
+            (self._index[n], self._bricks.brick(n), "held" if n == held else self._status[n])
             for n in names
         ]
 
@@ -456,18 +450,7 @@ class DemoRecorder:
         """Joints, frames, and the held brick if it moved, was grasped or released."""
         with self._lock:
             self.recording.write_joint_state(state)
-            before = self._world.held
-            changed: list[str] = []
-            if state.held != before:
-                if before:
-                    self._world.release()  # it drops onto its support, as on the robot
-                    changed.append(before)
-                if state.held in self._world.bricks:
-                    self._world.held = state.held
-            if self._world.held:
-                T = self._arm.fk(np.array(state.q))
-                self._world.carry(T[:3, 3], tool_yaw(T))
-                changed.append(self._world.held)
+            changed = self._bricks.update(state)
             if changed:
                 self.recording.write_bricks(state.t, self._shown(changed))
 
@@ -483,7 +466,6 @@ class DemoRecorder:
     def finish(self, t: float, bricks: Sequence[Brick]) -> None:
         """The robot's own final world: every brick where it is."""
         with self._lock:
-            for b in bricks:
-                if b.name in self._index:
-                    self._world.bricks[b.name] = b
-            self.recording.write_bricks(t, self._shown([b.name for b in bricks]))
+            self._bricks.set_final(bricks)
+            names = [b.name for b in bricks if b.name in self._index]
+            self.recording.write_bricks(t, self._shown(names))
