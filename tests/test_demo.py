@@ -374,7 +374,10 @@ def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
 
 def test_the_figures_are_pngs_of_the_stated_size(with_figures) -> None:
     out, _ = with_figures
-    assert sorted(p.name for p in out.iterdir()) == sorted(["report.json", *FIGURE_SIZES])
+    # and task.gif, checked in test_animation.py
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["report.json", "task.gif", *FIGURE_SIZES]
+    )
     for name, size in FIGURE_SIZES.items():
         assert png_size(out / name) == size, name
 
