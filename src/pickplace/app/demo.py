@@ -75,6 +75,8 @@ class DemoOptions:
     record: Path | None = None  # write the run into this MCAP file (pickplace.app.mcap_recording)
     # told about the bricks, every recorded joint state and every transition (e.g. a view)
     observers: Sequence[RunObserver] = field(default=(), compare=False)
+    # set from any thread (the live view's Cancel button): the task cancels as on Ctrl-C
+    cancel: threading.Event | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if self.max_retries < 0:
@@ -235,6 +237,8 @@ def run_task(
             if options.handle_sigint:
                 running.enter_context(_sigint_cancels(runner, say))
             while not runner.finished:
+                if options.cancel is not None and options.cancel.is_set():
+                    runner.request_cancel()  # a flag: handled at this step
                 runner.step()
         t_end = runner.port.now()
         final = _world(bus, keys, WorldRequest())

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
     add_record_option,
     add_reference_option,
     add_robot_option,
+    add_view_options,
     load_arm,
     networked,
     open_zenoh,
@@ -17,6 +19,13 @@ from pickplace.cli.options import (
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
+
+if TYPE_CHECKING:
+    import threading
+
+    from pickplace.app.observer import RunObserver
+    from pickplace.model.arm import Arm
+    from pickplace.task.pattern import Pattern
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -37,9 +46,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run a pattern through the task; write report.json and the figures."""
-    import sys
-
-    from pickplace.app.demo import FIGURES, DemoOptions, run_demo
     from pickplace.app.output import prepare_dir
     from pickplace.task.pattern import load_pattern
 
@@ -52,17 +58,56 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
+    out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
+    if not args.view:
+        return _run(args, arm, pattern, out)
+    import contextlib
+    import threading
+
+    from pickplace.app.view import LiveView, ViewOptions
+
+    cancel = threading.Event()
+    view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port), cancel)
+    try:
+        print(f"live view at {view.url}", flush=True)
+        code = _run(args, arm, pattern, out, view, cancel)
+        how = f"for {args.view_for:g} s" if args.view_for is not None else "until Ctrl-C"
+        print(f"the view keeps serving at {view.url} {how}", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            threading.Event().wait(args.view_for)  # None: until Ctrl-C
+        return code
+    finally:
+        view.close()
+
+
+def _run(
+    args: argparse.Namespace,
+    arm: Arm,
+    pattern: Pattern,
+    out: Path,
+    view: RunObserver | None = None,
+    cancel: threading.Event | None = None,
+) -> int:
+    import sys
+
+    from pickplace.app.demo import FIGURES, DemoOptions, run_demo
+
+    speed = args.speed
+    if view is not None and speed is None and not networked(args):
+        speed = 1.0  # to be watched: real time unless --speed says otherwise
     options = DemoOptions(
         robot=arm.description,
         reference=ReferenceKind(args.reference),
         max_retries=args.retries,
         robot_name=args.name,
-        speed=args.speed,
-        out=prepare_dir(args.out),  # before the run: a bad folder is refused at once
+        speed=speed,
+        out=out,
         figures=not args.no_figures,
         handle_sigint=True,
         progress=lambda line: print(line, flush=True),
         record=None if args.record is None else Path(args.record),
+        observers=() if view is None else (view,),
+        cancel=cancel,
     )
     factory = (lambda: open_zenoh(args)) if networked(args) else None
     report = run_demo(pattern, options, factory)
@@ -111,4 +156,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
     add_record_option(demo)
+    add_view_options(demo)
     demo.set_defaults(run=cmd_demo)

@@ -41,6 +41,41 @@ def add_record_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 1-65535, got {value}")
+    return value
+
+
+def add_view_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("live view (needs the view extra: pickplace[view])")
+    group.add_argument(
+        "--view",
+        action="store_true",
+        help="serve a live 3D view of the run in the browser (real time unless --speed)",
+    )
+    group.add_argument(
+        "--view-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the view binds to (default: 127.0.0.1, this machine only)",
+    )
+    group.add_argument(
+        "--view-port", type=port_number, default=8080, metavar="PORT", help="(default: 8080)"
+    )
+    group.add_argument(
+        "--view-for",
+        type=non_negative,
+        default=None,
+        metavar="S",
+        help="after the task, keep serving S seconds, then exit (default: until Ctrl-C)",
+    )
+
+
 def load_arm(path: str | None) -> Arm:
     return Arm.default() if path is None else Arm.from_file(path)
 
