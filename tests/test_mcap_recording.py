@@ -449,3 +449,49 @@ def test_a_run_refused_before_it_starts_leaves_no_file(tmp_path: Path, capsys) -
     assert main([*argv, "--pattern", str(tmp_path / "missing.toml")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_robot_and_demo_over_zenoh_both_record(tmp_path: Path) -> None:
+    from nodes_helpers import free_port, loopback_endpoint
+
+    endpoint = loopback_endpoint(free_port())
+    robot_file, demo_file = tmp_path / "robot.mcap", tmp_path / "demo.mcap"
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint, "--speed", "10",
+         "--record", str(robot_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        _wait_for_line(robot, "Ctrl-C stops", time.monotonic() + 30)
+        demo = subprocess.run(
+            [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--pattern",
+             "tower", "--no-figures", "--out", str(tmp_path / "out"), "--record", str(demo_file)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert demo.returncode == 0, demo.stderr
+        robot.send_signal(signal.SIGINT)
+        out, err = robot.communicate(timeout=30)
+        assert robot.returncode == 0, err
+        assert f"recorded {robot_file}" in out
+    finally:
+        robot.kill()
+    on_robot, _, _ = read_mcap(robot_file)
+    on_demo, _, _ = read_mcap(demo_file)
+    assert "/task/state" not in on_robot and len(on_demo["/task/state"]) > 5
+    robot_states = {t: m for t, m in on_robot["/joint_states"]}
+    assert len(robot_states) > len(on_demo["/joint_states"]) > 500
+    for t, m in on_demo["/joint_states"]:  # every state the planner got, as the robot had it
+        assert list(robot_states[t].position) == list(m.position)
+    assert on_robot["/robot_description"][0][1].data == on_demo["/robot_description"][0][1].data
+
+    def final(messages: dict) -> dict[str, tuple[float, float, float]]:
+        where = {}
+        for _, array in messages["/bricks"]:
+            for m in array.markers:
+                if m.ns == "bricks":
+                    where[m.text] = (m.pose.position.x, m.pose.position.y, m.pose.position.z)
+        return where
+
+    assert final(on_robot) == final(on_demo)  # the robot's world and the planner's tracking

@@ -32,7 +32,7 @@ import json
 import math
 import tempfile
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -412,6 +412,36 @@ class McapRecording:
         markers = [brick_marker(i, b, s) for i, b, s in bricks]
         markers += [goal_marker(i, g) for i, g in goals]
         self._write(Topic.BRICKS, ns, encode_marker_array(ns, BASE_FRAME, markers))
+
+
+class RobotRecorder:
+    """Writes `pickplace robot`'s ticks: joints, frames and, when they change, the bricks.
+
+    On the robot side there is no task: no /task/state, no goal outlines, and the bricks are
+    coloured pending (or held); their positions are the robot's own world, read after each
+    tick on the ticking thread (`bricks` returns it).
+    """
+
+    def __init__(self, recording: McapRecording, bricks: Callable[[], tuple[Brick, ...]]) -> None:
+        self.recording = recording
+        self._bricks = bricks
+        self._last: dict[str, Brick] = {}
+        self._index: dict[str, int] = {}
+
+    def tick(self, state: JointState) -> None:
+        """One tick (run_paced's on_tick)."""
+        self.recording.write_joint_state(state)
+        now = self._bricks()
+        changed = [b for b in now if self._last.get(b.name) != b]
+        if changed:
+            for b in changed:
+                self._index.setdefault(b.name, len(self._index))
+                self._last[b.name] = b
+            shown = [
+                (self._index[b.name], b, "held" if b.name == state.held else "pending")
+                for b in changed
+            ]
+            self.recording.write_bricks(state.t, shown)
 
 
 class DemoRecorder:

@@ -220,6 +220,8 @@ class LiveView:
             self._keep_bricks(t)
 
     def _keep_bricks(self, t: float) -> None:
+        # a transition can come after joint states stamped later: keep the times sorted
+        t = max(t, self._bricks_t[-1]) if self._bricks_t else t
         held = self._tracker.held
         bricks = self._tracker.snapshot()
         statuses = tuple("held" if b.name == held else self._status[b.name] for b in bricks)

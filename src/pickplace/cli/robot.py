@@ -6,6 +6,7 @@ import argparse
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_record_option,
     add_robot_option,
     load_arm,
     networked,
@@ -19,6 +20,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
     """Run the robot node and the motion server on Zenoh until Ctrl-C or SIGTERM."""
     import signal
     import threading
+    from contextlib import ExitStack
+    from pathlib import Path
 
     from pickplace.comm.bus import Keys
     from pickplace.nodes.system import run_paced, start_robot_side
@@ -30,18 +33,27 @@ def cmd_robot(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
-    with open_zenoh(args) as bus:
+    with ExitStack() as stack:
+        on_tick = None
+        if args.record is not None:
+            from pickplace.app.mcap_recording import McapRecording, RobotRecorder
+
+            # entered first, left last: the file is finished after the robot stops
+            recording = stack.enter_context(McapRecording(Path(args.record), arm.description))
+        bus = stack.enter_context(open_zenoh(args))
         side = start_robot_side(bus, keys, arm.description)
+        if args.record is not None:
+            on_tick = RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
             f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
             flush=True,
         )
         try:
-            run_paced(side.robot, args.speed, stop)
+            run_paced(side.robot, args.speed, stop, on_tick)
         finally:
             side.close()
-    print("robot stopped", flush=True)
+    print("robot stopped" + (f"; recorded {args.record}" if args.record else ""), flush=True)
     return ExitCode.OK
 
 
@@ -57,4 +69,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="simulate at N times real time (default: 1)",
     )
+    add_record_option(robot)
     robot.set_defaults(run=cmd_robot)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from pickplace.comm.bus import Bus, Keys
 from pickplace.comm.local_bus import LocalBus
+from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.description import RobotDescription
@@ -101,11 +102,17 @@ def _paced(robot: RobotNode, speed: float) -> Callable[[], None]:
     return tick
 
 
-def run_paced(robot: RobotNode, speed: float, stop: threading.Event) -> None:
+def run_paced(
+    robot: RobotNode,
+    speed: float,
+    stop: threading.Event,
+    on_tick: Callable[[JointState], None] | None = None,
+) -> None:
     """Tick `robot` at `speed` times real time until `stop` is set.
 
     Ticks follow a fixed schedule from the start; when the loop falls behind it ticks without
     sleeping until it is back on schedule, so simulated time keeps its pace on average.
+    `on_tick(state)` runs after each tick, on this thread (e.g. a recorder).
     """
     if not speed > 0:
         raise ConfigError(f"speed must be > 0, got {speed}")
@@ -113,7 +120,9 @@ def run_paced(robot: RobotNode, speed: float, stop: threading.Event) -> None:
     start = time.monotonic()
     k = 0
     while not stop.is_set():
-        robot.tick()
+        state = robot.tick()
+        if on_tick is not None:
+            on_tick(state)
         k += 1
         delay = start + k * period - time.monotonic()
         if delay > 0:
