@@ -227,3 +227,57 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
         assert any(b["status"] == "skipped" for b in report["bricks"])
     finally:
         demo.close()
+
+
+def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> None:
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    from pickplace.app.demo import DemoOptions, run_demo
+    from pickplace.task.pattern import load_pattern
+
+    record = tmp_path / "row.mcap"
+    run_demo(load_pattern("row"), DemoOptions(record=record))
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "replay", str(record), "--out", str(tmp_path / "o"),
+         "--view", "--view-port", str(port), "--view-for", "120"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 60
+        line = ""
+        while "replay view at" not in line and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "replay ended before serving"
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(f"http://127.0.0.1:{port}")
+            page.wait_for_selector("canvas", timeout=60_000)
+
+            def text() -> str:
+                return page.inner_text("body")
+
+            def shot(name: str) -> np.ndarray:
+                data = page.screenshot(path=str(tmp_path / f"{name}.png"))
+                return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+            _until(lambda: "(paused)" in text(), 30, "the replay, paused at its start")
+            assert float(TIME.search(text()).group(1)) < 0.1  # the first recorded tick
+            start = shot("replay-start")
+            page.get_by_label("Play").click()
+            _until(lambda: float(TIME.search(text()).group(1)) > 2.0, 30, "the replay playing")
+            page.get_by_label("Play").click()  # pause
+            page.wait_for_timeout(700)
+            t_paused = float(TIME.search(text()).group(1))
+            paused = shot("replay-paused")
+            page.wait_for_timeout(1000)
+            assert float(TIME.search(text()).group(1)) == t_paused  # paused stays put
+            assert _difference(start, paused) > 0.002, "the arm did not move in the replay"
+            assert STATE.search(text()) is not None
+            browser.close()
+    finally:
+        proc.kill()
+        proc.wait(10)

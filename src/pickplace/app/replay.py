@@ -55,6 +55,9 @@ class Replay:
     bricks: tuple[Brick, ...]  # where they ended
     goals: tuple[Brick, ...]
     urdf: str  # /robot_description, "" if absent
+    # [s] and every brick then, with its status ("pending", "held", "placed", ...), after
+    # each /bricks message
+    brick_history: tuple[tuple[float, tuple[tuple[Brick, str], ...]], ...] = ()
 
     def events(self) -> list[tuple[float, str]]:
         """The state changes as the joint figures mark them (SELECT left out, as the demo)."""
@@ -169,7 +172,39 @@ def load_recording(path: str | Path, arm: Arm) -> Replay:
     bricks, goals = _bricks([m for _, m in topics[BRICKS]])
     descriptions = topics["/robot_description"]
     urdf = str(descriptions[0][1].data) if descriptions else ""
-    return Replay(log, tuple(transitions), bricks, goals, urdf)
+    history = _brick_history(topics[BRICKS])
+    return Replay(log, tuple(transitions), bricks, goals, urdf, history)
+
+
+def _status(colour: Any) -> str:
+    """The status whose colour (pickplace.app.mcap_recording.STATUS_COLOURS) is nearest."""
+    from pickplace.app.mcap_recording import STATUS_COLOURS
+
+    rgb = (colour.r, colour.g, colour.b)
+    return min(
+        STATUS_COLOURS,
+        key=lambda s: sum((a - b) ** 2 for a, b in zip(STATUS_COLOURS[s][:3], rgb, strict=True)),
+    )
+
+
+def _brick_history(
+    arrays: Sequence[tuple[int, Any]],
+) -> tuple[tuple[float, tuple[tuple[Brick, str], ...]], ...]:
+    now: dict[tuple[str, int], tuple[Brick, str]] = {}
+    history = []
+    for log_time, array in sorted(arrays, key=lambda item: item[0]):
+        for m in array.markers:
+            if m.type == MARKER_CUBE:
+                p = m.pose.position
+                brick = Brick(
+                    str(m.text) or f"{m.ns}/{m.id}",
+                    float(m.scale.x),
+                    _yaw(m.pose.orientation),
+                    (p.x, p.y, p.z),
+                )
+                now[(m.ns, m.id)] = (brick, _status(m.color))
+        history.append((log_time * 1e-9, tuple(now[k] for k in sorted(now))))
+    return tuple(history)
 
 
 def _bricks(arrays: Sequence[Any]) -> tuple[tuple[Brick, ...], tuple[Brick, ...]]:

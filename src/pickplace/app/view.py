@@ -26,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickplace.app.brick_tracker import BrickTracker
+from pickplace.app.replay import Replay
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
@@ -157,8 +158,10 @@ class LiveView:
         self._state_md = gui.add_markdown("**state**: waiting for the task")
         self._follow = gui.add_checkbox("Follow live", initial_value=True)
         self._slider = gui.add_slider("time [s]", min=0.0, max=0.02, step=0.02, initial_value=0.0)
+        self._play = gui.add_checkbox("Play", initial_value=False, visible=False)
         self._show_arm = gui.add_checkbox("Show arm", initial_value=True)
-        self._cancel_button = gui.add_button("Cancel task", disabled=cancel is None)
+        self._replay = False
+        self._cancel_button = gui.add_button("Cancel task", visible=cancel is not None)
         self._joints_plot = gui.add_uplot(
             data=(np.zeros(2),) * 7,
             series=(
@@ -189,8 +192,9 @@ class LiveView:
 
         @self._slider.on_update
         def _(event: Any) -> None:
-            if event.client is not None:  # the user moved it: stop following
+            if event.client is not None:  # the user moved it: stop following, playing
                 self._follow.value = False  # type: ignore[misc]  # viser has a setter
+                self._play.value = False  # type: ignore[misc]
 
         @self._show_arm.on_update
         def _(event: Any) -> None:
@@ -245,6 +249,47 @@ class LiveView:
             self._status.update(statuses)
             self._keep_bricks(t)
 
+    def robot_tick(self, state: JointState, bricks: tuple[Brick, ...]) -> None:
+        """`pickplace robot --view`: one tick and the robot's own world (no task there)."""
+        with self._lock:
+            self._t.append(state.t)
+            self._q.append(state.q)
+            self._q_ref.append(state.q_ref)
+            self._tau.append(state.tau)
+            last = self._bricks_at[-1][0] if self._bricks_at else None
+            if bricks != last:
+                statuses = tuple("held" if b.name == state.held else "pending" for b in bricks)
+                self._bricks_t.append(state.t)
+                self._bricks_at.append((bricks, statuses))
+                if not self._states:
+                    self._states.append((state.t, "ROBOT (no task here)"))
+
+    def show_replay(self, replay: Replay) -> None:
+        """Load a whole recording; the page plays it (Play / Pause and the slider)."""
+        log = replay.log
+        with self._lock:
+            self._t = log.t.tolist()
+            self._q = [tuple(row) for row in log.q.tolist()]
+            self._q_ref = [tuple(row) for row in log.q_ref.tolist()]
+            self._tau = [tuple(row) for row in log.tau.tolist()]
+            self._states = [(t, f"{s.upper()} {b}".strip()) for t, s, b in replay.transitions]
+            self._bricks_t = [t for t, _ in replay.brick_history]
+            self._bricks_at = [
+                (tuple(b for b, _ in shown), tuple(s for _, s in shown))
+                for _, shown in replay.brick_history
+            ]
+            self.finished = True
+            self._replay = True
+        for goal in replay.goals:
+            self.server.scene.add_line_segments(
+                f"/goals/{goal.name}", _edges(goal), GOAL_RGB, thickness=0.002
+            )
+        self._follow.value = False  # type: ignore[misc]  # viser has a setter
+        self._follow.visible = False
+        self._slider.value = 0.0  # type: ignore[misc]
+        self._play.visible = True
+        self._cancel_button.visible = False
+
     def finish(self, t: float, bricks: Sequence[Brick]) -> None:
         """The bricks where the robot says they ended; Cancel no longer applies."""
         with self._lock:
@@ -278,6 +323,11 @@ class LiveView:
             if n == 0:
                 return last_index
             t_last = self._t[-1]
+            if self._replay and self._play.value:  # play the recording at real time
+                t_next = min(float(self._slider.value) + 1.0 / RENDER_HZ, t_last)
+                self._slider.value = t_next  # type: ignore[misc]  # viser has a setter
+                if t_next >= t_last:
+                    self._play.value = False  # type: ignore[misc]  # at the end: pause
             if self._follow.value:
                 self._slider.max = max(t_last, 0.02)
                 self._slider.value = t_last  # type: ignore[misc]  # viser has a setter
@@ -299,6 +349,8 @@ class LiveView:
             self._draw_trail(trail)
         self._draw_bricks(bricks)
         where = "live" if self._follow.value else "replaying"
+        if self._replay:
+            where = "playing" if self._play.value else "paused"
         self._state_md.content = f"**state**: {label}  \nt = {t_show:.2f} s ({where})"
         return index
 

@@ -56,7 +56,7 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--view",
         action="store_true",
-        help="serve a live 3D view of the run in the browser (real time unless --speed)",
+        help="serve a 3D view of the run in the browser (demo: real time unless --speed)",
     )
     group.add_argument(
         "--view-host",
@@ -72,7 +72,8 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
         type=non_negative,
         default=None,
         metavar="S",
-        help="after the task, keep serving S seconds, then exit (default: until Ctrl-C)",
+        help="after the task (replay: at once), serve S seconds, then exit (default: until "
+        "Ctrl-C; the robot: no effect, it runs until Ctrl-C)",
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pickplace.cli.options import add_robot_option, load_arm
+from pickplace.cli.options import add_robot_option, add_view_options, load_arm
 from pickplace.errors import ConfigError, ExitCode
 
 
@@ -27,6 +27,21 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"{len(replay.transitions)} transitions, {len(replay.bricks)} bricks"
     )
     print(f"wrote {', '.join(str(w) for w in written)}")
+    if args.view:
+        import contextlib
+        import threading
+
+        from pickplace.app.view import LiveView, ViewOptions
+
+        view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port))
+        try:
+            view.show_replay(replay)
+            how = f"for {args.view_for:g} s" if args.view_for is not None else "until Ctrl-C"
+            print(f"replay view at {view.url} {how} (Play, Pause, the slider)", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                threading.Event().wait(args.view_for)  # None: until Ctrl-C
+        finally:
+            view.close()
     return ExitCode.OK
 
 
@@ -38,4 +53,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_robot_option(replay)
     replay.add_argument("file", metavar="FILE.mcap", help="a recording (demo --record)")
     replay.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    add_view_options(replay)
     replay.set_defaults(run=cmd_replay)

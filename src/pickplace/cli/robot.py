@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
     add_record_option,
     add_robot_option,
+    add_view_options,
     load_arm,
     networked,
     open_zenoh,
     positive,
 )
 from pickplace.errors import ConfigError, ExitCode
+
+if TYPE_CHECKING:
+    from pickplace.comm.messages import JointState
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -34,7 +40,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
     with ExitStack() as stack:
-        on_tick = None
+        on_tick: Callable[[JointState], None] | None = None
         if args.record is not None:
             from pickplace.app.mcap_recording import McapRecording, RobotRecorder
 
@@ -42,8 +48,22 @@ def cmd_robot(args: argparse.Namespace) -> int:
             recording = stack.enter_context(McapRecording(Path(args.record), arm.description))
         bus = stack.enter_context(open_zenoh(args))
         side = start_robot_side(bus, keys, arm.description)
+        sinks: list[Callable[[JointState], None]] = []
         if args.record is not None:
-            on_tick = RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick
+            sinks.append(RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick)
+        if args.view:
+            from pickplace.app.view import LiveView, ViewOptions
+
+            view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port))
+            stack.callback(view.close)
+            sinks.append(lambda state: view.robot_tick(state, side.robot.world.snapshot()))
+            print(f"live view at {view.url}", flush=True)
+        if sinks:
+
+            def on_tick(state: JointState) -> None:
+                for sink in sinks:
+                    sink(state)
+
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
             f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
@@ -70,4 +90,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="simulate at N times real time (default: 1)",
     )
     add_record_option(robot)
+    add_view_options(robot)
     robot.set_defaults(run=cmd_robot)
