@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean
+.PHONY: demo test test-fast lint bench pictures clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_simulation.py
 	$(BIN)/python benchmarks/bench_actions.py
 	$(BIN)/python benchmarks/bench_demo.py
+
+# the README's animation and live-view screenshot, made by the project's own commands
+# (needs Debian's chromium for the screenshot)
+pictures: $(STAMP)
+	$(BIN)/python tools/readme_pictures.py
 
 clean:
 	rm -rf $(VENV) out build src/*.egg-info

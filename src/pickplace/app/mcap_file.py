@@ -113,20 +113,27 @@ class McapFile:
         return channel_id
 
     def write(self, channel_id: int, log_time: int, data: bytes) -> None:
-        """One message at `log_time` [ns] (also its publish time)."""
+        """One message at `log_time` [ns] (also its publish time). About 1 us: it runs
+        four times a tick."""
         chunk = self._chunk
-        if not chunk:
+        offset = len(chunk)
+        if not offset:
             self._chunk_start = self._chunk_end = log_time
-        self._chunk_index.setdefault(channel_id, []).append((log_time, len(chunk)))
+        elif log_time < self._chunk_start:
+            self._chunk_start = log_time
+        elif log_time > self._chunk_end:
+            self._chunk_end = log_time
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            index = self._chunk_index[channel_id] = []
+        index.append((log_time, offset))
         self._sequence += 1
         chunk += _MESSAGE.pack(
             Op.MESSAGE, 22 + len(data), channel_id, self._sequence, log_time, log_time
         )
         chunk += data
-        self._chunk_start = min(self._chunk_start, log_time)
-        self._chunk_end = max(self._chunk_end, log_time)
         self._counts[channel_id] += 1
-        if len(chunk) >= CHUNK_SIZE:
+        if offset >= CHUNK_SIZE:
             self._flush_chunk()
 
     def _flush_chunk(self) -> None:
