@@ -14,12 +14,12 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.cli import arm, cancel, demo, move, robot, step, sweep
+from pickplace.cli import arm, cancel, demo, move, replay, robot, step, sweep
 from pickplace.errors import ExitCode, PickPlaceError
 from pickplace.version import __version__
 
 # modules, in the order --help lists them
-SUBCOMMANDS = (arm, step, robot, move, demo, sweep, cancel)
+SUBCOMMANDS = (arm, step, robot, move, demo, sweep, replay, cancel)
 
 
 class _Parser(argparse.ArgumentParser):
