@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -19,6 +18,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from pickplace.errors import DescriptionError
+from pickplace.files import load_toml
 
 N_JOINTS = 6
 
@@ -141,16 +141,7 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
     definite, lower limit above upper, ...).
     """
     path = default_description_path() if path is None else Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DescriptionError(f"{path}: cannot read robot description: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise DescriptionError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise DescriptionError(f"{path}: not valid TOML: {exc}") from None
+    raw = load_toml(path, "robot description", DescriptionError)
     return parse_description(raw, source=str(path))
 
 
@@ -220,7 +211,7 @@ class _Reader:
     def text(self, table: Mapping[str, Any], key: str, field: str) -> str:
         value = table[key]
         if not isinstance(value, str) or not value.strip():
-            self.fail(field, f"must be a non-empty string, got {value!r}")
+            self.fail(field, f"must be a non-empty string, got {value!r:.80}")
         return value
 
     def number(
@@ -233,8 +224,11 @@ class _Reader:
     ) -> float:
         value = table[key]
         if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(field, f"must be a number, got {value!r}")
-        value = float(value)
+            self.fail(field, f"must be a number, got {value!r:.80}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer with hundreds of digits
+            self.fail(field, f"must be finite, got an integer of {len(str(value))} digits")
         if not math.isfinite(value):
             self.fail(field, f"must be finite, got {value}")
         if positive and value <= 0:
@@ -246,7 +240,7 @@ class _Reader:
     def vector(self, table: Mapping[str, Any], key: str, field: str, length: int) -> list[float]:
         value = table[key]
         if not isinstance(value, list):
-            self.fail(field, f"must be an array of {length} numbers, got {value!r}")
+            self.fail(field, f"must be an array of {length} numbers, got {value!r:.80}")
         if len(value) != length:
             self.fail(field, f"wrong length: expected {length} values, got {len(value)}")
         return [self.number(value, i, f"{field}[{i}]") for i in range(length)]

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -30,6 +29,7 @@ import numpy as np
 
 from pickplace.arm import Arm
 from pickplace.errors import ConfigError, UnreachableError
+from pickplace.files import load_toml
 from pickplace.ik import tool_down_pose
 from pickplace.messages import Brick
 from pickplace.world import boxes_overlap, footprints_overlap, grasp_position
@@ -85,7 +85,7 @@ def resolve_pattern(name_or_path: str) -> Path:
     if name_or_path in shipped:
         return shipped[name_or_path]
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():  # anything else that exists is refused by read_text, saying why
         names = ", ".join(shipped)
         raise PatternError(
             f"pattern {name_or_path!r} is neither a shipped one ({names}) nor a file"
@@ -96,12 +96,7 @@ def resolve_pattern(name_or_path: str) -> Path:
 def load_pattern(name_or_path: str, arm: Arm) -> Pattern:
     """Read and validate a pattern for `arm`; `PatternError` names what is wrong."""
     path = resolve_pattern(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PatternError(f"{path}: cannot read pattern: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PatternError(f"{path}: not valid TOML: {exc}") from None
+    raw = load_toml(path, "pattern", PatternError)
     return parse_pattern(raw, arm, str(path))
 
 
@@ -116,12 +111,15 @@ def _keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> Non
 
 def _pose(value: Any, where: str) -> tuple[float, float, float, float]:
     if not isinstance(value, list) or len(value) != 4:
-        raise PatternError(f"{where}: must be [x, y, z, yaw] (4 numbers), got {value!r}")
+        raise PatternError(f"{where}: must be [x, y, z, yaw] (4 numbers), got {value!r:.80}")
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-        raise PatternError(f"{where}: must be numbers, got {value!r}")
-    pose = tuple(float(v) for v in value)
+        raise PatternError(f"{where}: must be numbers, got {value!r:.80}")
+    try:
+        pose = tuple(float(v) for v in value)
+    except OverflowError:  # an integer with hundreds of digits
+        raise PatternError(f"{where}: number too large in {value!r:.80}") from None
     if not all(math.isfinite(v) for v in pose):
-        raise PatternError(f"{where}: NaN or inf in {value!r}")
+        raise PatternError(f"{where}: NaN or inf in {value!r:.80}")
     return pose  # type: ignore[return-value]
 
 
@@ -132,13 +130,14 @@ def parse_pattern(raw: Mapping[str, Any], arm: Arm, source: str = "<pattern>") -
     if not isinstance(name, str) or not name:
         raise PatternError(f"{source}: name must be a non-empty string")
     size = raw["brick_size"]
-    if (
-        isinstance(size, bool)
-        or not isinstance(size, int | float)
-        or not (math.isfinite(size) and size > 0)
-    ):
+    if isinstance(size, bool) or not isinstance(size, int | float):
+        raise PatternError(f"{source}: brick_size must be a positive number, got {size!r:.80}")
+    try:
+        size = float(size)
+    except OverflowError:  # an integer with hundreds of digits
+        size = math.inf
+    if not (math.isfinite(size) and size > 0):
         raise PatternError(f"{source}: brick_size must be a positive number, got {size!r}")
-    size = float(size)
     entries = raw["brick"]
     if (
         not isinstance(entries, list)

@@ -15,12 +15,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import zenoh
 
 from pickplace.bus import Bus, BusError, Closeable, _Callback
 from pickplace.errors import ConfigError
+from pickplace.files import check_json5_nesting, read_text
 
 log = logging.getLogger(__name__)
 
@@ -44,9 +44,10 @@ def _one_line(error: Exception) -> str:
 def _config(options: ZenohOptions) -> zenoh.Config:
     try:
         if options.config_file is not None:
-            if not Path(options.config_file).exists():
-                raise ConfigError(f"Zenoh config file {options.config_file} does not exist")
-            config = zenoh.Config.from_file(options.config_file)
+            # read here, not by Zenoh: only a bounded regular file, not too deeply nested
+            text = read_text(options.config_file, "Zenoh config", ConfigError)
+            check_json5_nesting(text, options.config_file, "Zenoh config", ConfigError)
+            config = zenoh.Config.from_json5(text)
         else:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
@@ -57,7 +58,8 @@ def _config(options: ZenohOptions) -> zenoh.Config:
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     except zenoh.ZError as exc:
-        raise ConfigError(f"invalid Zenoh configuration: {_one_line(exc)}") from None
+        where = f"{options.config_file}: " if options.config_file is not None else ""
+        raise ConfigError(f"{where}invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
 
 
