@@ -19,6 +19,7 @@ import numpy as np
 
 from pickplace.errors import DescriptionError
 from pickplace.files import load_toml
+from pickplace.stability import joint_poles
 
 N_JOINTS = 6
 
@@ -44,6 +45,53 @@ _JOINT_REQUIRED = (
     "stop_acceleration",
 )
 _JOINT_OPTIONAL = ("lower", "upper")
+MAX_NAME = 64  # [characters] robot and joint names: they go into key expressions and URDF
+
+
+@dataclass(frozen=True)
+class PhysicalRange:
+    """Closed interval [low, high] a description value must lie in, and why."""
+
+    low: float
+    high: float
+    unit: str
+    why: str
+
+
+# What a desktop-to-industrial serial arm can be. The point is not to judge a design but to
+# keep finite-but-absurd values (a = 1e300 m, rate_hz = 1e300) from reaching the simulation,
+# where they overflow, hang or exhaust memory. The seed's values sit well inside every range.
+PHYSICAL_RANGES: dict[str, PhysicalRange] = {
+    # 10 Hz: below, one integration step per tick no longer follows the arm's own dynamics and
+    # the controller reacts too late (the seed runs 50 Hz); 1 kHz: ros2_control's usual top
+    # rate, and at ~67 us a tick the simulation still runs ~15x faster than real time.
+    "rate_hz": PhysicalRange(10.0, 1000.0, "Hz", "a control rate this simulation can run"),
+    # 0.1 mm to 10 cm: finer than any arm repeats, or coarser than the bricks it handles.
+    "reach_threshold": PhysicalRange(1e-4, 0.1, "m", "a meaningful reach tolerance"),
+    "payload": PhysicalRange(0.0, 100.0, "kg", "what an arm of at most 1 t carries"),
+    # DH lengths and centres of mass: at most 5 m, a large industrial arm.
+    "d": PhysicalRange(-5.0, 5.0, "m", "a link of at most 5 m"),
+    "a": PhysicalRange(-5.0, 5.0, "m", "a link of at most 5 m"),
+    "com": PhysicalRange(-5.0, 5.0, "m", "within a link of at most 5 m"),
+    # angles: at most one turn either way; an unlimited joint leaves out lower and upper.
+    "alpha": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn"),
+    "lower": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn; omit for none"),
+    "upper": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn; omit for none"),
+    "rest": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn"),
+    # 1 g to 1 t per link; principal moments from a 1 g bead to a 1 t, 2 m beam.
+    "mass": PhysicalRange(1e-3, 1e3, "kg", "a link of 1 g to 1 t"),
+    "inertia": PhysicalRange(1e-7, 1e3, "kg m^2", "a link of 1 g to 1 t"),
+    # Gains: wide on purpose; whether they work at the control rate is judged by the poles.
+    "kp": PhysicalRange(1e-3, 1e6, "1/s^2", "a proportional gain"),
+    "kd": PhysicalRange(0.0, 1e5, "1/s", "a derivative gain"),
+    "ki": PhysicalRange(0.0, 1e6, "1/s^3", "an integral gain"),
+    # Actuators: up to 100 kN m (a large industrial joint); 100 rad/s ~ 950 rpm at the joint,
+    # past any arm's gearbox output; 1e4 rad/s^2 far past any arm's acceleration.
+    "torque_limit": PhysicalRange(1e-3, 1e5, "N m", "a joint motor"),
+    "velocity_limit": PhysicalRange(1e-3, 100.0, "rad/s", "a joint's top speed"),
+    "acceleration_limit": PhysicalRange(1e-3, 1e4, "rad/s^2", "a joint's acceleration"),
+    "stop_acceleration": PhysicalRange(1e-3, 1e4, "rad/s^2", "a joint's braking"),
+}
 
 
 def _readonly(values: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -167,18 +215,34 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     if len(set(names)) != len(names):
         reader.fail("joint.name", f"duplicate joint names {names}")
 
-    rest_q = reader.vector(rest, "q", "rest.q", N_JOINTS)
+    rest_q = reader.vector(rest, "q", "rest.q", N_JOINTS, bounds="rest")
     for i, (q, joint) in enumerate(zip(rest_q, joints, strict=True)):
         if not joint.lower <= q <= joint.upper:
             reader.fail(f"rest.q[{i}]", f"{q} is outside the limits [{joint.lower}, {joint.upper}]")
+    rate_hz = reader.number(control, "rate_hz", "control.rate_hz", positive=True, bounds="rate_hz")
+    for i, joint in enumerate(joints):
+        # the gains must make the seed's controller a stable, damped loop at this rate
+        problem = joint_poles(joint.kp, joint.kd, joint.ki, 1.0 / rate_hz).problem()
+        if problem is not None:
+            reader.fail(
+                f"joint[{i}].kp/kd/ki",
+                f"gains kp = {joint.kp:g}, kd = {joint.kd:g}, ki = {joint.ki:g} at "
+                f"{rate_hz:g} Hz: {problem}",
+            )
     return RobotDescription(
         name=reader.text(raw, "name", "name"),
         joints=joints,
-        rate_hz=reader.number(control, "rate_hz", "control.rate_hz", positive=True),
+        rate_hz=rate_hz,
         reach_threshold=reader.number(
-            control, "reach_threshold", "control.reach_threshold", positive=True
+            control,
+            "reach_threshold",
+            "control.reach_threshold",
+            positive=True,
+            bounds="reach_threshold",
         ),
-        payload_mass=reader.number(payload, "mass", "payload.mass", non_negative=True),
+        payload_mass=reader.number(
+            payload, "mass", "payload.mass", non_negative=True, bounds="payload"
+        ),
         rest_q=_readonly(rest_q, (N_JOINTS,)),
         source=source,
     )
@@ -212,6 +276,8 @@ class _Reader:
         value = table[key]
         if not isinstance(value, str) or not value.strip():
             self.fail(field, f"must be a non-empty string, got {value!r:.80}")
+        if len(value) > MAX_NAME:
+            self.fail(field, f"{len(value)} characters, more than {MAX_NAME}")
         return value
 
     def number(
@@ -221,7 +287,9 @@ class _Reader:
         field: str,
         positive: bool = False,
         non_negative: bool = False,
+        bounds: str | None = None,
     ) -> float:
+        """The number at table[key]; `bounds` names its entry of PHYSICAL_RANGES."""
         value = table[key]
         if isinstance(value, bool) or not isinstance(value, int | float):
             self.fail(field, f"must be a number, got {value!r:.80}")
@@ -235,15 +303,24 @@ class _Reader:
             self.fail(field, f"must be > 0, got {value}")
         if non_negative and value < 0:
             self.fail(field, f"must be >= 0, got {value}")
+        if bounds is not None:
+            r = PHYSICAL_RANGES[bounds]
+            if not r.low <= value <= r.high:
+                self.fail(
+                    field,
+                    f"{value:g} {r.unit} is outside [{r.low:g}, {r.high:g}] {r.unit} ({r.why})",
+                )
         return value
 
-    def vector(self, table: Mapping[str, Any], key: str, field: str, length: int) -> list[float]:
+    def vector(
+        self, table: Mapping[str, Any], key: str, field: str, length: int, bounds: str | None = None
+    ) -> list[float]:
         value = table[key]
         if not isinstance(value, list):
             self.fail(field, f"must be an array of {length} numbers, got {value!r:.80}")
         if len(value) != length:
             self.fail(field, f"wrong length: expected {length} values, got {len(value)}")
-        return [self.number(value, i, f"{field}[{i}]") for i in range(length)]
+        return [self.number(value, i, f"{field}[{i}]", bounds=bounds) for i in range(length)]
 
     def inertia(self, table: Mapping[str, Any], field: str) -> np.ndarray:
         value = table["inertia"]
@@ -257,17 +334,35 @@ class _Reader:
         v = [self.number(value, i, f"{field}[{i}]") for i in range(len(value))]
         ixy, ixz, iyz = v[3:] if len(v) == 6 else (0.0, 0.0, 0.0)
         matrix = np.array([[v[0], ixy, ixz], [ixy, v[1], iyz], [ixz, iyz, v[2]]])
-        smallest = float(np.linalg.eigvalsh(matrix)[0])
+        moments = np.linalg.eigvalsh(matrix)  # principal moments, ascending
+        smallest = float(moments[0])
         if smallest <= 0:
             self.fail(field, f"inertia not positive definite (smallest eigenvalue {smallest:g})")
+        r = PHYSICAL_RANGES["inertia"]
+        if not (r.low <= smallest and float(moments[2]) <= r.high):
+            self.fail(
+                field,
+                f"principal moments {moments[0]:g}-{moments[2]:g} {r.unit} are outside "
+                f"[{r.low:g}, {r.high:g}] {r.unit} ({r.why})",
+            )
+        # A rigid body's principal moments obey the triangle inequality (I1 + I2 >= I3): each
+        # is a sum of two of the three second moments of mass.
+        if moments[0] + moments[1] < moments[2] * (1 - 1e-9):
+            self.fail(
+                field,
+                f"principal moments {moments[0]:g}, {moments[1]:g}, {moments[2]:g} violate the "
+                "triangle inequality I1 + I2 >= I3 of a rigid body",
+            )
         return _readonly(matrix, (3, 3))
 
     def joint(self, raw: Mapping[str, Any], index: int) -> JointDescription:
         prefix = f"joint[{index}]."
         self.keys(raw, prefix, required=_JOINT_REQUIRED, optional=_JOINT_OPTIONAL)
 
-        def num(key: str, **kw: bool) -> float:
-            return self.number(raw, key, prefix + key, **kw)
+        def num(key: str, positive: bool = False, non_negative: bool = False) -> float:
+            return self.number(
+                raw, key, prefix + key, positive=positive, non_negative=non_negative, bounds=key
+            )
 
         lower = num("lower") if "lower" in raw else -math.inf
         upper = num("upper") if "upper" in raw else math.inf
@@ -281,7 +376,7 @@ class _Reader:
             lower=lower,
             upper=upper,
             mass=num("mass", positive=True),
-            com=_readonly(self.vector(raw, "com", prefix + "com", 3), (3,)),
+            com=_readonly(self.vector(raw, "com", prefix + "com", 3, bounds="com"), (3,)),
             inertia=self.inertia(raw, prefix + "inertia"),
             kp=num("kp", positive=True),
             kd=num("kd", non_negative=True),

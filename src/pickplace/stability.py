@@ -1,0 +1,118 @@
+"""Poles of the discrete closed loop of one joint under the seed's controller.
+
+With computed torque and an exact model, each joint's acceleration is the outer-loop command
+Phi, held for one control period dt (zero-order hold). For one joint, with x = q - q* (a
+constant target; qd* = qdd* = 0) and I the integral of the error e = -x, the controller as
+implemented (`ComputedTorqueController.update`) computes at tick k
+
+    u_k = -Kp x_k - Kd v_k + Ki I_k        (I_k from the earlier ticks only)
+    I_{k+1} = I_k - x_k dt                 (the integral is advanced after Phi)
+
+and the plant integrates the double integrator exactly over the tick:
+
+    x_{k+1} = x_k + dt v_k + dt^2 / 2 u_k
+    v_{k+1} = v_k + dt u_k
+
+So z_{k+1} = A z_k with z = (x, v, I) and
+
+        | 1 - Kp dt^2/2   dt - Kd dt^2/2   Ki dt^2/2 |
+    A = | -Kp dt          1 - Kd dt        Ki dt     |
+        | -dt             0                1         |
+
+Without the integral term (Ki = 0) the I row decouples (a pole at 1 that no state feeds) and
+the loop is the upper-left 2 x 2 block. The poles are the eigenvalues of A; the loop is
+stable when every pole lies inside the unit circle. Each pole z maps to the equivalent
+continuous pole s = ln(z) / dt, whose damping ratio -Re(s) / |s| says how it rings (a
+negative real z rings at the Nyquist frequency, and its damping ratio says how fast that
+dies out).
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Thresholds: reasons in the comments, the seed's values for scale (radius 0.924-0.950,
+# damping ratio 0.79-0.99, slowest time constant 0.25-0.39 s at 50 Hz).
+MAX_POLE_RADIUS = 1.0  # a pole on or outside the unit circle: the error grows (unstable)
+MIN_DAMPING_RATIO = 0.3  # below: a step overshoots by more than ~37 % and rings (badly damped)
+MAX_TIME_CONSTANT = 60.0  # [s] slower: the error would outlast any goal timeout (10 s default)
+
+
+@dataclass(frozen=True)
+class JointPoles:
+    """The discrete closed-loop poles of one joint and what they mean."""
+
+    poles: tuple[complex, ...]  # (2,) without integral term, (3,) with it
+    dt: float  # [s] control period
+
+    @property
+    def radius(self) -> float:
+        """Largest |z|: below 1 the loop is stable; the error shrinks by this per tick."""
+        return max(abs(z) for z in self.poles)
+
+    @property
+    def damping_ratio(self) -> float:
+        """Smallest damping ratio of the equivalent continuous poles s = ln(z) / dt."""
+        return min(_damping(z) for z in self.poles)
+
+    @property
+    def time_constant(self) -> float:
+        """[s] Slowest decay, -dt / ln|z| of the largest pole (inf when |z| >= 1)."""
+        r = self.radius
+        if r >= 1.0:
+            return math.inf
+        if r == 0.0:
+            return 0.0
+        return -self.dt / math.log(r)
+
+    def problem(self) -> str | None:
+        """Why these gains are refused (one phrase naming the pole radius), or None."""
+        r = self.radius
+        if not r < MAX_POLE_RADIUS:
+            return f"unstable closed loop: pole radius {r:.6g} >= {MAX_POLE_RADIUS:g}"
+        zeta = self.damping_ratio
+        if zeta < MIN_DAMPING_RATIO:
+            return (
+                f"badly damped closed loop: pole radius {r:.6g}, damping ratio {zeta:.3g} "
+                f"< {MIN_DAMPING_RATIO:g}"
+            )
+        tau = self.time_constant
+        if tau > MAX_TIME_CONSTANT:
+            return (
+                f"closed loop too slow: pole radius {r:.6g}, time constant {tau:.3g} s "
+                f"> {MAX_TIME_CONSTANT:g} s"
+            )
+        return None
+
+
+def _damping(z: complex) -> float:
+    if z == 0:  # deadbeat: the error is gone after the tick
+        return 1.0
+    s = cmath.log(z)  # times 1/dt, which cancels in the ratio
+    magnitude = abs(s)
+    return 1.0 if magnitude == 0.0 else -s.real / magnitude
+
+
+def closed_loop_matrix(kp: float, kd: float, ki: float, dt: float) -> np.ndarray:
+    """A of the module docstring: (3, 3) with an integral term, (2, 2) without."""
+    h2 = 0.5 * dt * dt
+    if ki == 0.0:
+        return np.array([[1.0 - kp * h2, dt - kd * h2], [-kp * dt, 1.0 - kd * dt]])
+    return np.array(
+        [
+            [1.0 - kp * h2, dt - kd * h2, ki * h2],
+            [-kp * dt, 1.0 - kd * dt, ki * dt],
+            [-dt, 0.0, 1.0],
+        ]
+    )
+
+
+def joint_poles(kp: float, kd: float, ki: float, dt: float) -> JointPoles:
+    """Poles of one joint's discrete closed loop for gains Kp [1/s^2], Kd [1/s], Ki [1/s^3]
+    at control period dt [s] (all finite; see the module docstring for the model)."""
+    eigenvalues = np.linalg.eigvals(closed_loop_matrix(kp, kd, ki, dt))
+    return JointPoles(tuple(complex(z) for z in eigenvalues), dt)
