@@ -12,13 +12,14 @@ from typing import NoReturn
 import numpy as np
 
 from pickplace import __version__
+from pickplace import cli_bounds as bounds
 from pickplace.arm import Arm
-from pickplace.errors import ConfigError, PickPlaceError
+from pickplace.errors import ConfigError, PickPlaceError, SimulationDivergedError
 from pickplace.reference import ReferenceKind
 
 EXIT_OK = 0
+EXIT_FAILED = 1  # the run itself failed (a diverged simulation, a brick not placed, ...)
 EXIT_BAD_INPUT = 2
-MAX_STEP_DURATION = 600.0  # [s] simulated: longer step runs only fill memory
 
 
 def _add_robot_option(parser: argparse.ArgumentParser) -> None:
@@ -105,20 +106,6 @@ def _check_limits(arm: Arm, q: np.ndarray, option: str) -> None:
             )
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
-    return value
-
-
 def cmd_step(args: argparse.Namespace) -> int:
     """Simulate one step of all joints; write figures and metrics; print the metrics."""
     from pickplace.figures import joint_figure, torque_figure
@@ -131,8 +118,6 @@ def cmd_step(args: argparse.Namespace) -> int:
     desc = arm.description
     start = desc.rest_q.copy() if args.start is None else _joint_vector(args.start, "--from")
     target = _joint_vector(args.to, "--to")
-    if args.duration > MAX_STEP_DURATION:
-        raise ConfigError(f"--duration is at most {MAX_STEP_DURATION:g} s, got {args.duration:g}")
     _check_limits(arm, start, "--from")
     _check_limits(arm, target, "--to")
     out = prepare_dir(args.out)
@@ -188,6 +173,7 @@ def _add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--listen",
         action="append",
         default=[],
+        type=bounds.listen_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
     )
@@ -195,6 +181,7 @@ def _add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--connect",
         action="append",
         default=[],
+        type=bounds.connect_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint of a peer, e.g. tcp/HOST:7447 (repeatable)",
     )
@@ -359,8 +346,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--speed applies in process; a remote robot runs at the speed "
             "`pickplace robot --speed N` was started with"
         )
-    if args.retries < 0:
-        raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     options = DemoOptions(
         pattern=pattern,
         arm=arm,
@@ -392,6 +377,7 @@ def cmd_cancel(args: argparse.Namespace) -> int:
     """Ask a running `pickplace demo` to cancel its task; exit 0 if one was canceled."""
     from pickplace.bus import BusError, Keys
     from pickplace.messages import (
+        ErrorReply,
         MessageError,
         TaskCancelRequest,
         TaskCancelResponse,
@@ -405,9 +391,18 @@ def cmd_cancel(args: argparse.Namespace) -> int:
     with _open_zenoh(args) as bus:
         try:
             reply = bus.request(keys.task_cancel, encode(TaskCancelRequest(args.reason)), args.wait)
-            answer = decode(reply, TaskCancelResponse)
-        except (BusError, MessageError) as exc:
+        except BusError as exc:
             print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
+            return 1
+        try:
+            answer = decode(reply, TaskCancelResponse)
+        except MessageError:
+            try:  # a planner answered, but refused the request: say so, do not call it silence
+                refusal = decode(reply, ErrorReply)
+            except MessageError as exc:
+                print(f"pickplace: bad answer from the planner: {exc}", file=sys.stderr)
+                return 1
+            print(f"pickplace: the planner refused the request: {refusal.message}", file=sys.stderr)
             return 1
     if answer.accepted:
         print(f"task of robot {keys.robot!r} canceled (it was in {answer.state.upper()})")
@@ -448,32 +443,35 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reference_option(step)
     step.add_argument(
         "--duration",
-        type=_positive,
+        type=bounds.number(bounds.DURATION),
         default=5.0,
         metavar="S",
-        help="simulated seconds after the step (default: 5)",
+        help=f"simulated seconds after the step, {bounds.DURATION.text()} (default: 5)",
     )
     step.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     step.add_argument(
         "--mass-scale",
-        type=_positive,
+        type=bounds.number(bounds.MASS_SCALE),
         default=1.0,
         metavar="S",
-        help="plant masses = description's x S, unknown to the controller",
+        help="plant masses = description's x S, unknown to the controller, "
+        f"{bounds.MASS_SCALE.text()} (default: 1)",
     )
     step.add_argument(
         "--unknown-payload",
-        type=_non_negative,
+        type=bounds.number(bounds.UNKNOWN_PAYLOAD),
         default=0.0,
         metavar="KG",
-        help="mass at the ee that the controller does not know about",
+        help="mass at the ee that the controller does not know about, "
+        f"{bounds.UNKNOWN_PAYLOAD.text()} (default: 0)",
     )
     step.add_argument(
         "--motor-lag",
-        type=_non_negative,
+        type=bounds.number(bounds.MOTOR_LAG),
         default=0.0,
         metavar="S",
-        help="first-order motor torque time constant (default: 0, ideal)",
+        help=f"first-order motor torque time constant, {bounds.MOTOR_LAG.text()} "
+        "(default: 0, ideal)",
     )
     step.set_defaults(run=cmd_step)
 
@@ -482,41 +480,47 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_options(robot)
     robot.add_argument(
         "--speed",
-        type=_positive,
+        type=bounds.number(bounds.SPEED),
         default=1.0,
         metavar="N",
-        help="simulate at N times real time (default: 1)",
+        help=f"simulate at N times real time, {bounds.SPEED.text()} (default: 1)",
     )
     robot.set_defaults(run=cmd_robot)
 
     move = sub.add_parser("move", help="move the end effector to X Y Z (tool down)")
     _add_robot_option(move)
     _add_bus_options(move)
-    move.add_argument("x", type=float, help="target x [m]")
-    move.add_argument("y", type=float, help="target y [m]")
-    move.add_argument("z", type=float, help="target z [m]")
-    move.add_argument("--yaw", type=float, default=0.0, help="tool yaw about z [rad]")
+    position = bounds.number(bounds.POSITION)
+    move.add_argument("x", type=position, help=f"target x, {bounds.POSITION.text()}")
+    move.add_argument("y", type=position, help=f"target y, {bounds.POSITION.text()}")
+    move.add_argument("z", type=position, help=f"target z, {bounds.POSITION.text()}")
+    move.add_argument(
+        "--yaw",
+        type=bounds.number(bounds.YAW),
+        default=0.0,
+        help=f"tool yaw about z, {bounds.YAW.text()} (default: 0)",
+    )
     move.add_argument(
         "--tolerance",
-        type=_positive,
+        type=bounds.number(bounds.TOLERANCE),
         default=None,
         metavar="M",
-        help="success distance [m] (default: the robot's reach threshold)",
+        help=f"success distance, {bounds.TOLERANCE.text()} (default: the robot's reach threshold)",
     )
     move.add_argument(
         "--timeout",
-        type=_positive,
+        type=bounds.number(bounds.DURATION),
         default=10.0,
         metavar="S",
-        help="simulated seconds before the goal aborts (default: 10)",
+        help=f"simulated seconds before the goal aborts, {bounds.DURATION.text()} (default: 10)",
     )
     _add_reference_option(move)
     move.add_argument(
         "--wait",
-        type=_positive,
+        type=bounds.number(bounds.WAIT),
         default=5.0,
         metavar="S",
-        help="wall seconds to wait for the robot to appear (default: 5)",
+        help=f"wall seconds to wait for the robot to appear, {bounds.WAIT.text()} (default: 5)",
     )
     move.set_defaults(run=cmd_move)
 
@@ -537,18 +541,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reference_option(demo)
     demo.add_argument(
         "--retries",
-        type=int,
+        type=bounds.integer(bounds.RETRIES),
         default=2,
         metavar="N",
-        help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
+        help="retries of a failed PICK or PLACE before the brick fails, "
+        f"{bounds.RETRIES.text()} (default: 2)",
     )
     demo.add_argument("--no-figures", action="store_true", help="write report.json only")
     demo.add_argument(
         "--speed",
-        type=_positive,
+        type=bounds.number(bounds.SPEED),
         default=None,
         metavar="N",
-        help="in process, simulate at most N times real time (default: as fast as possible)",
+        help=f"in process, simulate at most N times real time, {bounds.SPEED.text()} "
+        "(default: as fast as possible)",
     )
     demo.set_defaults(run=cmd_demo)
 
@@ -556,13 +562,18 @@ def build_parser() -> argparse.ArgumentParser:
         "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"
     )
     _add_bus_options(cancel, "network (Zenoh; required: where the planner can be reached)")
-    cancel.add_argument("--reason", default="", help="a note for the planner's log")
+    cancel.add_argument(
+        "--reason",
+        type=bounds.reason,
+        default="",
+        help=f"a note for the planner's log, at most {bounds.REASON_CHARS} characters",
+    )
     cancel.add_argument(
         "--wait",
-        type=_positive,
+        type=bounds.number(bounds.WAIT),
         default=2.0,
         metavar="S",
-        help="wall seconds to wait for the planner's answer (default: 2)",
+        help=f"wall seconds to wait for the planner's answer, {bounds.WAIT.text()} (default: 2)",
     )
     cancel.set_defaults(run=cmd_cancel)
     return parser
@@ -592,6 +603,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)
+    except SimulationDivergedError as exc:  # a fault of the run, not bad input
+        print(f"pickplace: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except PickPlaceError as exc:
         print(f"pickplace: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

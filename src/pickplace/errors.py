@@ -17,6 +17,21 @@ class ConfigError(PickPlaceError):
     """A command-line value, pattern or other user input is invalid."""
 
 
+class SimulationDivergedError(PickPlaceError):
+    """The simulated state became non-finite or a joint spun beyond a physical bound.
+
+    Not bad input: a run that was valid to start (e.g. a plant much lighter than the
+    controller's model) went unstable. `t` [s] is the simulated time of the first bad state,
+    `joint` the 1-based joint that showed it first.
+    """
+
+    def __init__(self, t: float, joint: int, detail: str) -> None:
+        super().__init__(f"simulation diverged at t = {t:.2f} s (joint {joint}): {detail}")
+        self.t = t
+        self.joint = joint
+        self.detail = detail
+
+
 class UnreachableReason(enum.Enum):
     """Why the inverse kinematics found no solution within the joint limits."""
 

@@ -31,11 +31,15 @@ from pickplace.arm import Arm
 from pickplace.errors import ConfigError, UnreachableError
 from pickplace.files import load_toml
 from pickplace.ik import tool_down_pose
-from pickplace.messages import Brick
+from pickplace.messages import MAX_BYTES, Brick, WorldRequest, WorldState, encode
 from pickplace.world import boxes_overlap, footprints_overlap, grasp_position
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
 CLEARANCE_MARGIN = 0.03  # [m] travel height above the tallest brick top plus a brick
+MAX_NAME = 64  # [characters] pattern and brick names: they go into messages and reports
+# The longest repr a float has (24 characters): where the robot reports a brick after moving
+# it, every coordinate can take that many, so message sizes are bounded with it.
+_LONGEST_FLOAT = -2.2250738585072014e-308
 _TOP_KEYS = ("name", "brick_size", "brick")
 _BRICK_KEYS = ("name", "from", "to")
 
@@ -129,6 +133,8 @@ def parse_pattern(raw: Mapping[str, Any], arm: Arm, source: str = "<pattern>") -
     name = raw["name"]
     if not isinstance(name, str) or not name:
         raise PatternError(f"{source}: name must be a non-empty string")
+    if len(name) > MAX_NAME:
+        raise PatternError(f"{source}: name has {len(name)} characters, more than {MAX_NAME}")
     size = raw["brick_size"]
     if isinstance(size, bool) or not isinstance(size, int | float):
         raise PatternError(f"{source}: brick_size must be a positive number, got {size!r:.80}")
@@ -154,12 +160,18 @@ def parse_pattern(raw: Mapping[str, Any], arm: Arm, source: str = "<pattern>") -
         brick_name = entry["name"]
         if not isinstance(brick_name, str) or not brick_name:
             raise PatternError(f"{source}: brick #{i + 1}: name must be a non-empty string")
+        if len(brick_name) > MAX_NAME:
+            raise PatternError(
+                f"{source}: brick #{i + 1}: name has {len(brick_name)} characters, "
+                f"more than {MAX_NAME}"
+            )
         if brick_name in names:
             raise PatternError(f"{source}: duplicate brick name {brick_name!r}")
         names.append(brick_name)
         starts[brick_name] = _pose(entry["from"], f"{where}: from")
         goals[brick_name] = _pose(entry["to"], f"{where}: to")
 
+    _check_message_size(names, source)  # before the replay, which is quadratic in bricks
     depends = _replay(names, starts, goals, size, source)
     top = max(p[2] for p in (*starts.values(), *goals.values())) + 0.5 * size
     travel = top + size + CLEARANCE_MARGIN
@@ -168,6 +180,28 @@ def parse_pattern(raw: Mapping[str, Any], arm: Arm, source: str = "<pattern>") -
             _check_reach(arm, brick_name, label, pose, size, travel, source)
     bricks = tuple(BrickTask(n, starts[n], goals[n], tuple(sorted(depends[n]))) for n in names)
     return Pattern(name, size, bricks, travel, source)
+
+
+def _check_message_size(names: list[str], source: str) -> None:
+    """Refuse a pattern whose world request or world state could not travel in one message.
+
+    The planner sends every brick to the robot in one WorldRequest and reads them back in
+    one WorldState (then with full-precision positions and a held brick): both must fit in
+    MAX_BYTES, or the demo would fail only after its set-up. The size is the encoded size
+    of those messages with every number at its longest.
+    """
+    w = _LONGEST_FLOAT
+    worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
+    longest = max(names, key=len)
+    size = max(
+        len(encode(WorldRequest(bricks=worst))), len(encode(WorldState(worst, held=longest)))
+    )
+    if size > MAX_BYTES:
+        fit = int(len(names) * MAX_BYTES / size)
+        raise PatternError(
+            f"{source}: {len(names)} bricks need a world message of up to {size} bytes, more "
+            f"than the {MAX_BYTES} one message carries (about {fit} bricks with these names fit)"
+        )
 
 
 def _brick(name: str, pose: tuple[float, ...], size: float) -> Brick:

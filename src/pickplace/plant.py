@@ -11,13 +11,14 @@ import functools
 import math
 import numbers
 from dataclasses import dataclass, field
+from typing import NoReturn
 
 import numpy as np
 import pinocchio as pin
 
 from pickplace.arm import Arm
 from pickplace.description import N_JOINTS, RobotDescription
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, SimulationDivergedError
 
 # Cash and Karp (1990, ACM TOMS 16(3)) 6-stage explicit Runge-Kutta tableau, 5th-order weights.
 # Six force evaluations per step, one step per tick: more accurate than two RK4 steps (eight).
@@ -32,6 +33,10 @@ RK_A = (
 )
 RK_B = (37 / 378, 0.0, 250 / 621, 125 / 594, 0.0, 512 / 1771)
 RK_STABILITY = 3.73  # |h lambda| bound of this method on a real negative eigenvalue
+# [rad/s] a joint faster than this has diverged: 10x the highest velocity limit a description
+# may state (100 rad/s), ~9500 rpm at the joint. The seed's steps peak below 5 rad/s.
+DIVERGED_SPEED = 1000.0
+_DIVERGED_SPEED_SQUARED = DIVERGED_SPEED**2
 
 
 def _zeros() -> tuple[float, ...]:
@@ -191,9 +196,25 @@ class Plant:
                 qdd_out[:] = accel(q_j, qd_j, tau)
             # a fresh array every step: callers may keep the old q and qd (the log does)
             q, qd = end @ P
+        # Divergence check, ~1 us a tick: |qd|^2 is NaN (fails the <=) if any speed is
+        # non-finite, and q . q is non-finite if any angle is. The state is not taken on.
+        if not (qd @ qd <= _DIVERGED_SPEED_SQUARED and math.isfinite(q @ q)):
+            self._diverged(q, qd)
         if lag > 0.0:
             self.tau_applied = tau_command + gap * math.exp(-self.dt / lag)
         else:
             self.tau_applied = tau_command
         self.q, self.qd = q, qd
         self.t += self.dt
+
+    def _diverged(self, q: np.ndarray, qd: np.ndarray) -> NoReturn:
+        """Raise `SimulationDivergedError` naming the first joint that shows it."""
+        t = self.t + self.dt
+        bad = ~(np.isfinite(q) & np.isfinite(qd))
+        if bad.any():
+            joint = int(np.argmax(bad))
+            raise SimulationDivergedError(t, joint + 1, "non-finite state")
+        joint = int(np.argmax(np.abs(qd)))
+        raise SimulationDivergedError(
+            t, joint + 1, f"speed {abs(qd[joint]):.3g} rad/s beyond {DIVERGED_SPEED:g} rad/s"
+        )

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import zenoh
 
 from pickplace.bus import Bus, BusError, Closeable, _Callback
+from pickplace.endpoint import EndpointRole, check_endpoint
 from pickplace.errors import ConfigError
 from pickplace.files import check_json5_nesting, read_text
 
@@ -33,6 +34,12 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()  # endpoints of peers to connect to
     config_file: str | None = None  # Zenoh JSON5 config; flags above are applied on top
     multicast_scouting: bool = False
+
+    def __post_init__(self) -> None:
+        for endpoint in self.listen:
+            check_endpoint(endpoint, EndpointRole.LISTEN)
+        for endpoint in self.connect:
+            check_endpoint(endpoint, EndpointRole.CONNECT)
 
 
 def _one_line(error: Exception) -> str:

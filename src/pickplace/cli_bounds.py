@@ -1,0 +1,117 @@
+"""Bounds of every numeric command-line flag, checked by argparse when the flag is parsed.
+
+A value outside its bound is a usage error (one line, exit 2) before anything runs. The
+bounds are wide: they exist so that 1e-300 or 1e300 never reaches a sleep, a Zenoh timeout or
+a simulation, where such values overflow, hang or exhaust memory. Each says why below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pickplace.endpoint import EndpointRole, check_endpoint
+from pickplace.errors import ConfigError
+from pickplace.messages import MAX_TEXT
+
+
+@dataclass(frozen=True)
+class Bound:
+    """Allowed values [low, high] of a flag, (low, high] when `low_open`."""
+
+    low: float
+    high: float
+    unit: str
+    low_open: bool = False
+
+    def text(self) -> str:
+        """The bound as help text shows it, e.g. `0.1-1000` or `> 0 and <= 600 s`."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.low_open:
+            return f"> {self.low:g} and <= {self.high:g}{unit}"
+        return f"{self.low:g} to {self.high:g}{unit}"
+
+    def contains(self, value: float) -> bool:
+        """True for a finite value inside the bound."""
+        if not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        return above and value <= self.high
+
+
+# [s] simulated: a step run or a single move longer than 10 min only fills memory (the log
+# keeps every tick) and no goal needs it.
+DURATION = Bound(0.0, 600.0, "s", low_open=True)
+# the plant's masses relative to the controller's model: beyond 100x either way it is not
+# model error any more (and 0.1 already makes the seed's loop diverge, which is reported).
+MASS_SCALE = Bound(0.01, 100.0, "")
+UNKNOWN_PAYLOAD = Bound(0.0, 100.0, "kg")  # the description's payload range
+MOTOR_LAG = Bound(0.0, 1.0, "s")  # a motor's torque time constant is milliseconds, not seconds
+# simulated / wall time. At 0.1 and the slowest control rate (10 Hz) a tick still comes every
+# second, inside the clients' 2 s liveness timeout; 1000x is far beyond what the loop runs
+# (about 300x), so above it nothing changes.
+SPEED = Bound(0.1, 1000.0, "x real time")
+POSITION = Bound(-10.0, 10.0, "m")  # twice the longest link allowed, beyond any reach
+YAW = Bound(-2 * math.pi, 2 * math.pi, "rad")  # one turn either way
+TOLERANCE = Bound(1e-4, 1.0, "m")  # 0.1 mm (finer than any arm repeats) to a metre
+# [s] wall: waits longer than an hour are a typo; Zenoh and threading refuse absurd ones
+WAIT = Bound(0.0, 3600.0, "s", low_open=True)
+RETRIES = Bound(0, 100, "")  # each retry re-runs a phase; 100 is already hours of motion
+REASON_CHARS = MAX_TEXT  # the longest string a message carries
+
+
+def number(bound: Bound) -> Callable[[str], float]:
+    """An argparse `type` that reads a float inside `bound`."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text[:40]!r}") from None
+        if not bound.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {bound.text()}, got {text[:40]}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(bound: Bound) -> Callable[[str], int]:
+    """An argparse `type` that reads an integer inside `bound`."""
+
+    def parse(text: str) -> int:
+        if len(text) > 20 or not text.strip().lstrip("+-").isdigit():
+            raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}")
+        value = int(text)
+        if not bound.contains(value):
+            raise argparse.ArgumentTypeError(f"must be {bound.text()}, got {text}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def reason(text: str) -> str:
+    """An argparse `type` for a note that travels in a message: at most REASON_CHARS."""
+    if len(text) > REASON_CHARS:
+        raise argparse.ArgumentTypeError(
+            f"at most {REASON_CHARS} characters (one message field), got {len(text)}"
+        )
+    return text
+
+
+def _endpoint(role: EndpointRole) -> Callable[[str], str]:
+    def parse(text: str) -> str:
+        try:
+            return check_endpoint(text, role)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = "endpoint"
+    return parse
+
+
+listen_endpoint = _endpoint(EndpointRole.LISTEN)
+connect_endpoint = _endpoint(EndpointRole.CONNECT)
