@@ -282,15 +282,15 @@ class _Reader:
 
     def number(
         self,
-        table: Mapping[str, Any],
-        key: str,
+        table: Mapping[str, Any] | list[Any],
+        key: str | int,
         field: str,
         positive: bool = False,
         non_negative: bool = False,
         bounds: str | None = None,
     ) -> float:
         """The number at table[key]; `bounds` names its entry of PHYSICAL_RANGES."""
-        value = table[key]
+        value = table[int(key)] if isinstance(table, list) else table[str(key)]
         if isinstance(value, bool) or not isinstance(value, int | float):
             self.fail(field, f"must be a number, got {value!r:.80}")
         try:
