@@ -314,7 +314,7 @@ def test_zenoh_wait_until_times_out() -> None:
 
 def test_zenoh_options_default_to_no_multicast_and_check_the_config_file(tmp_path) -> None:
     assert ZenohOptions().multicast_scouting is False
-    with pytest.raises(ConfigError, match="does not exist"):
+    with pytest.raises(ConfigError, match="cannot read Zenoh config: No such file or directory"):
         ZenohBus(ZenohOptions(config_file=str(tmp_path / "missing.json5")))
 
 

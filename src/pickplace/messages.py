@@ -102,6 +102,7 @@ class ErrorCode(enum.Enum):
     SERVER_LOST = "server_lost"
     NOTHING_TO_GRIP = "nothing_to_grip"
     BAD_REQUEST = "bad_request"
+    SIMULATION_DIVERGED = "simulation_diverged"  # the robot's simulation blew up; it holds
 
 
 class CancelCode(enum.Enum):
@@ -127,6 +128,7 @@ class JointState:
     saturated: tuple[bool, ...] = vector(6)  # joints clipped during that tick
     held: str = ""  # name of the brick in the gripper, "" for none
     grip_seq: int = 0  # sequence number of the last gripper command carried out
+    fault: str = ""  # why the simulation stopped the arm this tick; "" while it runs normally
 
 
 @dataclass(frozen=True)

@@ -292,7 +292,14 @@ class MotionServer:
         with self._lock:
             self._state = state
             active = self._active
-            if active is not None:
+            if active is not None and state.fault:
+                outbox += self._finish(
+                    GoalStatus.ABORTED,
+                    ErrorCode.SIMULATION_DIVERGED,
+                    state.fault,
+                    self._active_error(),
+                )
+            elif active is not None:
                 progress = active.step(state)
                 feedback = Feedback(active.goal_id, state.t, progress.distance, state.q)
                 outbox.append((self.keys.action(active.action.value, "feedback"), encode(feedback)))

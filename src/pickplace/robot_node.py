@@ -14,6 +14,7 @@ import numpy as np
 
 from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
+from pickplace.errors import SimulationDivergedError
 from pickplace.ik import LIMIT_TOLERANCE, tool_yaw
 from pickplace.messages import (
     Clock,
@@ -128,7 +129,7 @@ class RobotNode:
             self.release_all()
         self._grip_seq = command.seq
 
-    def _state(self) -> JointState:
+    def _state(self, fault: str = "") -> JointState:
         plant, out = self.loop.plant, self.loop.last_output
         return JointState(
             t=plant.t,
@@ -139,6 +140,7 @@ class RobotNode:
             saturated=tuple(out.saturated.tolist()),
             held=self.world.held,
             grip_seq=self._grip_seq,
+            fault=fault,
         )
 
     def tick(self) -> JointState:
@@ -152,11 +154,18 @@ class RobotNode:
             for command in self._grip_pending:
                 self._apply_grip(command)
             self._grip_pending.clear()
-            self.loop.tick()
+            fault = ""
+            try:
+                self.loop.tick()
+            except SimulationDivergedError as exc:
+                # the node keeps serving: the arm stops where it was last finite, and the
+                # state says why, once, so the motion server aborts the running goal
+                fault = str(exc)
+                self.loop.halt(exc.t)
             if self.world.held:
                 ee, yaw = self._ee_pose()
                 self.world.carry(ee, yaw)
-            state = self._last_state = self._state()
+            state = self._last_state = self._state(fault)
         self.bus.publish(self.keys.joint_state, encode(state))
         self.bus.publish(self.keys.clock, encode(Clock(state.t)))
         return state

@@ -74,6 +74,22 @@ class ClosedLoop:
         )
         self.controller.reset()
 
+    def halt(self, t: float) -> None:
+        """Stop the arm dead where it is and hold there from time `t` [s] (after a tick that
+        diverged at `t`: the clock still advances, so listeners see time go on).
+
+        The plant kept its last finite state; its speeds are zeroed (a simulated emergency
+        brake, which no real arm has, but a simulation that diverged has no better state to
+        offer), the integral is forgotten and the reference holds the current angles.
+        """
+        plant = self.plant
+        plant.t = max(plant.t, t)
+        plant.qd = np.zeros_like(plant.qd)
+        plant.tau_applied = np.zeros_like(plant.tau_applied)
+        self.reference = StepReference(plant.q.copy(), plant.t)
+        self.controller.reset()
+        self.last_output = ControlOutput(np.zeros(6), np.zeros(6, dtype=bool))
+
     def tick(self) -> ControlOutput:
         """One control period: compute the torque from the current state and apply it."""
         plant = self.plant
