@@ -23,9 +23,9 @@ import timeit
 
 import numpy as np
 
-from pickplace.description import load_description
-from pickplace.plant import DIVERGED_SPEED
-from pickplace.simulation import ClosedLoop
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop
+from pickplace.sim.plant import DIVERGED_SPEED
 
 REPEATS = 5
 TICKS = 1000

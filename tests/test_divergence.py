@@ -13,10 +13,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pickplace.description import load_description
 from pickplace.errors import PickPlaceError, SimulationDivergedError
-from pickplace.plant import DIVERGED_SPEED, Plant, PlantOptions
-from pickplace.simulation import ClosedLoop, simulate
+from pickplace.model.description import load_description
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.plant import DIVERGED_SPEED, Plant, PlantOptions
 
 DESC = load_description()
 PICKPLACE = str(Path(sys.executable).parent / "pickplace")

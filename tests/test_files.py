@@ -13,12 +13,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pickplace.arm import Arm
-from pickplace.description import default_description_path, load_description
+from pickplace.comm.zenoh_bus import ZenohOptions, _config
 from pickplace.errors import ConfigError, DescriptionError
 from pickplace.files import MAX_FILE_BYTES, check_json5_nesting, read_text
-from pickplace.pattern import PatternError, load_pattern, shipped_patterns
-from pickplace.zenoh_bus import ZenohOptions, _config
+from pickplace.model.arm import Arm
+from pickplace.model.description import default_description_path, load_description
+from pickplace.task.pattern import PatternError, load_pattern, shipped_patterns
 
 PICKPLACE = str(Path(sys.executable).parent / "pickplace")
 WALL_DEADLINE = 60.0  # [s] a hang (FIFO, /dev/zero) fails the test instead of blocking the suite

@@ -12,14 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from pickplace import cli
-from pickplace import cli_bounds as bounds
-from pickplace.arm import Arm
-from pickplace.endpoint import EndpointRole, check_endpoint
+from pickplace.cli import bounds
+from pickplace.cli.main import build_parser
+from pickplace.comm.codec import MAX_BYTES, decode, encode
+from pickplace.comm.endpoint import EndpointRole, check_endpoint
+from pickplace.comm.messages import MAX_TEXT, WorldState
+from pickplace.comm.zenoh_bus import ZenohOptions
 from pickplace.errors import ConfigError
-from pickplace.messages import MAX_BYTES, MAX_TEXT, Brick, WorldState, decode, encode
-from pickplace.pattern import MAX_NAME, PatternError, parse_pattern
-from pickplace.zenoh_bus import ZenohOptions
+from pickplace.model.arm import Arm
+from pickplace.model.brick import Brick
+from pickplace.task.pattern import MAX_NAME, PatternError, parse_pattern
 
 PICKPLACE = str(Path(sys.executable).parent / "pickplace")
 WALL_DEADLINE = 60.0  # [s]
@@ -95,7 +97,7 @@ def test_flag_out_of_bounds_is_refused_at_parse_time(
     command: str, flag: str, value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     with pytest.raises(SystemExit) as info:
-        cli.build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
+        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"argument {flag}: " in err, err
@@ -104,7 +106,7 @@ def test_flag_out_of_bounds_is_refused_at_parse_time(
 @pytest.mark.parametrize("position", ["1e300", "-11", "nan", "inf"])
 def test_move_target_out_of_bounds_is_refused(position: str, capsys) -> None:
     with pytest.raises(SystemExit) as info:
-        cli.build_parser().parse_args(["move", "0.3", "0", f"{position}"])
+        build_parser().parse_args(["move", "0.3", "0", f"{position}"])
     assert info.value.code == 2
     assert "argument z: must be -10 to 10 m" in capsys.readouterr().err
 
@@ -121,7 +123,7 @@ IN_BOUNDS = [
 @pytest.mark.parametrize(("command", "flag", "values", "first"), IN_BOUNDS)
 def test_flag_at_its_bounds_is_accepted(command: str, flag: str, values: list, first) -> None:
     parsed = [
-        getattr(cli.build_parser().parse_args([*_BASE[command], f"{flag}={v}"]), _dest(flag))
+        getattr(build_parser().parse_args([*_BASE[command], f"{flag}={v}"]), _dest(flag))
         for v in values
     ]
     assert parsed[0] == first
@@ -133,12 +135,10 @@ def _dest(flag: str) -> str:
 
 
 def test_reason_of_the_message_limit_is_accepted(capsys) -> None:
-    args = cli.build_parser().parse_args(
-        ["cancel", "--connect", NOWHERE, "--reason", "r" * MAX_TEXT]
-    )
+    args = build_parser().parse_args(["cancel", "--connect", NOWHERE, "--reason", "r" * MAX_TEXT])
     assert args.reason == "r" * MAX_TEXT
     with pytest.raises(SystemExit):
-        cli.build_parser().parse_args(
+        build_parser().parse_args(
             ["cancel", "--connect", NOWHERE, "--reason", "r" * (MAX_TEXT + 1)]
         )
     assert f"got {MAX_TEXT + 1}" in capsys.readouterr().err
@@ -197,7 +197,7 @@ def test_zenoh_options_check_their_endpoints_too() -> None:
 
 def test_bound_texts_in_help(capsys) -> None:
     with pytest.raises(SystemExit):
-        cli.build_parser().parse_args(["demo", "--help"])
+        build_parser().parse_args(["demo", "--help"])
     help_text = " ".join(capsys.readouterr().out.split())
     assert f"{bounds.SPEED.text()}" in help_text
     assert f"{bounds.RETRIES.text()}" in help_text

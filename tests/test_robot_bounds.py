@@ -18,18 +18,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pickplace import cli
-from pickplace.arm import Arm
-from pickplace.controller import Gains
-from pickplace.description import (
+from pickplace.cli.main import main as cli_main
+from pickplace.errors import DescriptionError, ExitCode
+from pickplace.model.arm import Arm
+from pickplace.model.description import (
     PHYSICAL_RANGES,
     default_description_path,
     load_description,
     parse_description,
 )
-from pickplace.errors import DescriptionError
-from pickplace.simulation import ClosedLoop, simulate
-from pickplace.stability import MIN_DAMPING_RATIO, closed_loop_matrix, joint_poles
+from pickplace.model.stability import MIN_DAMPING_RATIO, closed_loop_matrix, joint_poles
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.controller import Gains
 
 PICKPLACE = str(Path(sys.executable).parent / "pickplace")
 WALL_DEADLINE = 60.0  # [s] `step` with rate_hz = 1e300 used to hang: fail, do not block
@@ -293,7 +293,7 @@ def _step_stays_finite(raw: dict[str, Any]) -> None:
 
 def _refused_with_one_line(raw: dict[str, Any], path: Path, capsys) -> None:
     path.write_text(dump(raw))
-    assert cli.main(["arm", "--robot", str(path)]) == cli.EXIT_BAD_INPUT
+    assert cli_main(["arm", "--robot", str(path)]) == ExitCode.BAD_INPUT
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"pickplace: error: {path}: "), err
 

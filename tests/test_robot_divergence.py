@@ -9,9 +9,7 @@ import math
 
 import numpy as np
 
-from pickplace.client import MotionClient
-from pickplace.description import load_description
-from pickplace.messages import (
+from pickplace.comm.messages import (
     ActionName,
     ErrorCode,
     GoalStatus,
@@ -19,8 +17,10 @@ from pickplace.messages import (
     MoveToGoal,
     RestGoal,
 )
-from pickplace.plant import PlantOptions
-from pickplace.runtime import InProcessSystem
+from pickplace.model.description import load_description
+from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.system import InProcessSystem
+from pickplace.sim.plant import PlantOptions
 
 DESC = load_description()
 WALL_TIMEOUT = 30.0  # [s] a deadline, not a timing: these goals end within simulated seconds
