@@ -8,6 +8,7 @@ ask for it (the `pickplace demo` command asks for all three).
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
@@ -36,7 +37,7 @@ from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
-from pickplace.task.client_port import ClientPort
+from pickplace.task.client_port import RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
 from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
 from pickplace.task.statechart import TaskState
@@ -65,6 +66,7 @@ class DemoOptions:
     out: Path | None = None  # write report.json (and the figures) here; None writes nothing
     figures: bool = True  # with `out`: also the four PNGs
     handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
+    reconnect: float = RECONNECT  # [s] wall: how long to wait for a robot that vanished
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
 
     def __post_init__(self) -> None:
@@ -72,6 +74,8 @@ class DemoOptions:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
         if self.speed is not None and not self.speed > 0:
             raise ConfigError(f"speed must be > 0, got {self.speed}")
+        if not (self.reconnect >= 0 and math.isfinite(self.reconnect)):
+            raise ConfigError(f"reconnect must be a finite number >= 0, got {self.reconnect}")
 
 
 def run_demo(
@@ -164,7 +168,7 @@ def run_task(
 
         runner = TaskRunner(
             pattern,
-            ClientPort(client),
+            ClientPort(client, options.reconnect, lambda line: say(f"  {line}")),
             MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
@@ -190,7 +194,14 @@ def run_task(
             while not runner.finished:
                 runner.step()
         t_end = runner.port.now()
-        final = _world(bus, keys, WorldRequest())
+        final: WorldState | None = None
+        if runner.abandoned:
+            say(f"  task ended without the robot: {runner.abandoned}")
+        else:
+            try:
+                final = _world(bus, keys, WorldRequest())
+            except ConfigError as exc:  # the robot went at the very end: report without it
+                say(f"  no final world from the robot: {exc}")
     wall = time.perf_counter() - wall_start
     return _report(pattern, description, options, runner, recorder, final, t_end - t_start, wall)
 
@@ -201,18 +212,19 @@ def _report(
     options: DemoOptions,
     runner: TaskRunner,
     recorder: Recorder,
-    final: WorldState,
+    final: WorldState | None,
     task_time: float,
     wall: float,
 ) -> Report:
     arm = Arm(description)
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final.bricks}
+    # without a final world (the robot was lost), placed bricks have no measured error
+    final_bricks = {b.name: b for b in final.bricks} if final is not None else {}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
         error = None
-        if record.status is BrickStatus.PLACED:
+        if record.status is BrickStatus.PLACED and task.name in final_bricks:
             where = np.array(final_bricks[task.name].position)
             error = float(np.linalg.norm(where - np.array(task.goal[:3])))
         bricks.append(BrickResult(task.name, record.status, error, record.attempts, record.reason))
@@ -237,7 +249,7 @@ def _report(
         transitions=tuple(runner.transitions),
         reach_threshold_m=description.reach_threshold,
         log=log,
-        final_bricks=tuple(final.bricks),
+        final_bricks=tuple(final.bricks) if final is not None else (),
         goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
         violations=tuple(violations),
         description=description,

@@ -57,6 +57,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         out=prepare_dir(args.out),  # before the run: a bad folder is refused at once
         figures=not args.no_figures,
         handle_sigint=True,
+        reconnect=args.reconnect,
         progress=lambda line: print(line, flush=True),
     )
     factory = (lambda: open_zenoh(args)) if networked(args) else None
@@ -98,6 +99,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         f"{bounds.RETRIES.text()} (default: 2)",
     )
     demo.add_argument("--no-figures", action="store_true", help="write report.json only")
+    demo.add_argument(
+        "--reconnect",
+        type=bounds.number(bounds.RECONNECT),
+        default=5.0,
+        metavar="S",
+        help="wall seconds to wait for a robot that vanished mid-task before its bricks end "
+        f"as 'robot lost', {bounds.RECONNECT.text()} (default: 5)",
+    )
     demo.add_argument(
         "--speed",
         type=bounds.number(bounds.SPEED),

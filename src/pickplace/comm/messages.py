@@ -118,6 +118,7 @@ class JointState:
     held: str = ""  # name of the brick in the gripper, "" for none
     grip_seq: int = 0  # sequence number of the last gripper command carried out
     fault: str = ""  # why the simulation stopped the arm this tick; "" while it runs normally
+    instance: str = ""  # the robot process's id, new at every start: a restart changes it
 
 
 @dataclass(frozen=True)

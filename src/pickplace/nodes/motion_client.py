@@ -74,6 +74,7 @@ class MotionClient:
         self.on_feedback = on_feedback
         self._last_state: JointState | None = None
         self._last_state_wall = time.monotonic()
+        self._state_received_wall = -math.inf  # [s] monotonic: when a state last arrived
         self._server_alive = False
         self._lock = threading.Lock()
         self._handles: dict[str, GoalHandle] = {}
@@ -116,7 +117,7 @@ class MotionClient:
 
     def _on_state(self, state: JointState) -> None:
         self._last_state = state
-        self._last_state_wall = time.monotonic()
+        self._last_state_wall = self._state_received_wall = time.monotonic()
         for listener in self._state_listeners:
             listener(state)
 
@@ -220,6 +221,36 @@ class MotionClient:
             return self.bus.request(key, ResultRequest(goal_id), ResultResponse, timeout)
         except (BusError, MessageError):
             return None
+
+    def wait_for_robot_since(self, since: float, timeout: float) -> bool:
+        """Wait up to `timeout` [s] until the server's token is up and a joint state arrived
+        after `since` (a `time.monotonic()` value): the robot is back and ticking."""
+        return self.bus.wait_until(
+            lambda: self._server_alive and self._state_received_wall > since, timeout
+        )
+
+    def resume(self, handle: GoalHandle, timeout: float = REQUEST_TIMEOUT) -> bool:
+        """Take up again a goal that ended LOST here, once the robot is back.
+
+        True if the server still knows it: its result replaces LOST (None again while it
+        still runs, so the live result is taken when it comes). False if the server has
+        never heard of it or does not answer; the handle stays LOST then.
+        """
+        if handle.result is None or handle.result.status is not GoalStatus.LOST:
+            return True
+        lost = handle.result
+        with self._lock:
+            handle.result = None  # from now on a published result settles it
+        response = self.fetch_result(handle.action, handle.goal_id, timeout)
+        if response is None or not response.known:
+            with self._lock:
+                if handle.result is None:
+                    handle.result = lost
+            return False
+        if response.result is not None:
+            self._settle(response.result)  # it ended while we could not see it
+        self._last_state_wall = time.monotonic()
+        return True
 
     def wait_for_server(self, timeout: float) -> bool:
         """Wait until the server's token and a joint state have been seen."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import threading
+import uuid
 
 import numpy as np
 
@@ -52,6 +53,8 @@ class RobotNode:
             description, np.array(start, dtype=float), plant_options=plant_options
         )
         self.world = World.of([])
+        # new at every start: a planner that sees it change knows the world it set up is gone
+        self.instance = uuid.uuid4().hex
         self._command_pending: JointCommand | None = None  # the latest one wins
         self._lower, self._upper = description.lower, description.upper
         self._grip_pending: list[GripCommand] = []
@@ -127,6 +130,7 @@ class RobotNode:
             held=self.world.held,
             grip_seq=self._grip_seq,
             fault=fault,
+            instance=self.instance,
         )
 
     def tick(self) -> JointState:

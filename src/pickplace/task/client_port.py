@@ -1,24 +1,79 @@
-"""The TaskRunner's MotionPort on a real MotionClient (in process or over Zenoh)."""
+"""The TaskRunner's MotionPort on a real MotionClient (in process or over Zenoh).
+
+Losing the robot is an outcome, not an error. When a goal ends LOST (the server's token went,
+or the robot fell silent) or a goal gets no answer, the port waits for the robot to come back
+for up to `reconnect` seconds, checking with bounded exponential back-off (never a burst of
+retries in one millisecond):
+- back as the same instance (it was stopped or the network broke): the goal is taken up
+  again from the server (its live result, or the one it kept), and the task goes on;
+- back as a new instance (a restart: the world it simulated is gone), or not back in time:
+  the outcome is ROBOT_GONE with `robot restarted` or `robot lost`, and the runner ends the
+  task with that reason for every brick not yet placed.
+"""
 
 from __future__ import annotations
 
-from pickplace.comm.messages import GoalStatus
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pickplace.comm.messages import ErrorCode, GoalStatus
 from pickplace.nodes.motion_client import GoalHandle, MotionClient
 from pickplace.task.runner import Motion, Outcome, OutcomeStatus
 
 LOST_CANCEL_TIMEOUT = 0.5  # [s] wall: how long a lost goal's best-effort cancel may wait
 CANCEL_WAIT = 2.0  # [s] wall: for a canceled goal's final result
+RECONNECT = 5.0  # [s] wall: how long to wait for a vanished robot by default
+FIRST_BACKOFF = 0.05  # [s] wall: the first wait between checks; doubles each time
+MAX_BACKOFF = 1.0  # [s] wall: the longest wait between two checks
+ROBOT_LOST = "robot lost"
+ROBOT_RESTARTED = "robot restarted"
+
+
+@dataclass
+class PortGoal:
+    """The port's token: the motion and the handle of its current goal (re-sent after a
+    robot came back from a goal that got no answer)."""
+
+    motion: Motion
+    handle: GoalHandle
+
+
+def backoff_delays(window: float) -> list[float]:
+    """Waits [s] between checks for a vanished robot: FIRST_BACKOFF doubling up to
+    MAX_BACKOFF, summing to `window` (the last one shortened)."""
+    delays: list[float] = []
+    delay, total = FIRST_BACKOFF, 0.0
+    while total < window - 1e-9:
+        step = min(delay, window - total)
+        delays.append(step)
+        total += step
+        delay = min(2 * delay, MAX_BACKOFF)
+    return delays
 
 
 class ClientPort:
     """Sends each motion as an action goal and turns its result into an `Outcome`."""
 
-    def __init__(self, client: MotionClient) -> None:
+    def __init__(
+        self,
+        client: MotionClient,
+        reconnect: float = RECONNECT,
+        on_event: Callable[[str], None] | None = None,
+    ) -> None:
+        if not reconnect >= 0:
+            raise ValueError(f"reconnect must be >= 0, got {reconnect}")
         self.client = client
+        self.reconnect = reconnect
+        self.on_event = on_event  # one line per loss and return of the robot
+        state = client.last_state
+        self.instance = state.instance if state is not None else ""  # the robot we set up
+        self._t = state.t if state is not None else 0.0  # [s] its last simulated time
+        self.reconnects = 0  # times the robot came back as the same instance
 
-    def start(self, motion: Motion) -> GoalHandle:
-        """Send the motion's goal; returns its handle."""
-        return self.client.send(motion.action, motion.goal)
+    def start(self, motion: Motion) -> PortGoal:
+        """Send the motion's goal; returns its token."""
+        return PortGoal(motion, self.client.send(motion.action, motion.goal))
 
     @staticmethod
     def _outcome(handle: GoalHandle) -> Outcome | None:
@@ -29,24 +84,66 @@ class ClientPort:
             return None
         return Outcome(OutcomeStatus.of(result.status), result.code, result.message)
 
-    def poll(self, token: GoalHandle, timeout: float) -> Outcome | None:
-        """The outcome if the goal ended within `timeout` [s] wall, else None."""
-        if token.accepted and token.result is None:
-            self.client.wait(token, timeout)
-            if token.result is not None and token.result.status is GoalStatus.LOST:
-                # the server may still run it (we only lost sight of it): cancel it, best
-                # effort, so that a retry is not refused as BUSY
-                self.client.cancel(token, timeout=LOST_CANCEL_TIMEOUT)
-        return self._outcome(token)
+    def _await_robot(self, since: float) -> str:
+        """Wait for the robot after losing it at `since` (monotonic): "" when it is back as
+        the same instance, else ROBOT_RESTARTED or ROBOT_LOST."""
+        self._say(f"robot gone: waiting up to {self.reconnect:g} s for it")
+        start = time.monotonic()
+        for delay in backoff_delays(self.reconnect):
+            if self.client.wait_for_robot_since(since, delay):
+                state = self.client.last_state
+                waited = time.monotonic() - start
+                if state is None or state.instance != self.instance:
+                    self._say(f"robot back after {waited:.1f} s as a new instance: restarted")
+                    return ROBOT_RESTARTED
+                self.reconnects += 1
+                self._say(f"robot back after {waited:.1f} s as the same instance: resuming")
+                return ""
+        self._say(f"robot not back within {self.reconnect:g} s: lost")
+        return ROBOT_LOST
 
-    def cancel(self, token: GoalHandle) -> Outcome:
+    def _say(self, line: str) -> None:
+        if self.on_event is not None:
+            self.on_event(line)
+
+    def _gone(self, why: str, handle: GoalHandle) -> Outcome:
+        detail = handle.result.message if handle.result is not None else handle.reason
+        return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.SERVER_LOST, f"{why} ({detail})")
+
+    def poll(self, token: PortGoal, timeout: float) -> Outcome | None:
+        """The outcome if the goal ended within `timeout` [s] wall, else None."""
+        handle = token.handle
+        if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
+            # no answer to the goal: the robot is gone, or going; wait for it, then re-send
+            why = self._await_robot(time.monotonic())
+            if why:
+                return self._gone(why, handle)
+            token.handle = self.client.send(token.motion.action, token.motion.goal)
+            return None
+        if handle.accepted and handle.result is None:
+            self.client.wait(handle, timeout)
+            if handle.result is not None and handle.result.status is GoalStatus.LOST:
+                why = self._await_robot(time.monotonic())
+                if why:
+                    return self._gone(why, handle)
+                if self.client.resume(handle):
+                    return self._outcome(handle)  # None while it still runs
+                # the server forgot it: cancel it, best effort, so a retry is not BUSY
+                self.client.cancel(handle, timeout=LOST_CANCEL_TIMEOUT)
+        return self._outcome(handle)
+
+    def cancel(self, token: PortGoal) -> Outcome:
         """Cancel the goal and wait (bounded) for its final outcome."""
-        if token.accepted and token.result is None:
-            self.client.cancel(token)
-            self.client.wait(token, CANCEL_WAIT)
-        return self._outcome(token) or Outcome(OutcomeStatus.LOST, token.code, "no result")
+        handle = token.handle
+        if handle.accepted and handle.result is None:
+            self.client.cancel(handle)
+            self.client.wait(handle, CANCEL_WAIT)
+        return self._outcome(handle) or Outcome(OutcomeStatus.LOST, handle.code, "no result")
 
     def now(self) -> float:
-        """[s] the robot's simulated time from the last joint state."""
+        """[s] the robot's simulated time from its last joint state (a restarted robot's
+        clock starts again from zero: the time stays the original instance's last)."""
         state = self.client.last_state
-        return state.t if state is not None else 0.0
+        if state is not None and (not self.instance or state.instance == self.instance):
+            self._t = state.t
+        return self._t

@@ -94,6 +94,7 @@ class OutcomeStatus(enum.Enum):
     CANCELED = "canceled"
     LOST = "lost"
     REJECTED = "rejected"
+    ROBOT_GONE = "robot_gone"  # the robot vanished, or came back as a new instance: task over
 
     @classmethod
     def of(cls, status: GoalStatus) -> OutcomeStatus:
@@ -214,6 +215,7 @@ class TaskRunner:
         self.holding = False
         self.canceled = False
         self.rest_failed = ""
+        self.abandoned = ""  # why the task ended early without the robot ("robot lost", ...)
         self._cancel_requested = False
         self._retries_left = 0
         self._phase: _Phase | None = None
@@ -228,8 +230,8 @@ class TaskRunner:
 
     @property
     def finished(self) -> bool:
-        """True once the chart reached its final state."""
-        return self.state is TaskState.FINISHED
+        """True once the chart reached its final state, or the robot is gone."""
+        return bool(self.abandoned) or self.state is TaskState.FINISHED
 
     def request_cancel(self) -> None:
         """Ask the task to stop: handled at the next step (safe to call from a handler)."""
@@ -337,6 +339,9 @@ class TaskRunner:
         if outcome is None:
             return
         phase.token = None
+        if outcome.status is OutcomeStatus.ROBOT_GONE:
+            self._abandon(state, outcome.message)
+            return
         if outcome.status is OutcomeStatus.CANCELED and state in _BRICK_PHASES:
             # someone canceled our goal at the motion server: that is a cancel of the task
             if isinstance(motion, GripMotion):
@@ -386,6 +391,18 @@ class TaskRunner:
             record = self.records[self.current.name]
             record.status, record.reason = BrickStatus.FAILED, why
             self._send(Event.GIVE_UP_HOLDING if self.holding else Event.GIVE_UP)
+
+    def _abandon(self, state: TaskState, reason: str) -> None:
+        """End the task without the robot: no motion can run any more, so the brick in hand
+        fails and every pending one is skipped, all with `reason`."""
+        self.abandoned = reason
+        if state in _HANDLING and self.current is not None:
+            record = self.records[self.current.name]
+            if record.status is BrickStatus.PENDING:
+                record.status, record.reason = BrickStatus.FAILED, reason
+        if state is TaskState.REST:
+            self.rest_failed = reason
+        self._skip_rest(reason)
 
     def _skip_rest(self, reason: str) -> None:
         for record in self.records.values():

@@ -1,0 +1,179 @@
+"""Fault injection against real processes over Zenoh on 127.0.0.1: losing the robot is an
+outcome (report written, exit 1, the reason per brick), a robot back as the same instance
+lets the task finish, a restarted one ends it as `robot restarted`.
+
+`python -m pickplace robot` and `python -m pickplace demo --connect ...` run as subprocesses
+on free loopback ports; faults are real signals (SIGKILL, SIGSTOP/SIGCONT). Every wait is on
+a condition with a deadline (the demo's progress lines, its exit), never a bare sleep for
+synchronisation; the SIGSTOP pause itself is the fault being injected, measured by the
+clock. Every process is killed at teardown.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from nodes_helpers import loopback_endpoint
+
+pytestmark = [
+    pytest.mark.zenoh,
+    pytest.mark.slow,
+    pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals"),
+]
+
+ROBOT_SPEED = 5.0  # the `row` task (25 s simulated) takes ~5 s wall: time to inject a fault
+START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
+DEMO_TIMEOUT = 120.0  # [s] wall, for a demo to end whatever happens
+
+
+@dataclass
+class Process:
+    """A subprocess with its output in files."""
+
+    popen: subprocess.Popen
+    stdout: Path
+    stderr: Path
+
+    def output(self) -> str:
+        return self.stdout.read_text()
+
+    def errors(self) -> str:
+        return self.stderr.read_text()
+
+    def wait_for_output(self, text: str, timeout: float = START_TIMEOUT) -> None:
+        """Wait until `text` appears on its stdout (fail early if the process exits)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output():
+            if self.popen.poll() is not None:
+                pytest.fail(f"exited {self.popen.returncode}: {self.output()} {self.errors()}")
+            assert time.monotonic() < deadline, f"no {text!r} within {timeout} s"
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.popen.wait(timeout=0.05)
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., Process]]:
+    """spawn(name, *cli_args) starts `python -m pickplace *cli_args`; killed at teardown."""
+    started: list[Process] = []
+
+    def start(name: str, *args: str) -> Process:
+        out, err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
+        with out.open("w") as stdout, err.open("w") as stderr:
+            popen = subprocess.Popen(
+                [sys.executable, "-m", "pickplace", *args],
+                stdout=stdout,
+                stderr=stderr,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        process = Process(popen, out, err)
+        started.append(process)
+        return process
+
+    try:
+        yield start
+    finally:
+        for process in started:
+            if process.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(process.popen.pid, signal.SIGCONT)  # a stopped one cannot die
+                process.popen.kill()
+            process.popen.wait(timeout=10.0)
+
+
+def start_robot(spawn: Callable[..., Process], endpoint: str, name: str = "robot") -> Process:
+    robot = spawn(name, "robot", "--listen", endpoint, "--speed", f"{ROBOT_SPEED:g}")
+    robot.wait_for_output("Ctrl-C stops")
+    return robot
+
+
+def start_demo(
+    spawn: Callable[..., Process], endpoint: str, out: Path, reconnect: float
+) -> Process:
+    return spawn(
+        "demo",
+        *("demo", "--connect", endpoint, "--no-figures", "--out", str(out)),
+        *("--reconnect", f"{reconnect:g}"),
+    )
+
+
+def finish(demo: Process) -> tuple[int, dict]:
+    """Wait for the demo to exit; its exit code and report.json."""
+    code = demo.popen.wait(timeout=DEMO_TIMEOUT)
+    assert "Traceback" not in demo.errors(), demo.errors()
+    report_path = Path(demo.stdout.parent) / "out" / "report.json"
+    assert report_path.exists(), f"no report.json: {demo.output()} {demo.errors()}"
+    return code, json.loads(report_path.read_text())
+
+
+def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path) -> None:
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=1.0)
+    demo.wait_for_output("brick 2 of 4")  # b1 is placed, b2 is being handled
+    robot.popen.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    code, report = finish(demo)
+    waited = time.monotonic() - killed
+    assert code == 1
+    statuses = {b["name"]: (b["status"], b["reason"]) for b in report["bricks"]}
+    assert statuses["b1"][0] == "placed"
+    assert statuses["b2"][0] == "failed" and statuses["b2"][1].startswith("robot lost")
+    for name in ("b3", "b4"):
+        assert statuses[name] == ("skipped", statuses[name][1])
+        assert statuses[name][1].startswith("robot lost")
+    # it waited for the robot (bounded back-off over the 1 s window plus the 2 s silence
+    # that may come first), instead of burning its retries in milliseconds
+    assert 1.0 <= waited < 30.0
+    assert "task ended without the robot: robot lost" in demo.output()
+
+
+def test_robot_restarted_within_the_window_is_robot_restarted(spawn, tmp_path: Path) -> None:
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=30.0)
+    demo.wait_for_output("brick 2 of 4")
+    robot.popen.send_signal(signal.SIGKILL)
+    robot.popen.wait(timeout=10.0)
+    start_robot(spawn, endpoint, name="robot2")  # same endpoint: a new instance, empty world
+    code, report = finish(demo)
+    assert code == 1
+    reasons = {b["name"]: b["reason"] for b in report["bricks"] if b["status"] != "placed"}
+    assert "b2" in reasons and "b4" in reasons
+    assert all(reason.startswith("robot restarted") for reason in reasons.values()), reasons
+    assert "as a new instance: restarted" in demo.output()
+    # the task's time is the first robot's, not the restarted one's clock from zero
+    assert report["task_time_s"] > 5.0
+
+
+def test_robot_stopped_and_continued_within_the_window_finishes(spawn, tmp_path: Path) -> None:
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=20.0)
+    demo.wait_for_output("brick 2 of 4")
+    robot.popen.send_signal(signal.SIGSTOP)
+    stopped = time.monotonic()
+    # the fault: the robot frozen for 3 s, past the client's 2 s silence timeout (its goal
+    # ends LOST) but within Zenoh's 10 s lease (the session survives); the demo keeps running
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        demo.popen.wait(timeout=3.0)
+    assert demo.popen.poll() is None, demo.errors()
+    assert time.monotonic() - stopped >= 3.0
+    robot.popen.send_signal(signal.SIGCONT)
+    code, report = finish(demo)
+    assert code == 0, (demo.output(), report["bricks"])
+    assert all(b["status"] == "placed" for b in report["bricks"])
+    # it did lose the robot, and took it up again
+    output = demo.output()
+    assert "robot gone: waiting up to 20 s" in output
+    assert "as the same instance: resuming" in output
