@@ -23,7 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from nodes_helpers import loopback_endpoint
+from nodes_helpers import loopback_endpoint, record_results, zenoh_peer
+
+from pickplace.comm.bus import Keys
+from pickplace.comm.messages import ErrorCode
 
 pytestmark = [
     pytest.mark.zenoh,
@@ -177,3 +180,41 @@ def test_robot_stopped_and_continued_within_the_window_finishes(spawn, tmp_path:
     output = demo.output()
     assert "robot gone: waiting up to 20 s" in output
     assert "as the same instance: resuming" in output
+
+
+def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers(
+    spawn, tmp_path: Path
+) -> None:
+    """SIGSTOP of the planner past its Zenoh lease (set to 1 s in its config, so that a goal
+    is still running when it expires): the robot drops the planner's liveliness token, the
+    motion server aborts the running goal (CLIENT_LOST) and holds the arm; after SIGCONT the
+    planner reconnects, finds its goal aborted, retries the phase and ends with a report."""
+    endpoint = loopback_endpoint()
+    spawn_robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "1")
+    spawn_robot.wait_for_output("Ctrl-C stops")
+    config = tmp_path / "planner.json5"
+    config.write_text('{ mode: "peer", transport: { link: { tx: { lease: 1000 } } } }\n')
+    with zenoh_peer(loopback_endpoint(), (endpoint,)) as observer:
+        results = record_results(observer, Keys("crane"))
+        demo = spawn(
+            "demo",
+            *("demo", "--connect", endpoint, "--listen", loopback_endpoint()),
+            *("--zenoh-config", str(config), "--no-figures", "--out", str(tmp_path / "out")),
+            *("--reconnect", "20"),
+        )
+        demo.wait_for_output("PICK -> PLACE    brick 1 of 4")  # a long move starts now
+        demo.popen.send_signal(signal.SIGSTOP)
+
+        def aborted() -> bool:
+            return any(r.code is ErrorCode.CLIENT_LOST for rs in results.values() for r in rs)
+
+        assert observer.wait_until(aborted, 30.0), "the robot never aborted the lost goal"
+        demo.popen.send_signal(signal.SIGCONT)
+        code, report = finish(demo)
+    assert code in (0, 1)
+    placed = [b for b in report["bricks"] if b["status"] == "placed"]
+    assert len(placed) >= 1, report["bricks"]
+    if code == 0:  # it recovered: every brick placed
+        assert len(placed) == 4
+    else:  # or it reports why, per brick
+        assert all(b["reason"] for b in report["bricks"] if b["status"] != "placed")
