@@ -36,7 +36,7 @@ pytestmark = [
 
 ROBOT_SPEED = 5.0  # the `row` task (25 s simulated) takes ~5 s wall: time to inject a fault
 START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
-DEMO_TIMEOUT = 120.0  # [s] wall, for a demo to end whatever happens
+DEMO_TIMEOUT = 180.0  # [s] wall, for a demo to end whatever happens
 
 
 @dataclass
@@ -138,7 +138,7 @@ def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path)
     # it waited for the robot (bounded back-off over the 1 s window plus the 2 s silence
     # that may come first), instead of burning its retries in milliseconds
     assert 1.0 <= waited < 30.0
-    assert "task ended without the robot: robot lost" in demo.output()
+    assert "task ended early: robot lost" in demo.output()
 
 
 def test_robot_restarted_within_the_window_is_robot_restarted(spawn, tmp_path: Path) -> None:
@@ -190,7 +190,9 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     motion server aborts the running goal (CLIENT_LOST) and holds the arm; after SIGCONT the
     planner reconnects, finds its goal aborted, retries the phase and ends with a report."""
     endpoint = loopback_endpoint()
-    spawn_robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "1")
+    # half real time: the PLACE's first move (~1.5 s simulated) lasts ~3 s, so the 1 s
+    # lease expires while it runs even on a loaded machine
+    spawn_robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "0.5")
     spawn_robot.wait_for_output("Ctrl-C stops")
     config = tmp_path / "planner.json5"
     config.write_text('{ mode: "peer", transport: { link: { tx: { lease: 1000 } } } }\n')

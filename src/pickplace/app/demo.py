@@ -191,12 +191,18 @@ def run_task(
             )
             if options.handle_sigint:
                 running.enter_context(_sigint_cancels(runner, say))
-            while not runner.finished:
-                runner.step()
+            try:
+                while not runner.finished:
+                    runner.step()
+            except KeyboardInterrupt:
+                # the second Ctrl-C: stop at once, but still report what was done (the robot
+                # aborts our running goal and holds when our client goes)
+                say("  interrupted again: stopping now")
+                runner.stop_now("interrupted")
         t_end = runner.port.now()
         final: WorldState | None = None
         if runner.abandoned:
-            say(f"  task ended without the robot: {runner.abandoned}")
+            say(f"  task ended early: {runner.abandoned}")
         else:
             try:
                 final = _world(bus, keys, WorldRequest())

@@ -237,6 +237,12 @@ class TaskRunner:
         """Ask the task to stop: handled at the next step (safe to call from a handler)."""
         self._cancel_requested = True
 
+    def stop_now(self, reason: str) -> None:
+        """End the task at once, moving nothing more (a second Ctrl-C): canceled, with the
+        brick in hand failed and every pending one skipped with `reason`."""
+        self.canceled = True
+        self._abandon(self.state, reason)
+
     def run(self) -> None:
         """Step until finished."""
         while not self.finished:

@@ -1,0 +1,36 @@
+"""Ctrl-C of a real `pickplace demo` process (robot in process, paced at real time): once it
+cancels the task (set down, rest), twice it stops at once; report.json is written either way.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+from test_faults import finish, spawn
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+__all__ = ["spawn"]  # the fixture, used by name
+
+
+@pytest.mark.parametrize("presses", [1, 2])
+def test_ctrl_c_once_or_twice_still_writes_the_report(spawn, tmp_path: Path, presses: int) -> None:
+    """In process, paced at real time: Ctrl-C once cancels (set down, rest), twice stops at
+    once; either way report.json is written and says canceled, exit 1."""
+    out = tmp_path / "out"
+    demo = spawn("demo", "demo", "--speed", "1", "--no-figures", "--out", str(out))
+    demo.wait_for_output("brick 1 of 4")
+    demo.popen.send_signal(signal.SIGINT)
+    if presses == 2:
+        demo.wait_for_output("interrupted: canceling")
+        demo.popen.send_signal(signal.SIGINT)
+    code, report = finish(demo)
+    assert code == 1
+    assert report["canceled"] is True
+    assert all(b["status"] in ("failed", "skipped") for b in report["bricks"])
+    reasons = {b["reason"] for b in report["bricks"]}
+    assert reasons <= {"task canceled", "interrupted"}, reasons
+    if presses == 2:
+        assert "interrupted again: stopping now" in demo.output()
