@@ -16,6 +16,10 @@ one (for at most `poll_slice` seconds), and turns each outcome into a statechart
 - Cancel (Ctrl-C, `request_cancel()`, a task-cancel request over the bus, or a motion goal
   of ours canceled at the motion server) cancels the running motion, sets a held brick
   down, marks what is left as skipped and goes to REST.
+- A ROBOT_GONE outcome (the port waited for a vanished robot in vain, or it came back as a
+  new instance) ends the task at once: nothing can move any more, so the brick in hand
+  fails and every pending one is skipped with the outcome's reason (`abandoned`).
+  `stop_now()` does the same on request (a second Ctrl-C).
 """
 
 from __future__ import annotations
