@@ -26,7 +26,7 @@ import pytest
 from nodes_helpers import loopback_endpoint, record_results, zenoh_peer
 
 from pickplace.comm.bus import Keys
-from pickplace.comm.messages import ErrorCode
+from pickplace.comm.messages import ErrorCode, JointState
 
 pytestmark = [
     pytest.mark.zenoh,
@@ -198,6 +198,8 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     config.write_text('{ mode: "peer", transport: { link: { tx: { lease: 1000 } } } }\n')
     with zenoh_peer(loopback_endpoint(), (endpoint,)) as observer:
         results = record_results(observer, Keys("crane"))
+        states: list[JointState] = []
+        observer.subscribe(Keys("crane").joint_state, JointState, states.append)
         demo = spawn(
             "demo",
             *("demo", "--connect", endpoint, "--listen", loopback_endpoint()),
@@ -211,6 +213,12 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
             return any(r.code is ErrorCode.CLIENT_LOST for rs in results.values() for r in rs)
 
         assert observer.wait_until(aborted, 30.0), "the robot never aborted the lost goal"
+
+        def holding() -> bool:  # braked to a stop and staying there
+            recent = states[-10:]
+            return len(recent) == 10 and all(max(map(abs, x.qd)) < 1e-3 for x in recent)
+
+        assert observer.wait_until(holding, 30.0), "the robot did not brake and hold"
         demo.popen.send_signal(signal.SIGCONT)
         code, report = finish(demo)
     assert code in (0, 1)

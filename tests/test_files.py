@@ -86,6 +86,23 @@ def test_pattern_file_refused_with_one_line(kind: str, tmp_path: Path) -> None:
     assert_one_line_error(run_cli("check", path), path, "pattern", problem)
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("robot",),
+        ("move", "0.4", "0.1", "0.1"),
+        ("demo", "--no-figures"),
+    ],
+    ids=["robot", "move", "demo"],
+)
+def test_every_networked_command_refuses_dev_zero_as_zenoh_config(
+    command: tuple[str, ...], tmp_path: Path
+) -> None:
+    extra = ("--out", str(tmp_path / "out")) if command[0] == "demo" else ()
+    result = run_cli(*command, "--zenoh-config", "/dev/zero", *extra)
+    assert_one_line_error(result, "/dev/zero", "a character device, not a regular file")
+
+
 @pytest.mark.parametrize("kind", ("dev_zero", "fifo", "directory", "huge", "binary", "deep"))
 def test_zenoh_config_refused_with_one_line(kind: str, tmp_path: Path) -> None:
     if kind == "deep":  # ~1e5 nested "[" crash Zenoh's native parser with SIGSEGV
