@@ -186,7 +186,10 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
 
     Every problem raises `DescriptionError` with one message naming the file and the field
     (missing or unknown key, wrong length, NaN or inf, non-positive mass, inertia not positive
-    definite, lower limit above upper, ...).
+    definite, lower limit above upper, ...). Only a regular file of at most 1 MiB is read
+    (`pickplace.files`); every value must lie in its `PHYSICAL_RANGES` entry; and each
+    joint's gains must give a stable, well-damped discrete closed loop at the control rate
+    (`pickplace.model.stability`: the message names the pole radius).
     """
     path = default_description_path() if path is None else Path(path)
     raw = load_toml(path, "robot description", DescriptionError)
