@@ -20,8 +20,10 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
+import jsonschema
 import pytest
 from nodes_helpers import loopback_endpoint, record_results, zenoh_peer
 
@@ -111,12 +113,15 @@ def start_demo(
 
 
 def finish(demo: Process) -> tuple[int, dict]:
-    """Wait for the demo to exit; its exit code and report.json."""
+    """Wait for the demo to exit; its exit code and report.json, checked against its schema."""
     code = demo.popen.wait(timeout=DEMO_TIMEOUT)
     assert "Traceback" not in demo.errors(), demo.errors()
     report_path = Path(demo.stdout.parent) / "out" / "report.json"
     assert report_path.exists(), f"no report.json: {demo.output()} {demo.errors()}"
-    return code, json.loads(report_path.read_text())
+    report = json.loads(report_path.read_text())
+    schema_text = (resources.files("pickplace.app") / "data" / "report.schema.json").read_text()
+    jsonschema.Draft202012Validator(json.loads(schema_text)).validate(report)
+    return code, report
 
 
 def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path) -> None:
