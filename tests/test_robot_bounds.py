@@ -167,8 +167,9 @@ ISSUE_FILES = [
         ("step", "--to", "0.5,1.2,-1.2,0,0,0", "--duration", "2"),
         ("check", "row"),
         ("demo", "--no-figures"),
+        ("robot", "--listen", "tcp/127.0.0.1:0"),  # refused before any session opens
     ],
-    ids=["arm", "step", "check", "demo"],
+    ids=["arm", "step", "check", "demo", "robot"],
 )
 def test_absurd_robot_file_is_refused_by_every_command(
     tmp_path: Path, command: tuple[str, ...], changes: dict, field: str, problem: str
