@@ -136,6 +136,8 @@ def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path)
     assert code == 1
     statuses = {b["name"]: (b["status"], b["reason"]) for b in report["bricks"]}
     assert statuses["b1"][0] == "placed"
+    # measured in the world the robot reported after placing it, before it was killed
+    assert 0 <= report["bricks"][0]["placement_error_m"] < 0.01
     assert statuses["b2"][0] == "failed" and statuses["b2"][1].startswith("robot lost")
     for name in ("b3", "b4"):
         assert statuses[name] == ("skipped", statuses[name][1])

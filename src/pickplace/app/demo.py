@@ -156,7 +156,15 @@ def run_task(
         count = len(pattern.bricks)
         order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
 
+        # the world as of the last placement: what the report measures if the robot is lost
+        last_world: list[WorldState] = []
+
         def progress(transition: Transition, runner: TaskRunner) -> None:
+            if transition.source is TaskState.PLACE and transition.target is TaskState.SELECT:
+                try:
+                    last_world[:] = [_world(bus, keys, WorldRequest())]
+                except ConfigError as exc:
+                    say(f"  no world from the robot after the placement: {exc}")
             brick = runner.current
             where = ""
             if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
@@ -200,13 +208,15 @@ def run_task(
                 say("  interrupted again: stopping now")
                 runner.stop_now("interrupted")
         t_end = runner.port.now()
-        final: WorldState | None = None
+        # without the robot at the end, the bricks are reported where they were after the
+        # last placement (the robot's own world then); None before any placement
+        final: WorldState | None = last_world[0] if last_world else None
         if runner.abandoned:
             say(f"  task ended early: {runner.abandoned}")
         else:
             try:
                 final = _world(bus, keys, WorldRequest())
-            except ConfigError as exc:  # the robot went at the very end: report without it
+            except ConfigError as exc:  # the robot went at the very end
                 say(f"  no final world from the robot: {exc}")
     wall = time.perf_counter() - wall_start
     return _report(pattern, description, options, runner, recorder, final, t_end - t_start, wall)
@@ -224,7 +234,7 @@ def _report(
 ) -> Report:
     arm = Arm(description)
     log = recorder.log(arm)
-    # without a final world (the robot was lost), placed bricks have no measured error
+    # without any world from the robot, placed bricks have no measured error
     final_bricks = {b.name: b for b in final.bricks} if final is not None else {}
     bricks = []
     for task in pattern.bricks:
