@@ -8,6 +8,7 @@ ask for it (the `pickplace demo` command asks for all three).
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
@@ -45,7 +46,7 @@ from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
-from pickplace.task.client_port import ClientPort
+from pickplace.task.client_port import RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
 from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
 from pickplace.task.statechart import TaskState
@@ -74,6 +75,7 @@ class DemoOptions:
     out: Path | None = None  # write report.json (and the figures) here; None writes nothing
     figures: bool = True  # with `out`: also the four PNGs
     handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
+    reconnect: float = RECONNECT  # [s] wall: how long to wait for a robot that vanished
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
     # in process only: the robot's plant and controller (None: ideal plant; the description's)
     plant_options: PlantOptions | None = None
@@ -98,6 +100,8 @@ class DemoOptions:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
         if self.speed is not None and not self.speed > 0:
             raise ConfigError(f"speed must be > 0, got {self.speed}")
+        if not (self.reconnect >= 0 and math.isfinite(self.reconnect)):
+            raise ConfigError(f"reconnect must be a finite number >= 0, got {self.reconnect}")
 
 
 def run_demo(
@@ -217,7 +221,15 @@ def run_task(
         count = len(pattern.bricks)
         order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
 
+        # the world as of the last placement: what the report measures if the robot is lost
+        last_world: list[WorldState] = []
+
         def progress(transition: Transition, runner: TaskRunner) -> None:
+            if transition.source is TaskState.PLACE and transition.target is TaskState.SELECT:
+                try:
+                    last_world[:] = [_world(bus, keys, WorldRequest())]
+                except ConfigError as exc:
+                    say(f"  no world from the robot after the placement: {exc}")
             brick = runner.current
             where = ""
             if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
@@ -234,7 +246,7 @@ def run_task(
 
         runner = TaskRunner(
             pattern,
-            ClientPort(client),
+            ClientPort(client, options.reconnect, lambda line: say(f"  {line}")),
             MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
@@ -257,14 +269,29 @@ def run_task(
             )
             if options.handle_sigint:
                 running.enter_context(_sigint_cancels(runner, say))
-            while not runner.finished:
-                if options.cancel is not None and options.cancel.is_set():
-                    runner.request_cancel()  # a flag: handled at this step
-                runner.step()
+            try:
+                while not runner.finished:
+                    if options.cancel is not None and options.cancel.is_set():
+                        runner.request_cancel()  # a flag: handled at this step
+                    runner.step()
+            except KeyboardInterrupt:
+                # the second Ctrl-C: stop at once, but still report what was done (the robot
+                # aborts our running goal and holds when our client goes)
+                say("  interrupted again: stopping now")
+                runner.stop_now("interrupted")
         t_end = runner.port.now()
-        final = _world(bus, keys, WorldRequest())
+        # without the robot at the end, the bricks are reported where they were after the
+        # last placement (the robot's own world then); None before any placement
+        final: WorldState | None = last_world[0] if last_world else None
+        if runner.abandoned:
+            say(f"  task ended early: {runner.abandoned}")
+        else:
+            try:
+                final = _world(bus, keys, WorldRequest())
+            except ConfigError as exc:  # the robot went at the very end
+                say(f"  no final world from the robot: {exc}")
         for observer in observers:
-            observer.finish(t_end, final.bricks)
+            observer.finish(t_end, final.bricks if final is not None else ())
     wall = time.perf_counter() - wall_start
     return build_report(
         pattern,
@@ -272,7 +299,7 @@ def run_task(
         options.reference,
         runner,
         recorder,
-        final.bricks,
+        final.bricks if final is not None else None,
         t_end - t_start,
         wall,
     )
@@ -284,7 +311,7 @@ def build_report(
     reference: ReferenceKind,
     runner: TaskRunner,
     recorder: Recorder,
-    final: tuple[Brick, ...],
+    final: tuple[Brick, ...] | None,  # where the robot says they ended; None: no world
     task_time: float,
     wall: float,
 ) -> Report:
@@ -292,12 +319,13 @@ def build_report(
     bricks ended (the bus path and the direct port both build it here)."""
     arm = Arm(description)
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final}
+    # without any world from the robot, placed bricks have no measured error
+    final_bricks = {b.name: b for b in final} if final is not None else {}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
         error = None
-        if record.status is BrickStatus.PLACED:
+        if record.status is BrickStatus.PLACED and task.name in final_bricks:
             where = np.array(final_bricks[task.name].position)
             error = float(np.linalg.norm(where - np.array(task.goal[:3])))
         bricks.append(BrickResult(task.name, record.status, error, record.attempts, record.reason))
@@ -322,7 +350,7 @@ def build_report(
         transitions=tuple(runner.transitions),
         reach_threshold_m=description.reach_threshold,
         log=log,
-        final_bricks=tuple(final),
+        final_bricks=tuple(final) if final is not None else (),
         goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
         violations=tuple(violations),
         description=description,

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_bus_options,
     add_controller_option,
@@ -17,7 +18,6 @@ from pickplace.cli.options import (
     load_arm,
     networked,
     open_zenoh,
-    positive,
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
@@ -63,8 +63,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--controller applies in process; a remote robot runs the controller "
             "`pickplace robot --controller` was started with"
         )
-    if args.retries < 0:
-        raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
     if not args.view:
         return _run(args, arm, pattern, out)
@@ -111,6 +109,7 @@ def _run(
         out=out,
         figures=not args.no_figures,
         handle_sigint=True,
+        reconnect=args.reconnect,
         progress=lambda line: print(line, flush=True),
         controller=controller_of(args),
         record=None if args.record is None else Path(args.record),
@@ -150,18 +149,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_reference_option(demo)
     demo.add_argument(
         "--retries",
-        type=int,
+        type=bounds.integer(bounds.RETRIES),
         default=2,
         metavar="N",
-        help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
+        help="retries of a failed PICK or PLACE before the brick fails, "
+        f"{bounds.RETRIES.text()} (default: 2)",
     )
     demo.add_argument("--no-figures", action="store_true", help="write report.json only")
     demo.add_argument(
+        "--reconnect",
+        type=bounds.number(bounds.RECONNECT),
+        default=5.0,
+        metavar="S",
+        help="wall seconds to wait for a robot that vanished mid-task before its bricks end "
+        f"as 'robot lost', {bounds.RECONNECT.text()} (default: 5)",
+    )
+    demo.add_argument(
         "--speed",
-        type=positive,
+        type=bounds.number(bounds.SPEED),
         default=None,
         metavar="N",
-        help="in process, simulate at most N times real time (default: as fast as possible)",
+        help=f"in process, simulate at most N times real time, {bounds.SPEED.text()} "
+        "(default: as fast as possible)",
     )
     add_controller_option(demo)
     add_record_option(demo)

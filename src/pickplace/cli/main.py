@@ -15,7 +15,7 @@ from typing import NoReturn
 import numpy as np
 
 from pickplace.cli import arm, cancel, demo, move, replay, robot, step, sweep
-from pickplace.errors import ExitCode, PickPlaceError
+from pickplace.errors import ExitCode, PickPlaceError, SimulationDivergedError
 from pickplace.version import __version__
 
 # modules, in the order --help lists them
@@ -66,6 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)
+    except SimulationDivergedError as exc:  # a fault of the run, not bad input
+        print(f"pickplace: error: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
     except PickPlaceError as exc:
         print(f"pickplace: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT

@@ -6,6 +6,7 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
+from pickplace.cli import bounds
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
@@ -110,6 +111,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--listen",
         action="append",
         default=[],
+        type=bounds.listen_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
     )
@@ -117,6 +119,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--connect",
         action="append",
         default=[],
+        type=bounds.connect_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint of a peer, e.g. tcp/HOST:7447 (repeatable)",
     )

@@ -6,6 +6,7 @@ import argparse
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_bus_options,
     add_controller_option,
@@ -16,7 +17,6 @@ from pickplace.cli.options import (
     load_arm,
     networked,
     open_zenoh,
-    positive,
 )
 from pickplace.errors import ConfigError, ExitCode
 
@@ -86,10 +86,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_bus_options(robot)
     robot.add_argument(
         "--speed",
-        type=positive,
+        type=bounds.number(bounds.SPEED),
         default=1.0,
         metavar="N",
-        help="simulate at N times real time (default: 1)",
+        help=f"simulate at N times real time, {bounds.SPEED.text()} (default: 1)",
     )
     add_controller_option(robot)
     add_record_option(robot)
