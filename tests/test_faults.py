@@ -203,6 +203,12 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     spawn_robot.wait_for_output("Ctrl-C stops")
     config = tmp_path / "planner.json5"
     config.write_text('{ mode: "peer", transport: { link: { tx: { lease: 1000 } } } }\n')
+    # one brick (row's first): the half-speed run stays short, the stop still hits a move
+    pattern = tmp_path / "one.toml"
+    pattern.write_text(
+        'name = "one"\nbrick_size = 0.05\n[[brick]]\nname = "b1"\n'
+        "from = [0.30, -0.25, 0.025, 0.0]\nto = [0.38, 0.06, 0.025, 0.0]\n"
+    )
     with zenoh_peer(loopback_endpoint(), (endpoint,)) as observer:
         results = record_results(observer, Keys("crane"))
         states: list[JointState] = []
@@ -211,9 +217,10 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
             "demo",
             *("demo", "--connect", endpoint, "--listen", loopback_endpoint()),
             *("--zenoh-config", str(config), "--no-figures", "--out", str(tmp_path / "out")),
+            *("--pattern", str(pattern)),
             *("--reconnect", "20"),
         )
-        demo.wait_for_output("PICK -> PLACE    brick 1 of 4")  # a long move starts now
+        demo.wait_for_output("PICK -> PLACE    brick 1 of 1")  # a long move starts now
         demo.popen.send_signal(signal.SIGSTOP)
 
         def aborted() -> bool:
@@ -232,6 +239,6 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     placed = [b for b in report["bricks"] if b["status"] == "placed"]
     assert len(placed) >= 1, report["bricks"]
     if code == 0:  # it recovered: every brick placed
-        assert len(placed) == 4
+        assert len(placed) == 1
     else:  # or it reports why, per brick
         assert all(b["reason"] for b in report["bricks"] if b["status"] != "placed")
