@@ -283,3 +283,41 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
         ),
     )
     assert run_row(config, params, report.to_json()) == swept
+
+
+def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
+    """On a real pseudo-terminal (80x24) the sweep draws tqdm's bar on stderr, to 2/2 runs."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    out = tmp_path / "tty"
+    command = [sys.executable, "-m", "pickplace", "sweep", "--runs", "2", "--jobs", "1"]
+    process = subprocess.Popen(
+        [*command, "--out", str(out)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=follower,
+    )
+    os.close(follower)
+    seen = b""
+    try:
+        while True:
+            try:
+                chunk = os.read(leader, 4096)
+            except OSError:  # EIO: the child closed the terminal
+                break
+            if not chunk:
+                break
+            seen += chunk
+    finally:
+        assert process.wait(timeout=120) == 0
+        os.close(leader)
+    assert b"2/2" in seen and b"run/s" in seen
+    assert (out / "runs.csv").is_file()
