@@ -74,6 +74,27 @@ def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path,
     assert not out.exists()  # nothing half-written: the folder is not even made
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--runs", "0"], "--runs must be >= 1"),
+        (["--seed", "-3"], "--seed must be >= 0"),
+        (["--chunk", "0"], "--chunk must be >= 1"),
+        (["--jobs", "0"], "--jobs must be >= 1"),
+        (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+        (["--scheduler", "127.0.0.1:8786"], "tcp://HOST:PORT"),
+    ],
+)
+def test_bad_sweep_options_are_one_line(
+    args: list[str], needle: str, tmp_path: Path, capsys
+) -> None:
+    code = main(["sweep", *args, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "o").exists()
+
+
 def test_same_parameter_twice_is_refused(tmp_path: Path, capsys) -> None:
     code = main(
         [
@@ -274,7 +295,6 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     swept = run_chunk(config, (index,))[0]
     params = draw_parameters(config, index, arm)
     spec = make_spec(config, params)
-    assert params.pattern is not None
     assert params.pattern.bricks[0].start != tuple(config.pattern_raw["brick"][0]["from"])
     report = run_demo(
         params.pattern,

@@ -16,7 +16,7 @@ import enum
 import io
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -107,6 +107,8 @@ class SweepConfig:
     def __post_init__(self) -> None:
         if self.runs < 1:
             raise ConfigError(f"--runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         seen = [r.variation for r in self.ranges]
         if len(set(seen)) != len(seen):
             raise ConfigError("--vary: each parameter may be given once")
@@ -117,8 +119,8 @@ class RunParameters:
     """The drawn parameters of one run and the pattern they perturbed."""
 
     index: int
-    values: dict[Variation, float] = field(default_factory=dict)  # every Variation
-    pattern: Pattern | None = None
+    values: dict[Variation, float]  # every Variation, varied or nominal
+    pattern: Pattern  # the pattern with its start poses jittered (checked)
 
 
 def _range_of(config: SweepConfig, variation: Variation) -> tuple[float, float]:
@@ -181,7 +183,6 @@ def run_spec(config: SweepConfig, params: RunParameters) -> RunSpec:
         mass_scale=v[Variation.MASS_SCALE],
         unknown_payload=v[Variation.UNKNOWN_PAYLOAD],
     )
-    assert params.pattern is not None
     return RunSpec(
         params.pattern,
         config.description,

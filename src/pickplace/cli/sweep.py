@@ -121,7 +121,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         reference=ReferenceKind(args.reference),
         max_retries=args.retries,
     )
-    out = prepare_dir(args.out)
     if args.scheduler is not None:
         backend: DaskCluster | ProcessPool = DaskCluster(args.scheduler)
         workers = 8  # unknown here; enough chunks for a small cluster
@@ -130,6 +129,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         backend = ProcessPool(jobs)
         workers = jobs
     size = args.chunk or _chunk_size(config.runs, workers)
+    out = prepare_dir(args.out)  # after every check: bad input leaves no folder behind
     quiet = not sys.stderr.isatty()
     try:
         with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
