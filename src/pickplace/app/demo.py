@@ -8,21 +8,28 @@ ask for it (the `pickplace demo` command asks for all three).
 
 from __future__ import annotations
 
+import math
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pickplace.app.observer import RunObserver
+
+if TYPE_CHECKING:  # matplotlib and the animation load only when figures are drawn
+    from pickplace.app.animation import AnimationFrames
 from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.messages import (
+    JointState,
     MessageError,
     TaskCancelRequest,
     TaskCancelResponse,
@@ -39,7 +46,7 @@ from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
-from pickplace.task.client_port import ClientPort
+from pickplace.task.client_port import RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
 from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
 from pickplace.task.statechart import TaskState
@@ -47,7 +54,7 @@ from pickplace.version import __version__
 
 WORLD_TIMEOUT = 5.0  # [s] wall: for the robot to answer a world request
 SERVER_WAIT = 5.0  # [s] wall: for the robot to appear
-FIGURES = ("joints.png", "torques.png", "scene.png", "statechart.png")
+FIGURES = ("joints.png", "torques.png", "scene.png", "statechart.png", "task.gif")
 
 BusFactory = Callable[[], Bus]  # opens the bus to a robot elsewhere (a context manager)
 
@@ -68,10 +75,16 @@ class DemoOptions:
     out: Path | None = None  # write report.json (and the figures) here; None writes nothing
     figures: bool = True  # with `out`: also the four PNGs
     handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
+    reconnect: float = RECONNECT  # [s] wall: how long to wait for a robot that vanished
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
     # in process only: the robot's plant and controller (None: ideal plant; the description's)
     plant_options: PlantOptions | None = None
     controller: ControllerKind | None = None
+    record: Path | None = None  # write the run into this MCAP file (pickplace.app.mcap_recording)
+    # told about the bricks, every recorded joint state and every transition (e.g. a view)
+    observers: Sequence[RunObserver] = field(default=(), compare=False)
+    # set from any thread (the live view's Cancel button): the task cancels as on Ctrl-C
+    cancel: threading.Event | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if self.robot is not None:  # frozen means frozen: keep the immutable description only
@@ -87,6 +100,8 @@ class DemoOptions:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
         if self.speed is not None and not self.speed > 0:
             raise ConfigError(f"speed must be > 0, got {self.speed}")
+        if not (self.reconnect >= 0 and math.isfinite(self.reconnect)):
+            raise ConfigError(f"reconnect must be a finite number >= 0, got {self.reconnect}")
 
 
 def run_demo(
@@ -103,6 +118,20 @@ def run_demo(
     description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
     with ExitStack() as stack:
+        observers = list(options.observers)
+        animation = None
+        if out is not None and options.figures:
+            from pickplace.app.animation import AnimationFrames
+
+            animation = AnimationFrames(Arm(description))
+            observers.append(animation)
+        if options.record is not None:
+            from pickplace.app.mcap_recording import DemoRecorder, McapRecording
+
+            # closed by the stack on every way out, last: the file is complete whatever
+            # happens to the run
+            recording = McapRecording(options.record, description)
+            observers.append(DemoRecorder(stack.enter_context(recording)))
         bus: Bus
         if bus_factory is None:
             system = stack.enter_context(
@@ -117,9 +146,9 @@ def run_demo(
             bus, keys = system.bus, system.keys
         else:
             bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
-        report = run_task(bus, keys, pattern, description, options)
+        report = run_task(bus, keys, pattern, description, options, observers)
     if out is not None:
-        write_outputs(report, out, options.figures)
+        write_outputs(report, out, options.figures, animation)
     return report
 
 
@@ -158,9 +187,18 @@ def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[
 
 
 def run_task(
-    bus: Bus, keys: Keys, pattern: Pattern, description: RobotDescription, options: DemoOptions
+    bus: Bus,
+    keys: Keys,
+    pattern: Pattern,
+    description: RobotDescription,
+    options: DemoOptions,
+    observers: Sequence[RunObserver] = (),
 ) -> Report:
-    """Run `pattern` against the robot on `bus` and build the report (nothing is written)."""
+    """Run `pattern` against the robot on `bus` and build the report (nothing is written).
+
+    `observers` (besides `options.observers`) see the bricks, every joint state of the log
+    and every transition.
+    """
     recorder = Recorder()
     wall_start = time.perf_counter()
     say = options.progress
@@ -168,12 +206,30 @@ def run_task(
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
         _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
-        client.add_state_listener(recorder.add)
+        goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
+        t_now = client.last_state.t if client.last_state is not None else 0.0
+        for observer in observers:
+            observer.start(t_now, pattern.start_bricks(), goals)
+
+        def on_state(state: JointState) -> None:
+            if recorder.add(state):  # observers see exactly the states of the log
+                for observer in observers:
+                    observer.joint_state(state)
+
+        client.add_state_listener(on_state)
         recorder.recording = True
         count = len(pattern.bricks)
         order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
 
+        # the world as of the last placement: what the report measures if the robot is lost
+        last_world: list[WorldState] = []
+
         def progress(transition: Transition, runner: TaskRunner) -> None:
+            if transition.source is TaskState.PLACE and transition.target is TaskState.SELECT:
+                try:
+                    last_world[:] = [_world(bus, keys, WorldRequest())]
+                except ConfigError as exc:
+                    say(f"  no world from the robot after the placement: {exc}")
             brick = runner.current
             where = ""
             if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
@@ -182,10 +238,15 @@ def run_task(
                 f"  t = {transition.t:6.2f} s  {transition.source.name:>8} -> "
                 f"{transition.target.name:<8}{where}"
             )
+            if observers:
+                handled = brick.name if where and brick is not None else ""
+                statuses = {name: r.status.value for name, r in runner.records.items()}
+                for observer in observers:
+                    observer.task_state(transition.t, transition.target.value, handled, statuses)
 
         runner = TaskRunner(
             pattern,
-            ClientPort(client),
+            ClientPort(client, options.reconnect, lambda line: say(f"  {line}")),
             MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
@@ -208,10 +269,29 @@ def run_task(
             )
             if options.handle_sigint:
                 running.enter_context(_sigint_cancels(runner, say))
-            while not runner.finished:
-                runner.step()
+            try:
+                while not runner.finished:
+                    if options.cancel is not None and options.cancel.is_set():
+                        runner.request_cancel()  # a flag: handled at this step
+                    runner.step()
+            except KeyboardInterrupt:
+                # the second Ctrl-C: stop at once, but still report what was done (the robot
+                # aborts our running goal and holds when our client goes)
+                say("  interrupted again: stopping now")
+                runner.stop_now("interrupted")
         t_end = runner.port.now()
-        final = _world(bus, keys, WorldRequest())
+        # without the robot at the end, the bricks are reported where they were after the
+        # last placement (the robot's own world then); None before any placement
+        final: WorldState | None = last_world[0] if last_world else None
+        if runner.abandoned:
+            say(f"  task ended early: {runner.abandoned}")
+        else:
+            try:
+                final = _world(bus, keys, WorldRequest())
+            except ConfigError as exc:  # the robot went at the very end
+                say(f"  no final world from the robot: {exc}")
+        for observer in observers:
+            observer.finish(t_end, final.bricks if final is not None else ())
     wall = time.perf_counter() - wall_start
     return build_report(
         pattern,
@@ -219,7 +299,7 @@ def run_task(
         options.reference,
         runner,
         recorder,
-        final.bricks,
+        final.bricks if final is not None else None,
         t_end - t_start,
         wall,
     )
@@ -231,7 +311,7 @@ def build_report(
     reference: ReferenceKind,
     runner: TaskRunner,
     recorder: Recorder,
-    final: tuple[Brick, ...],
+    final: tuple[Brick, ...] | None,  # where the robot says they ended; None: no world
     task_time: float,
     wall: float,
 ) -> Report:
@@ -239,12 +319,13 @@ def build_report(
     bricks ended (the bus path and the direct port both build it here)."""
     arm = Arm(description)
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final}
+    # without any world from the robot, placed bricks have no measured error
+    final_bricks = {b.name: b for b in final} if final is not None else {}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
         error = None
-        if record.status is BrickStatus.PLACED:
+        if record.status is BrickStatus.PLACED and task.name in final_bricks:
             where = np.array(final_bricks[task.name].position)
             error = float(np.linalg.norm(where - np.array(task.goal[:3])))
         bricks.append(BrickResult(task.name, record.status, error, record.attempts, record.reason))
@@ -269,15 +350,18 @@ def build_report(
         transitions=tuple(runner.transitions),
         reach_threshold_m=description.reach_threshold,
         log=log,
-        final_bricks=tuple(final),
+        final_bricks=tuple(final) if final is not None else (),
         goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
         violations=tuple(violations),
         description=description,
     )
 
 
-def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]:
-    """Write the figures (if asked) and then report.json into `out`; the paths written.
+def write_outputs(
+    report: Report, out: Path, figures: bool = True, animation: AnimationFrames | None = None
+) -> list[Path]:
+    """Write the figures (if asked; task.gif with `animation`) and then report.json into
+    `out`; the paths written.
 
     report.json comes last: its presence means the run's outputs are complete.
     """
@@ -304,5 +388,13 @@ def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]
             write_png(out / "scene.png", scene),
             write_png(out / "statechart.png", statechart_figure()),
         ]
+        if animation is not None:
+            from pickplace.app.animation import write_animation
+
+            arm = Arm(report.description)
+            path = out / "task.gif"
+            written.append(
+                write_animation(animation.frames, animation.goals, arm, path, report.pattern)
+            )
     written.append(write_json(out / "report.json", report.to_json()))
     return written

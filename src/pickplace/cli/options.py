@@ -6,6 +6,7 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
+from pickplace.cli import bounds
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
@@ -31,6 +32,52 @@ def add_reference_option(parser: argparse.ArgumentParser) -> None:
         default=ReferenceKind.STEP.value,
         help="step: q* jumps to the target (the seed's); smooth: quintic, all joints "
         "arriving together (default: step)",
+    )
+
+
+def add_record_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--record",
+        metavar="FILE.mcap",
+        default=None,
+        help="record the run as MCAP (ROS 2 profile, CDR): joint states, TF, bricks, "
+        "task states and the URDF; Foxglove, Lichtblick and ros2 bag open it",
+    )
+
+
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 1-65535, got {value}")
+    return value
+
+
+def add_view_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("live view (needs the view extra: pickplace[view])")
+    group.add_argument(
+        "--view",
+        action="store_true",
+        help="serve a 3D view of the run in the browser (demo: real time unless --speed)",
+    )
+    group.add_argument(
+        "--view-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the view binds to (default: 127.0.0.1, this machine only)",
+    )
+    group.add_argument(
+        "--view-port", type=port_number, default=8080, metavar="PORT", help="(default: 8080)"
+    )
+    group.add_argument(
+        "--view-for",
+        type=non_negative,
+        default=None,
+        metavar="S",
+        help="after the task (replay: at once), serve S seconds, then exit (default: until "
+        "Ctrl-C; the robot: no effect, it runs until Ctrl-C)",
     )
 
 
@@ -64,6 +111,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--listen",
         action="append",
         default=[],
+        type=bounds.listen_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
     )
@@ -71,6 +119,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         "--connect",
         action="append",
         default=[],
+        type=bounds.connect_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint of a peer, e.g. tcp/HOST:7447 (repeatable)",
     )

@@ -8,6 +8,7 @@ latest wins), gripper commands are carried out in order before the controller ru
 from __future__ import annotations
 
 import math
+import uuid
 
 import numpy as np
 
@@ -18,6 +19,7 @@ from pickplace.comm.messages import (
     JointState,
     ReferenceMode,
 )
+from pickplace.errors import SimulationDivergedError
 from pickplace.model.arm import Arm, description_of
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
@@ -48,6 +50,8 @@ class Robot:
             controller=controller,
         )
         self.world = World.of([])
+        # new at every start: a planner that sees it change knows the world it set up is gone
+        self.instance = uuid.uuid4().hex
         self._command_pending: JointCommand | None = None  # the latest one wins
         self._lower, self._upper = description.lower, description.upper
         self._grip_pending: list[GripCommand] = []
@@ -100,7 +104,7 @@ class Robot:
             self.release_all()
         self._grip_seq = command.seq
 
-    def _state(self) -> JointState:
+    def _state(self, fault: str = "") -> JointState:
         plant, out = self.loop.plant, self.loop.last_output
         return JointState(
             t=plant.t,
@@ -111,6 +115,8 @@ class Robot:
             saturated=tuple(out.saturated.tolist()),
             held=self.world.held,
             grip_seq=self._grip_seq,
+            fault=fault,
+            instance=self.instance,
         )
 
     def apply_pending(self) -> None:
@@ -124,16 +130,28 @@ class Robot:
             self._apply_grip(grip)
         self._grip_pending.clear()
 
-    def finish_tick(self) -> JointState:
-        """End of a tick (after the plant stepped): carry the held brick; the new state."""
+    def finish_tick(self, fault: str = "") -> JointState:
+        """End of a tick (after the plant stepped): carry the held brick; the new state.
+
+        `fault` says why the tick failed (a diverged simulation), "" when it did not.
+        """
         if self.world.held:
             ee, yaw = self._ee_pose()
             self.world.carry(ee, yaw)
-        self.state = self._state()
+        self.state = self._state(fault)
         return self.state
 
     def tick(self) -> JointState:
-        """One control period: commands, controller and plant; the state after it."""
+        """One control period: commands, controller and plant; the state after it.
+
+        A diverging simulation does not end the robot: the arm stops where it was last
+        finite, and this tick's state says why (once), so the motion server aborts its goal.
+        """
         self.apply_pending()
-        self.loop.tick()
-        return self.finish_tick()
+        fault = ""
+        try:
+            self.loop.tick()
+        except SimulationDivergedError as exc:
+            fault = str(exc)
+            self.loop.halt(exc.t)
+        return self.finish_tick(fault)

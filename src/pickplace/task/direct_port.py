@@ -47,7 +47,7 @@ class DirectPort:
 
     robot: Robot
     planner: GoalPlanner
-    on_state: list[Callable[[JointState], None]] = field(default_factory=list)
+    on_state: list[Callable[[JointState], object]] = field(default_factory=list)
     _active: DirectGoal | None = None
     _ids: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -28,7 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from pickplace.comm.codec import MAX_BYTES, encode
+from pickplace.comm.messages import WorldRequest, WorldState
 from pickplace.errors import ConfigError, UnreachableError
+from pickplace.files import load_toml
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription, load_description
@@ -37,6 +39,10 @@ from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_positio
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
 CLEARANCE_MARGIN = 0.03  # [m] travel height above the tallest brick top plus a brick
+MAX_NAME = 64  # [characters] pattern and brick names: they go into messages and reports
+# The longest repr a float has (24 characters): where the robot reports a brick after moving
+# it, every coordinate can take that many, so message sizes are bounded with it.
+_LONGEST_FLOAT = -2.2250738585072014e-308
 _TOP_KEYS = ("name", "brick_size", "brick")
 _BRICK_KEYS = ("name", "from", "to")
 
@@ -86,7 +92,7 @@ def resolve_pattern(name_or_path: str) -> Path:
     if name_or_path in shipped:
         return shipped[name_or_path]
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():  # anything else that exists is refused by read_text, saying why
         names = ", ".join(shipped)
         raise PatternError(
             f"pattern {name_or_path!r} is neither a shipped one ({names}) nor a file"
@@ -102,12 +108,7 @@ def load_pattern(name_or_path: str, robot: Arm | RobotDescription | None = None)
     """
     arm = robot if isinstance(robot, Arm) else Arm(robot or load_description())
     path = resolve_pattern(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PatternError(f"{path}: cannot read pattern: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PatternError(f"{path}: not valid TOML: {exc}") from None
+    raw = load_toml(path, "pattern", PatternError)
     return parse_pattern(raw, arm, str(path))
 
 
@@ -122,12 +123,15 @@ def _keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> Non
 
 def _pose(value: Any, where: str) -> tuple[float, float, float, float]:
     if not isinstance(value, list) or len(value) != 4:
-        raise PatternError(f"{where}: must be [x, y, z, yaw] (4 numbers), got {value!r}")
+        raise PatternError(f"{where}: must be [x, y, z, yaw] (4 numbers), got {value!r:.80}")
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-        raise PatternError(f"{where}: must be numbers, got {value!r}")
-    pose = tuple(float(v) for v in value)
+        raise PatternError(f"{where}: must be numbers, got {value!r:.80}")
+    try:
+        pose = tuple(float(v) for v in value)
+    except OverflowError:  # an integer with hundreds of digits
+        raise PatternError(f"{where}: number too large in {value!r:.80}") from None
     if not all(math.isfinite(v) for v in pose):
-        raise PatternError(f"{where}: NaN or inf in {value!r}")
+        raise PatternError(f"{where}: NaN or inf in {value!r:.80}")
     return pose  # type: ignore[return-value]
 
 
@@ -144,14 +148,17 @@ def parse_pattern(
     name = raw["name"]
     if not isinstance(name, str) or not name:
         raise PatternError(f"{source}: name must be a non-empty string")
+    if len(name) > MAX_NAME:
+        raise PatternError(f"{source}: name has {len(name)} characters, more than {MAX_NAME}")
     size = raw["brick_size"]
-    if (
-        isinstance(size, bool)
-        or not isinstance(size, int | float)
-        or not (math.isfinite(size) and size > 0)
-    ):
+    if isinstance(size, bool) or not isinstance(size, int | float):
+        raise PatternError(f"{source}: brick_size must be a positive number, got {size!r:.80}")
+    try:
+        size = float(size)
+    except OverflowError:  # an integer with hundreds of digits
+        size = math.inf
+    if not (math.isfinite(size) and size > 0):
         raise PatternError(f"{source}: brick_size must be a positive number, got {size!r}")
-    size = float(size)
     entries = raw["brick"]
     if (
         not isinstance(entries, list)
@@ -168,12 +175,18 @@ def parse_pattern(
         brick_name = entry["name"]
         if not isinstance(brick_name, str) or not brick_name:
             raise PatternError(f"{source}: brick #{i + 1}: name must be a non-empty string")
+        if len(brick_name) > MAX_NAME:
+            raise PatternError(
+                f"{source}: brick #{i + 1}: name has {len(brick_name)} characters, "
+                f"more than {MAX_NAME}"
+            )
         if brick_name in names:
             raise PatternError(f"{source}: duplicate brick name {brick_name!r}")
         names.append(brick_name)
         starts[brick_name] = _pose(entry["from"], f"{where}: from")
         goals[brick_name] = _pose(entry["to"], f"{where}: to")
 
+    _check_message_size(names, source)  # before the replay, which is quadratic in bricks
     depends = _replay(names, starts, goals, size, source)
     top = max(p[2] for p in (*starts.values(), *goals.values())) + 0.5 * size
     travel = top + size + CLEARANCE_MARGIN
@@ -182,6 +195,28 @@ def parse_pattern(
             _check_reach(arm, brick_name, label, pose, size, travel, source)
     bricks = tuple(BrickTask(n, starts[n], goals[n], tuple(sorted(depends[n]))) for n in names)
     return Pattern(name, size, bricks, travel, source)
+
+
+def _check_message_size(names: list[str], source: str) -> None:
+    """Refuse a pattern whose world request or world state could not travel in one message.
+
+    The planner sends every brick to the robot in one WorldRequest and reads them back in
+    one WorldState (then with full-precision positions and a held brick): both must fit in
+    MAX_BYTES, or the demo would fail only after its set-up. The size is the encoded size
+    of those messages with every number at its longest.
+    """
+    w = _LONGEST_FLOAT
+    worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
+    longest = max(names, key=len)
+    size = max(
+        len(encode(WorldRequest(bricks=worst))), len(encode(WorldState(worst, held=longest)))
+    )
+    if size > MAX_BYTES:
+        fit = int(len(names) * MAX_BYTES / size)
+        raise PatternError(
+            f"{source}: {len(names)} bricks need a world message of up to {size} bytes, more "
+            f"than the {MAX_BYTES} one message carries (about {fit} bricks with these names fit)"
+        )
 
 
 def _brick(name: str, pose: tuple[float, ...], size: float) -> Brick:
