@@ -41,6 +41,8 @@ CASES = {
         ),
         ControllerKind.ROBUST,
     ),
+    # torques 20x too large for this plant: it diverges, the goals abort with the reason
+    "diverging simulation": (PlantOptions(mass_scale=0.05), ControllerKind.SEED),
 }
 
 
@@ -71,7 +73,7 @@ def test_direct_port_matches_run_demo(
     direct_report = run.run()
 
     demo_states, direct_states = demo_recorder.states, run.recorder.states
-    assert len(direct_states) == len(demo_states) > 1000  # a row task is > 20 s at 50 Hz
+    assert len(direct_states) == len(demo_states) > 50  # the diverging case ends after 61
     t_demo = np.array([s.t for s in demo_states])
     t_direct = np.array([s.t for s in direct_states])
     np.testing.assert_array_equal(t_direct, t_demo)
@@ -86,6 +88,14 @@ def test_direct_port_matches_run_demo(
     assert direct_json == demo_json
     assert direct_report.final_bricks == demo_report.final_bricks
     assert direct_report.violations == demo_report.violations
+
+
+def test_a_diverging_run_fails_its_bricks_with_the_reason(description: RobotDescription) -> None:
+    pattern = load_pattern("row", description)
+    plant_options, controller = CASES["diverging simulation"]
+    report = DirectRun(RunSpec(pattern, description, plant_options, controller)).run()
+    assert all(b.status is not BrickStatus.PLACED for b in report.bricks)
+    assert any("simulation diverged" in b.reason for b in report.bricks)
 
 
 def test_cases_cover_success_and_failure(description: RobotDescription) -> None:

@@ -93,10 +93,14 @@ class DirectPort:
         for listener in self.on_state:
             listener(state)
         active = self._active
-        if active is not None and active.execution is not None:
-            progress = active.execution.step(state)
-            if progress.status is not None:
-                self._finish(progress.status, progress.code, progress.message)
+        if active is None or active.execution is None:
+            return
+        if state.fault:  # the simulation diverged: as the server, abort with the reason
+            self._finish(GoalStatus.ABORTED, ErrorCode.SIMULATION_DIVERGED, state.fault)
+            return
+        progress = active.execution.step(state)
+        if progress.status is not None:
+            self._finish(progress.status, progress.code, progress.message)
 
     def _finish(self, status: GoalStatus, code: ErrorCode, message: str) -> None:
         active = self._active
