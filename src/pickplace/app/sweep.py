@@ -3,7 +3,7 @@
 Each run draws its parameters from its own random stream, seeded by (seed, run index) alone,
 so a run's numbers do not depend on how the runs are split across processes or machines:
 the same `--seed` gives the same `runs.csv`, byte for byte, for any `--jobs` and backend.
-A run is the real TaskRunner and motion logic on a direct, bus-free port (`direct_port`).
+A run is the real TaskRunner and motion logic on a direct, bus-free port (`task.direct_port`).
 
 Outputs: `runs.csv` (one row a run), `summary.json` (success rates with 95 % Wilson
 intervals, percentiles, sensitivity of success to each varied parameter), `sweep.png`.
