@@ -8,10 +8,12 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_controller_option,
     add_record_option,
     add_reference_option,
     add_robot_option,
     add_view_options,
+    controller_of,
     load_arm,
     networked,
     open_zenoh,
@@ -55,6 +57,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--speed applies in process; a remote robot runs at the speed "
             "`pickplace robot --speed N` was started with"
+        )
+    if networked(args) and args.controller is not None:
+        raise ConfigError(
+            "--controller applies in process; a remote robot runs the controller "
+            "`pickplace robot --controller` was started with"
         )
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
@@ -105,6 +112,7 @@ def _run(
         figures=not args.no_figures,
         handle_sigint=True,
         progress=lambda line: print(line, flush=True),
+        controller=controller_of(args),
         record=None if args.record is None else Path(args.record),
         observers=() if view is None else (view,),
         cancel=cancel,
@@ -155,6 +163,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
+    add_controller_option(demo)
     add_record_option(demo)
     add_view_options(demo)
     demo.set_defaults(run=cmd_demo)

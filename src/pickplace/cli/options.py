@@ -7,6 +7,7 @@ import math
 from typing import TYPE_CHECKING
 
 from pickplace.model.arm import Arm
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -14,6 +15,7 @@ if TYPE_CHECKING:
 
 
 def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    """Add --robot FILE (another robot description)."""
     parser.add_argument(
         "--robot",
         metavar="FILE",
@@ -22,6 +24,7 @@ def add_robot_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_reference_option(parser: argparse.ArgumentParser) -> None:
+    """Add --reference step|smooth."""
     parser.add_argument(
         "--reference",
         choices=[k.value for k in ReferenceKind],
@@ -78,10 +81,12 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
 
 
 def load_arm(path: str | None) -> Arm:
+    """The arm of --robot FILE, or the shipped seed arm."""
     return Arm.default() if path is None else Arm.from_file(path)
 
 
 def positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
     value = float(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
@@ -89,6 +94,7 @@ def positive(text: str) -> float:
 
 
 def non_negative(text: str) -> float:
+    """argparse type: a finite number >= 0."""
     value = float(text)
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
@@ -96,6 +102,7 @@ def non_negative(text: str) -> float:
 
 
 def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
+    """Add --listen, --connect, --zenoh-config, --multicast and --name."""
     group = parser.add_argument_group(
         title or "network (Zenoh; without these, everything runs in process)"
     )
@@ -129,6 +136,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
 
 
 def networked(args: argparse.Namespace) -> bool:
+    """True when a network option was given (else everything runs in process)."""
     return bool(args.listen or args.connect or args.zenoh_config)
 
 
@@ -144,3 +152,19 @@ def open_zenoh(args: argparse.Namespace) -> ZenohBus:
             multicast_scouting=args.multicast,
         )
     )
+
+
+def add_controller_option(parser: argparse.ArgumentParser) -> None:
+    """`--controller seed|robust` (default: the description's)."""
+    parser.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind],
+        default=None,
+        help="seed: the seed's computed torque; robust: plus a disturbance observer "
+        "(default: the description's, seed)",
+    )
+
+
+def controller_of(args: argparse.Namespace) -> ControllerKind | None:
+    """The `--controller` asked for, or None for the description's."""
+    return None if args.controller is None else ControllerKind(args.controller)

@@ -8,9 +8,11 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_controller_option,
     add_record_option,
     add_robot_option,
     add_view_options,
+    controller_of,
     load_arm,
     networked,
     open_zenoh,
@@ -47,7 +49,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
             # entered first, left last: the file is finished after the robot stops
             recording = stack.enter_context(McapRecording(Path(args.record), arm.description))
         bus = stack.enter_context(open_zenoh(args))
-        side = start_robot_side(bus, keys, arm.description)
+        side = start_robot_side(bus, keys, arm.description, controller=controller_of(args))
         sinks: list[Callable[[JointState], None]] = []
         if args.record is not None:
             sinks.append(RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick)
@@ -91,4 +93,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_record_option(robot)
     add_view_options(robot)
+    add_controller_option(robot)
     robot.set_defaults(run=cmd_robot)
