@@ -16,7 +16,10 @@ viser serves its own web client from its wheel (no network beyond the socket it 
 from __future__ import annotations
 
 import bisect
+import contextlib
+import io
 import math
+import socket
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -96,6 +99,19 @@ def _edges(brick: Brick) -> np.ndarray:
     return np.array([[R @ a + centre, R @ b + centre] for a, b in pairs])
 
 
+def _check_host(host: str) -> None:
+    """ConfigError unless this machine can listen on `host` (viser would retry port after
+    port on an address it can never bind, and never say so)."""
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+        family, _, _, _, address = infos[0]
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.bind(address)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        raise ConfigError(f"--view-host {host}: cannot listen there: {why}") from None
+
+
 class LiveView:
     """The page of one run; a RunObserver. `close()` stops the server."""
 
@@ -126,8 +142,11 @@ class LiveView:
         self._tracker = BrickTracker(self._arm)
         self._status: dict[str, str] = {}
         self.finished = False
+        _check_host(options.host)
         try:
-            self.server = viser.ViserServer(host=options.host, port=options.port, verbose=False)
+            # viser prints a banner of its own (verbose or not): our one line says the URL
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.server = viser.ViserServer(host=options.host, port=options.port, verbose=False)
         except OSError as exc:
             raise ConfigError(
                 f"--view: cannot serve on {options.host}:{options.port}: {exc}"
@@ -401,4 +420,5 @@ class LiveView:
         """Stop drawing and serving."""
         self._stop.set()
         self._render_thread.join(2.0)
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # and a "Server stopped" line
+            self.server.stop()

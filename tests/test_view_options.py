@@ -1,0 +1,30 @@
+"""The live view's options: bad values are one line and exit 2, before anything runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pickplace.cli.main import main
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--view-port", "0"], "port must be 1-65535"),
+        (["--view-port", "http"], "not a port number"),
+        (["--view-for", "-1"], "--view-for"),
+        # TEST-NET-1: an address no machine has, so binding fails at once (nothing is sent)
+        (["--view-host", "192.0.2.1"], "--view-host 192.0.2.1: cannot listen there"),
+    ],
+)
+def test_bad_view_options(tmp_path: Path, capsys, args: list[str], says: str) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as parsed:
+        code = main(["demo", "--view", "--no-figures", "--out", str(out), *args])
+        raise SystemExit(code)
+    assert parsed.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (out / "report.json").exists()
