@@ -145,3 +145,71 @@ def test_missing_file_and_wrong_topics_are_refused(tmp_path: Path, capsys) -> No
     assert main(["replay", str(other), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no /joint_states" in err[0]
+
+
+def test_replay_reads_another_writers_mcap(tmp_path: Path, capsys) -> None:
+    """Not ours: the mcap package's writer (zstd chunks), rosbags' ROS 2 Foxy definitions
+    and serializer, joint names in another order, no /joint_reference, no /task/state."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_FOXY)  # its Marker has no texture or mesh_file fields
+    T = store.types
+    arm = Arm.default()
+    names = [j.name for j in arm.description.joints]
+    shuffled = [names[i] for i in (3, 0, 5, 1, 4, 2)]
+    rng = np.random.default_rng(7)
+    q = arm.description.rest_q + rng.normal(scale=0.1, size=(50, 6))
+    path = tmp_path / "foreign.mcap"
+    with path.open("wb") as handle:
+        writer = Writer(handle)
+        writer.start(profile="ros2", library="someone else")
+        ids = {}
+        for topic, kind in (
+            ("/joint_states", "sensor_msgs/msg/JointState"),
+            ("/bricks", "visualization_msgs/msg/MarkerArray"),
+        ):
+            text = store.generate_msgdef(kind, ros_version=2)[0]
+            schema = writer.register_schema(kind, "ros2msg", text.encode())
+            ids[topic] = writer.register_channel(topic, "cdr", schema)
+        for k, row in enumerate(q):
+            ns = 1_000_000_000 + k * 20_000_000
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            order = [names.index(n) for n in shuffled]
+            message = T["sensor_msgs/msg/JointState"](
+                header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+                name=shuffled,
+                position=row[order],
+                velocity=np.zeros(6),
+                effort=np.full(6, float(k)),
+            )
+            data = bytes(store.serialize_cdr(message, "sensor_msgs/msg/JointState"))
+            writer.add_message(ids["/joint_states"], log_time=ns, data=data, publish_time=ns)
+        marker = T["visualization_msgs/msg/Marker"](
+            header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="base_link"),
+            ns="bricks", id=0, type=1, action=0,
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=0.4, y=0.1, z=0.025),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            scale=T["geometry_msgs/msg/Vector3"](x=0.05, y=0.05, z=0.05),
+            color=T["std_msgs/msg/ColorRGBA"](r=1.0, g=0.5, b=0.0, a=1.0),
+            lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+            frame_locked=False, points=[], colors=[], text="cube", mesh_resource="",
+            mesh_use_embedded_materials=False,
+        )  # fmt: skip
+        data = bytes(
+            store.serialize_cdr(
+                T["visualization_msgs/msg/MarkerArray"](markers=[marker]),
+                "visualization_msgs/msg/MarkerArray",
+            )
+        )
+        writer.add_message(ids["/bricks"], log_time=ns, data=data, publish_time=ns)
+        writer.finish()
+    replay = load_recording(path, arm)
+    np.testing.assert_array_equal(replay.log.q, q)  # back in the description's joint order
+    np.testing.assert_array_equal(replay.log.tau[:, 0], np.arange(50.0))
+    assert np.isnan(replay.log.q_ref).all() and replay.transitions == ()
+    assert replay.bricks == (Brick("cube", 0.05, 0.0, (0.4, 0.1, 0.025)),)
+    assert main(["replay", str(path), "--out", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "joints.png").stat().st_size > 10_000
