@@ -495,3 +495,36 @@ def test_robot_and_demo_over_zenoh_both_record(tmp_path: Path) -> None:
         return where
 
     assert final(on_robot) == final(on_demo)  # the robot's world and the planner's tracking
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_robot_lost_mid_run_still_leaves_a_complete_recording(tmp_path: Path) -> None:
+    from nodes_helpers import free_port, loopback_endpoint
+
+    endpoint = loopback_endpoint(free_port())
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint, "--speed", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    record = tmp_path / "lost.mcap"
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--no-figures",
+         "--out", str(tmp_path / "out"), "--record", str(record)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        _wait_for_line(robot, "Ctrl-C stops", time.monotonic() + 30)
+        _wait_for_line(demo, "-> PLACE", time.monotonic() + 60)
+        robot.kill()  # the robot is lost mid-task
+        robot.wait(10)
+        _, err = demo.communicate(timeout=120)
+    finally:
+        robot.kill()
+        demo.kill()
+    assert demo.returncode in (1, 2), err  # bricks failed, or the robot stopped answering
+    assert "Traceback" not in err
+    messages, _, _ = read_mcap(record)  # complete: the reader needs its summary and footer
+    assert len(messages["/robot_description"]) == 1
+    assert len(messages["/joint_states"]) == len(messages["/tf"]) > 50
+    assert messages["/task/state"][0][1].data == "pick b1"
