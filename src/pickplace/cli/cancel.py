@@ -5,18 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_bus_options,
     networked,
     open_zenoh,
-    positive,
 )
 from pickplace.errors import ConfigError, ExitCode
 
 
 def cmd_cancel(args: argparse.Namespace) -> int:
     """Ask a running `pickplace demo` to cancel its task; exit 0 if one was canceled."""
-    from pickplace.comm.bus import BusError, Keys
+    from pickplace.comm.bus import BusError, Keys, RequestRefusedError
     from pickplace.comm.messages import MessageError, TaskCancelRequest, TaskCancelResponse
 
     if not networked(args):
@@ -27,7 +27,13 @@ def cmd_cancel(args: argparse.Namespace) -> int:
             answer = bus.request(
                 keys.task_cancel, TaskCancelRequest(args.reason), TaskCancelResponse, args.wait
             )
-        except (BusError, MessageError) as exc:
+        except RequestRefusedError as exc:  # a planner answered: say so, do not call it silence
+            print(f"pickplace: the planner refused the request: {exc}", file=sys.stderr)
+            return ExitCode.FAILED
+        except MessageError as exc:
+            print(f"pickplace: bad answer from the planner: {exc}", file=sys.stderr)
+            return ExitCode.FAILED
+        except BusError as exc:
             print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
             return ExitCode.FAILED
     if answer.accepted:
@@ -43,12 +49,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "cancel", help="cancel a running demo's task over Zenoh (it sets down, then rests)"
     )
     add_bus_options(cancel, "network (Zenoh; required: where the planner can be reached)")
-    cancel.add_argument("--reason", default="", help="a note for the planner's log")
+    cancel.add_argument(
+        "--reason",
+        type=bounds.reason,
+        default="",
+        help=f"a note for the planner's log, at most {bounds.REASON_CHARS} characters",
+    )
     cancel.add_argument(
         "--wait",
-        type=positive,
+        type=bounds.number(bounds.WAIT),
         default=2.0,
         metavar="S",
-        help="wall seconds to wait for the planner's answer (default: 2)",
+        help=f"wall seconds to wait for the planner's answer, {bounds.WAIT.text()} (default: 2)",
     )
     cancel.set_defaults(run=cmd_cancel)

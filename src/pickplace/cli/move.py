@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_bus_options,
     add_reference_option,
@@ -15,7 +16,6 @@ from pickplace.cli.options import (
     load_arm,
     networked,
     open_zenoh,
-    positive,
 )
 from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
@@ -98,30 +98,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     move = sub.add_parser("move", help="move the end effector to X Y Z (tool down)")
     add_robot_option(move)
     add_bus_options(move)
-    move.add_argument("x", type=float, help="target x [m]")
-    move.add_argument("y", type=float, help="target y [m]")
-    move.add_argument("z", type=float, help="target z [m]")
-    move.add_argument("--yaw", type=float, default=0.0, help="tool yaw about z [rad]")
+    position = bounds.number(bounds.POSITION)
+    move.add_argument("x", type=position, help=f"target x, {bounds.POSITION.text()}")
+    move.add_argument("y", type=position, help=f"target y, {bounds.POSITION.text()}")
+    move.add_argument("z", type=position, help=f"target z, {bounds.POSITION.text()}")
+    move.add_argument(
+        "--yaw",
+        type=bounds.number(bounds.YAW),
+        default=0.0,
+        help=f"tool yaw about z, {bounds.YAW.text()} (default: 0)",
+    )
     move.add_argument(
         "--tolerance",
-        type=positive,
+        type=bounds.number(bounds.TOLERANCE),
         default=None,
         metavar="M",
-        help="success distance [m] (default: the robot's reach threshold)",
+        help=f"success distance, {bounds.TOLERANCE.text()} (default: the robot's reach threshold)",
     )
     move.add_argument(
         "--timeout",
-        type=positive,
+        type=bounds.number(bounds.DURATION),
         default=10.0,
         metavar="S",
-        help="simulated seconds before the goal aborts (default: 10)",
+        help=f"simulated seconds before the goal aborts, {bounds.DURATION.text()} (default: 10)",
     )
     add_reference_option(move)
     move.add_argument(
         "--wait",
-        type=positive,
+        type=bounds.number(bounds.WAIT),
         default=5.0,
         metavar="S",
-        help="wall seconds to wait for the robot to appear (default: 5)",
+        help=f"wall seconds to wait for the robot to appear, {bounds.WAIT.text()} (default: 5)",
     )
     move.set_defaults(run=cmd_move)

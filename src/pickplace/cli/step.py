@@ -7,18 +7,15 @@ import math
 
 import numpy as np
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_reference_option,
     add_robot_option,
     load_arm,
-    non_negative,
-    positive,
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.arm import Arm
 from pickplace.model.reference_kind import ReferenceKind
-
-MAX_STEP_DURATION = 600.0  # [s] simulated: longer step runs only fill memory
 
 
 def _joint_vector(text: str, option: str) -> np.ndarray:
@@ -56,8 +53,6 @@ def cmd_step(args: argparse.Namespace) -> int:
     desc = arm.description
     start = desc.rest_q.copy() if args.start is None else _joint_vector(args.start, "--from")
     target = _joint_vector(args.to, "--to")
-    if args.duration > MAX_STEP_DURATION:
-        raise ConfigError(f"--duration is at most {MAX_STEP_DURATION:g} s, got {args.duration:g}")
     _check_limits(arm, start, "--from")
     _check_limits(arm, target, "--to")
     out = prepare_dir(args.out)
@@ -122,31 +117,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_reference_option(step)
     step.add_argument(
         "--duration",
-        type=positive,
+        type=bounds.number(bounds.DURATION),
         default=5.0,
         metavar="S",
-        help="simulated seconds after the step (default: 5)",
+        help=f"simulated seconds after the step, {bounds.DURATION.text()} (default: 5)",
     )
     step.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     step.add_argument(
         "--mass-scale",
-        type=positive,
+        type=bounds.number(bounds.MASS_SCALE),
         default=1.0,
         metavar="S",
-        help="plant masses = description's x S, unknown to the controller",
+        help="plant masses = description's x S, unknown to the controller, "
+        f"{bounds.MASS_SCALE.text()} (default: 1)",
     )
     step.add_argument(
         "--unknown-payload",
-        type=non_negative,
+        type=bounds.number(bounds.UNKNOWN_PAYLOAD),
         default=0.0,
         metavar="KG",
-        help="mass at the ee that the controller does not know about",
+        help="mass at the ee that the controller does not know about, "
+        f"{bounds.UNKNOWN_PAYLOAD.text()} (default: 0)",
     )
     step.add_argument(
         "--motor-lag",
-        type=non_negative,
+        type=bounds.number(bounds.MOTOR_LAG),
         default=0.0,
         metavar="S",
-        help="first-order motor torque time constant (default: 0, ideal)",
+        help=f"first-order motor torque time constant, {bounds.MOTOR_LAG.text()} "
+        "(default: 0, ideal)",
     )
     step.set_defaults(run=cmd_step)

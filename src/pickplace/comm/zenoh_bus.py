@@ -15,7 +15,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -31,8 +30,10 @@ from pickplace.comm.bus import (
     refused,
 )
 from pickplace.comm.codec import check, decode, encode
+from pickplace.comm.endpoint import EndpointRole, check_endpoint
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.errors import ConfigError
+from pickplace.files import check_json5_nesting, read_text
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +47,12 @@ class ZenohOptions:
     config_file: str | None = None  # Zenoh JSON5 config; flags above are applied on top
     multicast_scouting: bool = False
 
+    def __post_init__(self) -> None:
+        for endpoint in self.listen:
+            check_endpoint(endpoint, EndpointRole.LISTEN)
+        for endpoint in self.connect:
+            check_endpoint(endpoint, EndpointRole.CONNECT)
+
 
 def _one_line(error: Exception) -> str:
     """Zenoh's (often multi-line, Rust-formatted) error text as one short line."""
@@ -56,9 +63,10 @@ def _one_line(error: Exception) -> str:
 def _config(options: ZenohOptions) -> zenoh.Config:
     try:
         if options.config_file is not None:
-            if not Path(options.config_file).exists():
-                raise ConfigError(f"Zenoh config file {options.config_file} does not exist")
-            config = zenoh.Config.from_file(options.config_file)
+            # read here, not by Zenoh: only a bounded regular file, not too deeply nested
+            text = read_text(options.config_file, "Zenoh config", ConfigError)
+            check_json5_nesting(text, options.config_file, "Zenoh config", ConfigError)
+            config = zenoh.Config.from_json5(text)
         else:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
@@ -69,7 +77,8 @@ def _config(options: ZenohOptions) -> zenoh.Config:
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     except zenoh.ZError as exc:
-        raise ConfigError(f"invalid Zenoh configuration: {_one_line(exc)}") from None
+        where = f"{options.config_file}: " if options.config_file is not None else ""
+        raise ConfigError(f"{where}invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
 
 

@@ -16,6 +16,10 @@ one (for at most `poll_slice` seconds), and turns each outcome into a statechart
 - Cancel (Ctrl-C, `request_cancel()`, a task-cancel request over the bus, or a motion goal
   of ours canceled at the motion server) cancels the running motion, sets a held brick
   down, marks what is left as skipped and goes to REST.
+- A ROBOT_GONE outcome (the port waited for a vanished robot in vain, or it came back as a
+  new instance) ends the task at once: nothing can move any more, so the brick in hand
+  fails and every pending one is skipped with the outcome's reason (`abandoned`).
+  `stop_now()` does the same on request (a second Ctrl-C).
 """
 
 from __future__ import annotations
@@ -94,6 +98,7 @@ class OutcomeStatus(enum.Enum):
     CANCELED = "canceled"
     LOST = "lost"
     REJECTED = "rejected"
+    ROBOT_GONE = "robot_gone"  # the robot vanished, or came back as a new instance: task over
 
     @classmethod
     def of(cls, status: GoalStatus) -> OutcomeStatus:
@@ -214,6 +219,7 @@ class TaskRunner:
         self.holding = False
         self.canceled = False
         self.rest_failed = ""
+        self.abandoned = ""  # why the task ended early without the robot ("robot lost", ...)
         self._cancel_requested = False
         self._retries_left = 0
         self._phase: _Phase | None = None
@@ -228,12 +234,18 @@ class TaskRunner:
 
     @property
     def finished(self) -> bool:
-        """True once the chart reached its final state."""
-        return self.state is TaskState.FINISHED
+        """True once the chart reached its final state, or the robot is gone."""
+        return bool(self.abandoned) or self.state is TaskState.FINISHED
 
     def request_cancel(self) -> None:
         """Ask the task to stop: handled at the next step (safe to call from a handler)."""
         self._cancel_requested = True
+
+    def stop_now(self, reason: str) -> None:
+        """End the task at once, moving nothing more (a second Ctrl-C): canceled, with the
+        brick in hand failed and every pending one skipped with `reason`."""
+        self.canceled = True
+        self._abandon(self.state, reason)
 
     def run(self) -> None:
         """Step until finished."""
@@ -337,6 +349,9 @@ class TaskRunner:
         if outcome is None:
             return
         phase.token = None
+        if outcome.status is OutcomeStatus.ROBOT_GONE:
+            self._abandon(state, outcome.message)
+            return
         if outcome.status is OutcomeStatus.CANCELED and state in _BRICK_PHASES:
             # someone canceled our goal at the motion server: that is a cancel of the task
             if isinstance(motion, GripMotion):
@@ -386,6 +401,18 @@ class TaskRunner:
             record = self.records[self.current.name]
             record.status, record.reason = BrickStatus.FAILED, why
             self._send(Event.GIVE_UP_HOLDING if self.holding else Event.GIVE_UP)
+
+    def _abandon(self, state: TaskState, reason: str) -> None:
+        """End the task without the robot: no motion can run any more, so the brick in hand
+        fails and every pending one is skipped, all with `reason`."""
+        self.abandoned = reason
+        if state in _HANDLING and self.current is not None:
+            record = self.records[self.current.name]
+            if record.status is BrickStatus.PENDING:
+                record.status, record.reason = BrickStatus.FAILED, reason
+        if state is TaskState.REST:
+            self.rest_failed = reason
+        self._skip_rest(reason)
 
     def _skip_rest(self, reason: str) -> None:
         for record in self.records.values():
