@@ -281,3 +281,54 @@ def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> 
     finally:
         proc.kill()
         proc.wait(10)
+
+
+@pytest.mark.zenoh
+def test_robot_view_shows_the_robots_own_ticks(chromium_ready: None, tmp_path: Path) -> None:
+    from nodes_helpers import loopback_endpoint
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    endpoint, port = loopback_endpoint(free_port()), free_port()
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint, "--speed", "1",
+         "--view", "--view-port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    demo = None
+    try:
+        assert robot.stdout is not None
+        line = ""
+        deadline = time.monotonic() + 60
+        while "Ctrl-C stops" not in line and time.monotonic() < deadline:
+            line = robot.stdout.readline()
+            assert line or robot.poll() is None, "the robot ended at start-up"
+        demo = subprocess.Popen(
+            [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--no-figures",
+             "--out", str(tmp_path / "out")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(f"http://127.0.0.1:{port}")
+            page.wait_for_selector("canvas", timeout=60_000)
+
+            def shot(name: str) -> np.ndarray:
+                data = page.screenshot(path=str(tmp_path / f"{name}.png"))
+                return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+            _until(lambda: "ROBOT (no task here)" in page.inner_text("body"), 60, "the robot")
+            page.wait_for_timeout(3000)  # the demo's first goal is under way by then
+            first = shot("robot-1")
+            page.wait_for_timeout(1500)
+            assert _difference(first, shot("robot-2")) > 0.001, "the robot's arm did not move"
+            assert page.get_by_role("button", name="Cancel task").count() == 0 or not (
+                page.get_by_role("button", name="Cancel task").is_visible()
+            )  # no task on the robot's side to cancel
+            browser.close()
+    finally:
+        for proc in (demo, robot):
+            if proc is not None:
+                proc.kill()
+                proc.wait(10)
