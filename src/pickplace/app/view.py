@@ -360,9 +360,11 @@ class LiveView:
             bricks = self._bricks_at[k] if self._bricks_at else ((), ())
             s = bisect.bisect_right([st for st, _ in self._states], t_show) - 1
             label = self._states[s][1] if s >= 0 else "SELECT"
-            while len(self._ee) < n:  # the trail's points, computed here, not on the tick
-                self._ee.append(self._arm.ee_position(np.array(self._q[len(self._ee)])))
-            trail = self._ee[: index + 1]
+            new_q = self._q[len(self._ee) : n]
+        # the trail's points: computed here, not on the tick, and outside the lock; only this
+        # thread touches _ee
+        self._ee.extend(self._arm.ee_position(np.array(row)) for row in new_q)
+        trail = self._ee[: index + 1]
         if index != last_index:
             self._viz.display(pinocchio_q(self._model, q))
             self._draw_trail(trail)
