@@ -249,6 +249,17 @@ def test_counts_and_types_per_topic(recorded_row) -> None:
     # bricks: the first (all), one per carried tick, one per release and status change, the end
     held_ticks = sum(1 for s in seen.states if s.held)
     assert counts["/bricks"] >= 1 + held_ticks + 1
+    # the summary section agrees: statistics, one chunk index per chunk, message indexes
+    with path.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics is not None
+    topic_of = {c.id: c.topic for c in summary.channels.values()}
+    stats = summary.statistics
+    assert {topic_of[c]: n for c, n in stats.channel_message_counts.items() if n} == counts
+    assert stats.message_count == sum(counts.values())
+    assert stats.chunk_count == len(summary.chunk_indexes) >= 1
+    assert stats.message_start_time == min(t for v in messages.values() for t, _ in v)
+    assert stats.message_end_time == max(t for v in messages.values() for t, _ in v)
 
 
 def test_rosbags_reads_the_same_file(recorded_row) -> None:
