@@ -249,6 +249,17 @@ def test_counts_and_types_per_topic(recorded_row) -> None:
     # bricks: the first (all), one per carried tick, one per release and status change, the end
     held_ticks = sum(1 for s in seen.states if s.held)
     assert counts["/bricks"] >= 1 + held_ticks + 1
+    # the summary section agrees: statistics, one chunk index per chunk, message indexes
+    with path.open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics is not None
+    topic_of = {c.id: c.topic for c in summary.channels.values()}
+    stats = summary.statistics
+    assert {topic_of[c]: n for c, n in stats.channel_message_counts.items() if n} == counts
+    assert stats.message_count == sum(counts.values())
+    assert stats.chunk_count == len(summary.chunk_indexes) >= 1
+    assert stats.message_start_time == min(t for v in messages.values() for t, _ in v)
+    assert stats.message_end_time == max(t for v in messages.values() for t, _ in v)
 
 
 def test_rosbags_reads_the_same_file(recorded_row) -> None:
@@ -495,3 +506,36 @@ def test_robot_and_demo_over_zenoh_both_record(tmp_path: Path) -> None:
         return where
 
     assert final(on_robot) == final(on_demo)  # the robot's world and the planner's tracking
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_robot_lost_mid_run_still_leaves_a_complete_recording(tmp_path: Path) -> None:
+    from nodes_helpers import free_port, loopback_endpoint
+
+    endpoint = loopback_endpoint(free_port())
+    robot = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint, "--speed", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    record = tmp_path / "lost.mcap"
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--no-figures",
+         "--out", str(tmp_path / "out"), "--record", str(record)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        _wait_for_line(robot, "Ctrl-C stops", time.monotonic() + 30)
+        _wait_for_line(demo, "-> PLACE", time.monotonic() + 60)
+        robot.kill()  # the robot is lost mid-task
+        robot.wait(10)
+        _, err = demo.communicate(timeout=120)
+    finally:
+        robot.kill()
+        demo.kill()
+    assert demo.returncode in (1, 2), err  # bricks failed, or the robot stopped answering
+    assert "Traceback" not in err
+    messages, _, _ = read_mcap(record)  # complete: the reader needs its summary and footer
+    assert len(messages["/robot_description"]) == 1
+    assert len(messages["/joint_states"]) == len(messages["/tf"]) > 50
+    assert messages["/task/state"][0][1].data == "pick b1"

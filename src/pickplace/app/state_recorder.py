@@ -19,8 +19,12 @@ class Recorder:
         self._lock = threading.Lock()
         self.recording = False
 
-    def add(self, state: JointState) -> bool:
-        """Keep `state` while recording (a MotionClient state listener); True if kept."""
+    def add(self, state: JointState) -> None:
+        """Keep `state` while recording (a MotionClient state listener)."""
+        self.keep(state)
+
+    def keep(self, state: JointState) -> bool:
+        """Keep `state` while recording; True if it was kept."""
         if self.recording:
             with self._lock:
                 self._states.append(state)
