@@ -76,3 +76,27 @@ def test_custom_pattern_places_both_bricks(tmp_path: Path) -> None:
 def test_move_over_zenoh(tmp_path: Path) -> None:
     out = run("move_over_zenoh.py", "--speed", "10", cwd=tmp_path)
     assert "goal accepted: True" in out and "result: succeeded" in out
+
+
+def test_the_working_set_is_importable_and_typed_alike() -> None:
+    # every name in __all__ resolves, from the module the lazy table names, and the
+    # TYPE_CHECKING imports (what type checkers see) list the same names
+    import ast
+    import importlib
+
+    import pickplace
+
+    tree = ast.parse(Path(pickplace.__file__).read_text(encoding="utf-8"))
+    typed = {
+        alias.name: node.module
+        for block in tree.body
+        if isinstance(block, ast.If) and ast.unparse(block.test) == "TYPE_CHECKING"
+        for node in block.body
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+    }
+    assert set(pickplace.__all__) == set(typed) | {"__version__"}
+    for name in pickplace.__all__:
+        value = getattr(pickplace, name)
+        if name != "__version__":
+            assert value is getattr(importlib.import_module(typed[name]), name), name

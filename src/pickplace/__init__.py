@@ -13,37 +13,88 @@ The working set of the library, by layer (each subpackage imports only those bef
   direct (bus-free) port (`run_direct`) and the sweep;
 - `pickplace.cli`: the `pickplace` command, a thin shell over the rest.
 
-Examples that use it are in the project's `examples/` folder.
+Examples that use it are in the project's `examples/` folder. The names are imported on
+first use (PEP 562), so that `python -m pickplace COMMAND` loads only what that command
+needs; `from pickplace import X` works as for any package.
 """
 
-from pickplace.app.demo import DemoOptions, run_demo, write_outputs
-from pickplace.app.direct_run import RunSpec, run_direct
-from pickplace.app.report import BrickResult, Report
-from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
-from pickplace.comm.messages import MessageError
-from pickplace.errors import (
-    ConfigError,
-    DescriptionError,
-    ExitCode,
-    PickPlaceError,
-    UnreachableError,
-    UnreachableReason,
-)
-from pickplace.model.arm import Arm
-from pickplace.model.brick import Brick
-from pickplace.model.controller_kind import ControllerKind
-from pickplace.model.description import RobotDescription, load_description
-from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import GoalHandle, MotionClient
-from pickplace.nodes.system import InProcessSystem
-from pickplace.sim.closed_loop import ClosedLoop, simulate
-from pickplace.sim.log import SimulationLog
-from pickplace.sim.metrics import StepMetrics, step_metrics
-from pickplace.sim.plant import PlantOptions
-from pickplace.task.pattern import Pattern, PatternError, load_pattern
-from pickplace.task.runner import BrickStatus, OutcomeStatus
-from pickplace.task.statechart import TaskState
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from pickplace.version import __version__
+
+if TYPE_CHECKING:  # what type checkers and editors see
+    from pickplace.app.demo import DemoOptions, run_demo, write_outputs
+    from pickplace.app.direct_run import RunSpec, run_direct
+    from pickplace.app.report import BrickResult, Report
+    from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
+    from pickplace.comm.messages import MessageError
+    from pickplace.errors import (
+        ConfigError,
+        DescriptionError,
+        ExitCode,
+        PickPlaceError,
+        UnreachableError,
+        UnreachableReason,
+    )
+    from pickplace.model.arm import Arm
+    from pickplace.model.brick import Brick
+    from pickplace.model.controller_kind import ControllerKind
+    from pickplace.model.description import RobotDescription, load_description
+    from pickplace.model.reference_kind import ReferenceKind
+    from pickplace.nodes.motion_client import GoalHandle, MotionClient
+    from pickplace.nodes.system import InProcessSystem
+    from pickplace.sim.closed_loop import ClosedLoop, simulate
+    from pickplace.sim.log import SimulationLog
+    from pickplace.sim.metrics import StepMetrics, step_metrics
+    from pickplace.sim.plant import PlantOptions
+    from pickplace.task.pattern import Pattern, PatternError, load_pattern
+    from pickplace.task.runner import BrickStatus, OutcomeStatus
+    from pickplace.task.statechart import TaskState
+
+_WHERE = {  # name -> the module that defines it (imported on first use)
+    "DemoOptions": "pickplace.app.demo",
+    "run_demo": "pickplace.app.demo",
+    "write_outputs": "pickplace.app.demo",
+    "RunSpec": "pickplace.app.direct_run",
+    "run_direct": "pickplace.app.direct_run",
+    "BrickResult": "pickplace.app.report",
+    "Report": "pickplace.app.report",
+    "Bus": "pickplace.comm.bus",
+    "BusError": "pickplace.comm.bus",
+    "Keys": "pickplace.comm.bus",
+    "RequestRefusedError": "pickplace.comm.bus",
+    "MessageError": "pickplace.comm.messages",
+    "ConfigError": "pickplace.errors",
+    "DescriptionError": "pickplace.errors",
+    "ExitCode": "pickplace.errors",
+    "PickPlaceError": "pickplace.errors",
+    "UnreachableError": "pickplace.errors",
+    "UnreachableReason": "pickplace.errors",
+    "Arm": "pickplace.model.arm",
+    "Brick": "pickplace.model.brick",
+    "ControllerKind": "pickplace.model.controller_kind",
+    "RobotDescription": "pickplace.model.description",
+    "load_description": "pickplace.model.description",
+    "ReferenceKind": "pickplace.model.reference_kind",
+    "GoalHandle": "pickplace.nodes.motion_client",
+    "MotionClient": "pickplace.nodes.motion_client",
+    "InProcessSystem": "pickplace.nodes.system",
+    "ClosedLoop": "pickplace.sim.closed_loop",
+    "simulate": "pickplace.sim.closed_loop",
+    "SimulationLog": "pickplace.sim.log",
+    "StepMetrics": "pickplace.sim.metrics",
+    "step_metrics": "pickplace.sim.metrics",
+    "PlantOptions": "pickplace.sim.plant",
+    "Pattern": "pickplace.task.pattern",
+    "PatternError": "pickplace.task.pattern",
+    "load_pattern": "pickplace.task.pattern",
+    "BrickStatus": "pickplace.task.runner",
+    "OutcomeStatus": "pickplace.task.runner",
+    "TaskState": "pickplace.task.statechart",
+}
 
 __all__ = [
     "Arm",
@@ -87,3 +138,16 @@ __all__ = [
     "step_metrics",
     "write_outputs",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a name of the working set on first use."""
+    if name not in _WHERE:
+        raise AttributeError(f"module 'pickplace' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_WHERE[name]), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -12,7 +12,6 @@ intervals, percentiles, sensitivity of success to each varied parameter), `sweep
 from __future__ import annotations
 
 import csv
-import enum
 import io
 import math
 from collections.abc import Callable, Iterable, Sequence
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from pickplace.app.direct_run import DirectRun, RunSpec
+from pickplace.app.variation import NOMINAL, Variation
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
@@ -35,22 +35,6 @@ JITTER_ATTEMPTS = 100  # redraws of a run's brick jitter before the sweep gives 
 WILSON_Z = 1.959963984540054  # two-sided 95 % normal quantile
 PERCENTILES = (5, 50, 95, 99)
 SENSITIVITY_BINS = 5
-
-
-class Variation(enum.Enum):
-    """A parameter a sweep can vary (`--vary NAME=LO:HI`), with its unit in the comment."""
-
-    MASS_SCALE = "mass_scale"  # plant masses and inertias = model's x this
-    UNKNOWN_PAYLOAD = "unknown_payload"  # [kg] at the ee, unknown to the controller
-    VISCOUS_FRICTION = "viscous_friction"  # [N m s/rad] on every joint
-    COULOMB_FRICTION = "coulomb_friction"  # [N m] on every joint
-    MOTOR_LAG = "motor_lag"  # [s] first-order motor time constant
-    BRICK_JITTER = "brick_jitter"  # [m] start x and y each moved by up to this
-    BRICK_YAW_JITTER = "brick_yaw_jitter"  # [rad] start yaw turned by up to this
-
-
-# the value when not varied (the seed's ideal plant, the pattern as written)
-NOMINAL = {v: (1.0 if v is Variation.MASS_SCALE else 0.0) for v in Variation}
 
 
 @dataclass(frozen=True)

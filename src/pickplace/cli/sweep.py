@@ -19,7 +19,7 @@ MAX_CHUNK = 50  # runs per chunk at most: a lost worker loses little, progress s
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `sweep` on the CLI's subcommands."""
-    from pickplace.app.sweep import Variation
+    from pickplace.app.variation import Variation
 
     names = ", ".join(v.value for v in Variation)
     sweep = subparsers.add_parser(
