@@ -12,14 +12,19 @@ Run it with `.venv/bin/python benchmarks/bench_demo.py` (about 30-60 s). It meas
    in-process bus, nothing written), its wall time and simulated-to-wall ratio.
 4. The target: the median ratio of (1) to (0) at most 2.0, PASS or FAIL.
 
-Each measurement is preceded by one untimed warm-up run (byte-code and file caches), then
-repeated REPEATS times. Every run writes into its own folder under one temporary directory,
+First the package's byte code is compiled (`compileall`), as `pip install` does for an
+installed package: without it (an editable install run with PYTHONDONTWRITEBYTECODE set,
+as on this machine) every start compiles pickplace's ~80 modules from source, which the
+floor's packages never do. Each measurement is preceded by one untimed warm-up run (file
+caches), then repeated REPEATS times. Every run writes into its own folder under one
+temporary directory,
 removed at the end. Nothing is random; the numbers depend on the machine and its load
 (printed first).
 """
 
 from __future__ import annotations
 
+import compileall
 import json
 import os
 import platform
@@ -31,6 +36,7 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
+import pickplace
 from pickplace import DemoOptions, load_pattern, run_demo
 
 PATTERN = "row"
@@ -79,7 +85,9 @@ def main() -> int:
         flush=True,
     )
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    print(f"  load average {load}", flush=True)
+    package = Path(pickplace.__file__).parent
+    compiled = compileall.compile_dir(package, quiet=1)
+    print(f"  load average {load}; byte code of {package} compiled: {compiled}", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench_demo-") as tmp:
         root = Path(tmp)
         wall_of(FLOOR)
