@@ -180,7 +180,9 @@ def cmd_step(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
+def _add_bus_options(parser: argparse.ArgumentParser, title: str = "", client: bool = True) -> None:
+    from pickplace.cli_security import add_tls_options
+
     group = parser.add_argument_group(
         title or "network (Zenoh; without these, everything runs in process)"
     )
@@ -211,6 +213,7 @@ def _add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         default="crane",
         help="robot name in the key expressions pickplace/<name>/... (default: crane)",
     )
+    add_tls_options(group, client)
 
 
 def _networked(args: argparse.Namespace) -> bool:
@@ -218,6 +221,7 @@ def _networked(args: argparse.Namespace) -> bool:
 
 
 def _open_zenoh(args: argparse.Namespace):
+    from pickplace.cli_security import tls_from_args
     from pickplace.zenoh_bus import ZenohBus, ZenohOptions
 
     return ZenohBus(
@@ -226,8 +230,22 @@ def _open_zenoh(args: argparse.Namespace):
             connect=tuple(args.connect),
             config_file=args.zenoh_config,
             multicast_scouting=args.multicast,
+            tls=tls_from_args(args),
+            robot_name=args.name,
         )
     )
+
+
+def _unreached(args: argparse.Namespace, bus, wait: float) -> ConfigError:
+    """The one-line error of a client whose robot never showed up (TLS failures named)."""
+    from pickplace.cli_security import tls_from_args, unreached_message
+
+    if bus.peer_count() > 0:
+        return ConfigError(
+            f"no robot {args.name!r} answered within {wait:g} s (a session is up, but no motion "
+            "server of that name is visible to this identity)"
+        )
+    return ConfigError(unreached_message(args.name, args.connect, tls_from_args(args), wait))
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -236,12 +254,14 @@ def cmd_robot(args: argparse.Namespace) -> int:
     import threading
 
     from pickplace.bus import Keys
+    from pickplace.cli_security import check_listen
     from pickplace.runtime import run_paced, start_robot_side
 
     arm = _load_arm(args.robot)
     keys = Keys(args.name)
     if not _networked(args):
         raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
+    check_listen(args.listen, args.tls is not None, args.insecure)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
@@ -297,8 +317,17 @@ def cmd_move(args: argparse.Namespace) -> int:
 
         client = stack.enter_context(MotionClient(bus, keys, on_feedback=show))
         if not client.wait_for_server(args.wait):
+            if _networked(args):
+                raise _unreached(args, bus, args.wait)
             raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
         handle = client.send(ActionName.MOVE_TO, goal)
+        if not handle.accepted and handle.code is ErrorCode.SERVER_LOST and args.tls:
+            # the robot is there (its token and state arrived) but the goal got no answer:
+            # its access control drops requests this identity may not make
+            raise ConfigError(
+                f"robot {keys.robot!r} refused the goal from identity {args.identity!r} "
+                "(its access control allows this identity no goals)"
+            )
         if not handle.accepted:
             print(
                 f"pickplace: goal rejected ({handle.code.value}): {handle.reason}", file=sys.stderr
@@ -418,6 +447,8 @@ def cmd_cancel(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
+    from pickplace.cli_security import add_keys_parser
+
     parser = _Parser(
         prog="pickplace",
         description="Simulate and command a 6-DOF crane-like arm doing pick-and-place.",
@@ -479,7 +510,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     robot = sub.add_parser("robot", help="run the robot and motion server as a Zenoh node")
     _add_robot_option(robot)
-    _add_bus_options(robot)
+    _add_bus_options(robot, client=False)
+    robot.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening beyond loopback without --tls (prints a warning)",
+    )
     robot.add_argument(
         "--speed",
         type=_positive,
@@ -565,6 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall seconds to wait for the planner's answer (default: 2)",
     )
     cancel.set_defaults(run=cmd_cancel)
+    add_keys_parser(sub)
     return parser
 
 

@@ -19,7 +19,13 @@ from pathlib import Path
 
 import zenoh
 
-from pickplace.bus import Bus, BusError, Closeable, _Callback
+from pickplace.bus import Bus, BusError, Closeable, Keys, _Callback
+from pickplace.comm.security import (
+    TlsOptions,
+    access_control,
+    check_tls_endpoints,
+    tls_settings,
+)
 from pickplace.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -33,6 +39,8 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()  # endpoints of peers to connect to
     config_file: str | None = None  # Zenoh JSON5 config; flags above are applied on top
     multicast_scouting: bool = False
+    tls: TlsOptions | None = None  # mutual TLS and access control; then tls/ endpoints only
+    robot_name: str = "crane"  # whose keys the access control covers
 
 
 def _one_line(error: Exception) -> str:
@@ -51,14 +59,35 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
-        if options.listen or options.config_file is None:
-            # a peer without listen endpoints would listen on every interface by default
+        if options.listen or not _has_listen(config):
+            # a peer without listen endpoints would listen on every interface by default;
+            # a config file that names none listens nowhere
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        if options.tls is not None:
+            _secure(config, options.tls, Keys(options.robot_name))
     except zenoh.ZError as exc:
         raise ConfigError(f"invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
+
+
+def _has_listen(config: zenoh.Config) -> bool:
+    """Whether the config names its own listen endpoints (not Zenoh's listen-everywhere
+    default, which `get_json` reports when the file has no listen section)."""
+    return config.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
+
+
+def _secure(config: zenoh.Config, tls: TlsOptions, keys: Keys) -> None:
+    """Mutual TLS as the only link protocol, and access control by certificate name."""
+    endpoints: list[str] = []
+    for section in ("listen/endpoints", "connect/endpoints"):
+        value = json.loads(config.get_json(section))
+        endpoints += value if isinstance(value, list) else [e for v in value.values() for e in v]
+    check_tls_endpoints(tuple(endpoints))
+    config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    config.insert_json5("transport/link/tls", json.dumps(tls_settings(tls)))
+    config.insert_json5("access_control", json.dumps(access_control(keys)))
 
 
 class ZenohBus(Bus):
@@ -74,6 +103,11 @@ class ZenohBus(Bus):
         self._entities: list[Closeable] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
+
+    def peer_count(self) -> int:
+        """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS
+        handshake that failed: Zenoh then still opens the session, and retries silently)."""
+        return len(list(self._session.info.peers_zid()))
 
     def _delivered(self) -> None:
         with self._changed:

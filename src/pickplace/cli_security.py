@@ -1,0 +1,151 @@
+"""Command-line pieces of transport security: `pickplace keys init`, `--tls`, `--identity`,
+the rule that a robot does not listen beyond loopback in the clear, and the message a client
+gives when its TLS session never came up.
+
+Kept apart from `cli.py` so that it moves whole into the `cli/` package (cli/keys.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import socket
+import sys
+from pathlib import Path
+
+from pickplace.comm.security import Identity, TlsOptions, tls_options
+from pickplace.errors import ConfigError
+
+PROBE_TIMEOUT = 1.0  # [s] TCP connect probe that tells "nothing listens" from "TLS refused"
+
+
+def add_keys_parser(sub: argparse._SubParsersAction) -> None:
+    """`pickplace keys init DIR [--host NAME ...] [--days N]`."""
+    keys = sub.add_parser("keys", help="make the certificates for mutual TLS")
+    keys_sub = keys.add_subparsers(dest="keys_command", required=True, metavar="SUBCOMMAND")
+    init = keys_sub.add_parser(
+        "init",
+        help="write a CA and one key pair per identity (robot, operator, observer) into DIR",
+    )
+    init.add_argument("dir", metavar="DIR", help="folder for ca.crt and <identity>.crt/.key")
+    init.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="DNS name or IP address peers use to reach the robot (repeatable; "
+        "localhost and 127.0.0.1 are always included)",
+    )
+    init.add_argument(
+        "--days", type=int, default=365, metavar="N", help="validity in days (default: 365)"
+    )
+    init.set_defaults(run=cmd_keys_init)
+
+
+def cmd_keys_init(args: argparse.Namespace) -> int:
+    """Write a new key set; refuse to overwrite one."""
+    from pickplace.app.keys import create_key_set, set_files
+
+    target = create_key_set(args.dir, args.host, args.days)
+    print(f"wrote {', '.join(str(target / name) for name in set_files())}")
+    print(
+        "copy ca.crt and robot.{crt,key} to the robot, ca.crt and operator.{crt,key} (or "
+        "observer.{crt,key}) to a planner; a .key file never goes anywhere else"
+    )
+    return 0
+
+
+def add_tls_options(group: argparse._ArgumentGroup, client: bool) -> None:
+    """`--tls DIR` (and on clients `--identity NAME`) in a command's network group."""
+    group.add_argument(
+        "--tls",
+        metavar="DIR",
+        help="mutual TLS with the key set in DIR (pickplace keys init); endpoints must be tls/",
+    )
+    if client:
+        group.add_argument(
+            "--identity",
+            default=Identity.OPERATOR.value,
+            choices=[Identity.OPERATOR.value, Identity.OBSERVER.value],
+            help="whose certificate to present (default: operator)",
+        )
+
+
+def tls_from_args(args: argparse.Namespace) -> TlsOptions | None:
+    """The checked TLS options of a command, or None without `--tls`."""
+    if getattr(args, "tls", None) is None:
+        return None
+    identity = getattr(args, "identity", Identity.ROBOT.value)
+    return tls_options(args.tls, identity)
+
+
+def _host(endpoint: str) -> str | None:
+    """The host of `proto/host:port[#...]`, or None for an endpoint without one."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls", "udp", "quic", "ws"):
+        return None
+    address = address.split("#", 1)[0].split("?", 1)[0]
+    host = address.rsplit(":", 1)[0]
+    return host.strip("[]")
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether `endpoint` can only be reached from this machine."""
+    proto = endpoint.partition("/")[0]
+    if proto in ("unixsock-stream", "vsock"):
+        return proto == "unixsock-stream"
+    host = _host(endpoint)
+    if host is None:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a DNS name may resolve to anything
+
+
+def check_listen(endpoints: list[str], tls: bool, insecure: bool) -> None:
+    """Fail closed: no listening beyond loopback in the clear, unless `--insecure`."""
+    exposed = [e for e in endpoints if not is_loopback(e)]
+    if not exposed or tls:
+        return
+    if not insecure:
+        raise ConfigError(
+            f"refusing to listen on {', '.join(exposed)} without --tls: anyone who reaches it "
+            "could command the arm (use --tls DIR, a loopback address, or --insecure)"
+        )
+    print(
+        f"pickplace: warning: listening on {', '.join(exposed)} without TLS (--insecure): "
+        "anyone who reaches it can command the arm",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _tcp_open(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at the endpoint (nothing is sent)."""
+    host = _host(endpoint)
+    port = endpoint.split("#", 1)[0].rsplit(":", 1)[-1]
+    if host is None or not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host, int(port)), timeout=PROBE_TIMEOUT):
+            return True
+    except OSError:
+        return False
+
+
+def unreached_message(robot: str, endpoints: list[str], tls: TlsOptions | None, wait: float) -> str:
+    """Why no robot answered, as one line; says when the TLS handshake or trust failed."""
+    where = ", ".join(endpoints) or "the configured endpoints"
+    if tls is None:
+        return f"no robot {robot!r} answered within {wait:g} s at {where}"
+    listening = [e for e in endpoints if _tcp_open(e)]
+    if listening:
+        return (
+            f"TLS handshake with {', '.join(listening)} failed within {wait:g} s: the robot's "
+            f"certificate is not trusted by {Path(tls.ca)} or the robot does not trust "
+            f"{Path(tls.certificate)} (another authority, expired, or not yet valid)"
+        )
+    return f"no robot {robot!r} answered within {wait:g} s: nothing listens at {where}"

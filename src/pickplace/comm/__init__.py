@@ -1,0 +1,1 @@
+"""Issue-8 layout: the bus, its messages and their transport security."""
