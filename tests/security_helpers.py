@@ -1,0 +1,185 @@
+"""Helpers for the security tests: key sets, CLI subprocesses, and raw Zenoh peers.
+
+A raw peer is plain zenoh-python with a hand-written config (no pickplace code), so it is
+bound by nothing but what the robot enforces. Every session listens nowhere or on 127.0.0.1,
+multicast scouting is off, and every subprocess is killed at teardown if still running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from pickplace.app.keys import Authority, certificate_pem, issue, new_authority, write_identity
+
+START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
+WAIT = 15.0  # [s] wall, any other wait
+
+
+@dataclass(frozen=True)
+class KeySets:
+    """Folders of certificates: the robot's set and the wrong ones attackers hold."""
+
+    good: Path  # ca.crt, robot, operator, observer of the robot's authority
+    expired: Path  # ca.crt and an expired operator.{crt,key} of the same authority
+    other: Path  # a whole set from another authority
+
+
+def write_set(directory: Path, authority: Authority, names: tuple[str, ...]) -> Path:
+    """ca.crt of `authority` and a valid key pair for each name, in a new folder."""
+    directory.mkdir(parents=True)
+    (directory / "ca.crt").write_bytes(certificate_pem(authority.certificate))
+    for name in names:
+        write_identity(directory, name, issue(authority, name))
+    return directory
+
+
+def make_key_sets(root: Path) -> KeySets:
+    """The three folders, made with the product's certificate functions."""
+    authority = new_authority()
+    good = write_set(root / "good", authority, ("robot", "operator", "observer"))
+    expired = root / "expired"
+    expired.mkdir()
+    (expired / "ca.crt").write_bytes(certificate_pem(authority.certificate))
+    past = datetime.datetime.now(datetime.UTC) - datetime.timedelta(days=10)
+    write_identity(expired, "operator", issue(authority, "operator", days=2, not_before=past))
+    other = write_set(root / "other", new_authority(), ("robot", "operator", "observer"))
+    return KeySets(good, expired, other)
+
+
+@dataclass
+class Process:
+    """A CLI subprocess with its output in files."""
+
+    popen: subprocess.Popen
+    stdout: Path
+    stderr: Path
+
+    def output(self) -> str:
+        return self.stdout.read_text()
+
+    def errors(self) -> str:
+        return self.stderr.read_text()
+
+    def wait_for_output(self, text: str, timeout: float = START_TIMEOUT) -> None:
+        """Wait until `text` is on its stdout (fail at once if the process exits)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output():
+            if self.popen.poll() is not None:
+                pytest.fail(f"exited {self.popen.returncode}: {self.output()} {self.errors()}")
+            assert time.monotonic() < deadline, f"no {text!r} within {timeout} s"
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.popen.wait(timeout=0.05)
+
+
+@contextlib.contextmanager
+def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
+    """start(name, *cli_args) runs `python -m pickplace.cli *cli_args`; all killed at exit."""
+    started: list[Process] = []
+
+    def start(name: str, *args: str) -> Process:
+        out, err = directory / f"{name}.out", directory / f"{name}.err"
+        with out.open("w") as stdout, err.open("w") as stderr:
+            popen = subprocess.Popen(
+                [sys.executable, "-m", "pickplace.cli", *args],
+                stdout=stdout,
+                stderr=stderr,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        process = Process(popen, out, err)
+        started.append(process)
+        return process
+
+    try:
+        yield start
+    finally:
+        for process in started:
+            if process.popen.poll() is None:
+                process.popen.kill()
+            process.popen.wait(timeout=10.0)
+
+
+def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    """`python -m pickplace.cli *args` to completion (the timeout fails a hang)."""
+    return subprocess.run(
+        [sys.executable, "-m", "pickplace.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def raw_config(
+    connect: str,
+    ca: Path | None = None,
+    identity: tuple[Path, str] | None = None,
+) -> zenoh.Config:
+    """A plain zenoh-python peer config: connect only, listen nowhere, no scouting.
+
+    `ca` makes it trust that authority; `identity` (folder, name) presents that pair.
+    """
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("peer"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    if ca is not None:
+        tls: dict[str, object] = {"root_ca_certificate": str(ca)}
+        if identity is not None:
+            folder, name = identity
+            for side in ("listen", "connect"):
+                tls[f"{side}_private_key"] = str(folder / f"{name}.key")
+                tls[f"{side}_certificate"] = str(folder / f"{name}.crt")
+            tls["enable_mtls"] = True
+        config.insert_json5("transport/link/tls", json.dumps(tls))
+    return config
+
+
+@dataclass
+class StateWatch:
+    """Raw payloads of a robot's joint_state topic, as a raw peer receives them."""
+
+    session: zenoh.Session
+    payloads: list[bytes] = field(default_factory=list)
+    changed: threading.Condition = field(default_factory=threading.Condition)
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        with self.changed:
+            self.payloads.append(sample.payload.to_bytes())
+            self.changed.notify_all()
+
+    def wait_for(self, count: int, timeout: float = WAIT) -> bool:
+        """Wait until `count` payloads have arrived in all."""
+        deadline = time.monotonic() + timeout
+        with self.changed:
+            while len(self.payloads) < count:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self.changed.wait(remaining)
+        return True
+
+
+def wait_for_peers(session: zenoh.Session, timeout: float) -> bool:
+    """Whether the session has a link with another within `timeout` [s]."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if list(session.info.peers_zid()):
+            return True
+        time.sleep(0.05)  # polling Zenoh's session info, which has no event to wait on
+    return False
