@@ -13,8 +13,12 @@ is 1 when the target below fails. It measures:
    (`InProcessSystem`), where the robot ticks whenever the client waits.
 2. Joint-state messages per second seen by a Zenoh subscriber (50 Hz x 10 = 500/s
    expected) and the robot's achieved simulated-to-wall time ratio.
-3. The target: goal acceptance p99 <= 2 ms over Zenoh on loopback (rclcpp's own
-   benchmark reports about 0.6 ms for acceptance alone), PASS or FAIL.
+3. The same round trips over mutual TLS (`--tls`, a key set made by `create_key_set` in a
+   temporary folder, the client as `operator`, the robot's access control on), in the same
+   run, and the TLS-to-plain ratio of each figure.
+4. The targets: goal acceptance p99 <= 2 ms over Zenoh on loopback (rclcpp's own
+   benchmark reports about 0.6 ms for acceptance alone), and over TLS a goal acceptance p99
+   within 1.5x of plain TCP's; PASS or FAIL each.
 
 Fixed repeat counts and no randomness (goal ids are UUIDs but play no part in the timing);
 the numbers themselves depend on the machine and its load. Zero-length goals and the
@@ -24,6 +28,7 @@ arm stays put: a settling move at the start turns the wrist tool-down once.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import platform
@@ -31,15 +36,19 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib.metadata import version
+from pathlib import Path
 
 import numpy as np
 from common import free_port, timed
 
+from pickplace.app.keys import create_key_set
 from pickplace.arm import Arm
 from pickplace.bus import Bus, Keys
 from pickplace.client import MotionClient
+from pickplace.comm.security import Identity, TlsOptions
 from pickplace.messages import (
     ActionName,
     CancelCode,
@@ -61,6 +70,7 @@ RESULT_TIMEOUT = 5.0  # [s] wall deadline for one goal's result
 GOAL_TIMEOUT = 5.0  # [s] simulated timeout of every goal (none should reach it)
 CANCEL_OFFSET = 0.05  # [m] the goals to cancel aim this far above / below the start
 TARGET_P99_MS = 2.0  # goal acceptance p99 over Zenoh on loopback
+TARGET_TLS_RATIO = 1.5  # goal acceptance p99 over TLS / over plain TCP
 RCLCPP_ACCEPT_MS = 0.6  # rclcpp's own benchmark, acceptance alone (for reference)
 
 
@@ -225,28 +235,34 @@ def measure_joint_states(bus: ZenohBus, keys: Keys, seconds: float) -> Throughpu
     return Throughput(len(samples), samples[-1][0] - samples[0][0], last.t - first.t)
 
 
-def run_zenoh(arm: Arm, keys: Keys) -> tuple[dict[str, Stats], Throughput]:
-    """Robot process on a free loopback port, client here; the process is always stopped."""
+@contextlib.contextmanager
+def robot_session(
+    arm: Arm, keys: Keys, key_dir: str | None = None
+) -> Iterator[tuple[ZenohBus, MotionClient]]:
+    """Robot process on a free loopback port and a client here, ready; always stopped.
+
+    With `key_dir`, both ends use mutual TLS from that key set (client: operator).
+    """
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tcp' if key_dir is None else 'tls'}/127.0.0.1:{port}"
     command = [sys.executable, "-m", "pickplace.cli", "robot", "--listen", endpoint]
     command += ["--speed", f"{SPEED:g}", "--name", keys.robot]
+    tls = None
+    if key_dir is not None:
+        command += ["--tls", key_dir]
+        tls = TlsOptions(Path(key_dir), Identity.OPERATOR)
     with tempfile.TemporaryFile(mode="w+") as log:
         robot = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
         try:
-            with (
-                ZenohBus(ZenohOptions(connect=(endpoint,))) as bus,
-                MotionClient(bus, keys) as client,
-            ):
+            options = ZenohOptions(connect=(endpoint,), tls=tls, robot_name=keys.robot)
+            with ZenohBus(options) as bus, MotionClient(bus, keys) as client:
                 if not client.wait_for_server(READY_TIMEOUT):
                     log.seek(0)
                     raise RuntimeError(
                         f"robot process on {endpoint} not ready within {READY_TIMEOUT:g} s "
                         f"(exit code {robot.poll()}):\n{log.read()}"
                     )
-                throughput = measure_joint_states(bus, keys, RATE_SECONDS)
-                stats = measure_actions(bus, client, arm)
-            return stats, throughput
+                yield bus, client
         finally:
             robot.terminate()
             try:
@@ -254,6 +270,44 @@ def run_zenoh(arm: Arm, keys: Keys) -> tuple[dict[str, Stats], Throughput]:
             except subprocess.TimeoutExpired:
                 robot.kill()
                 robot.wait()
+
+
+def run_zenoh(arm: Arm, keys: Keys) -> tuple[dict[str, Stats], Throughput]:
+    """The three round trips and the joint-state rate against a robot process."""
+    with robot_session(arm, keys) as (bus, client):
+        throughput = measure_joint_states(bus, keys, RATE_SECONDS)
+        return measure_actions(bus, client, arm), throughput
+
+
+def run_tls_comparison(arm: Arm, keys: Keys, key_dir: str) -> dict[str, dict[str, Stats]]:
+    """Zero-length goals to a plain-TCP robot and a mutual-TLS robot, taken in turns.
+
+    Both robot processes run at once and the samples alternate one by one, so both see the
+    same machine load; {"tcp" | "tls": {metric: Stats}}.
+    """
+    with (
+        robot_session(arm, keys) as (plain_bus, plain_client),
+        robot_session(arm, keys, key_dir) as (tls_bus, tls_client),
+    ):
+        sides = {"tcp": (plain_bus, plain_client), "tls": (tls_bus, tls_client)}
+        poses = {name: Pose(client, arm) for name, (_, client) in sides.items()}
+        for name, (bus, client) in sides.items():
+            prepare(bus, client, poses[name])
+            zero_length_round_trips(client, poses[name], WARMUP)
+        accepted: dict[str, list[float]] = {name: [] for name in sides}
+        finished: dict[str, list[float]] = {name: [] for name in sides}
+        for _ in range(SAMPLES):
+            for name, (_, client) in sides.items():
+                a, f = zero_length_round_trips(client, poses[name], 1)
+                accepted[name] += a
+                finished[name] += f
+    return {
+        name: {
+            "goal -> accepted": Stats.of(accepted[name]),
+            "goal -> result (zero-length)": Stats.of(finished[name]),
+        }
+        for name in sides
+    }
 
 
 def run_in_process(arm: Arm, keys: Keys) -> dict[str, Stats]:
@@ -293,9 +347,16 @@ def main() -> int:
     arm = Arm.default()
     keys = Keys(DEFAULT_ROBOT_NAME)
     zenoh_stats, throughput = timed("zenoh loopback", lambda: run_zenoh(arm, keys))
+    with tempfile.TemporaryDirectory() as folder:
+        key_dir = str(create_key_set(Path(folder) / "keys"))
+        compared = timed(
+            "plain TCP and mutual TLS in turns", lambda: run_tls_comparison(arm, keys, key_dir)
+        )
     local_stats = timed("in process", lambda: run_in_process(arm, keys))
 
     rows = [(m, "zenoh", s) for m, s in zenoh_stats.items()]
+    rows += [(m, "tcp, turns", s) for m, s in compared["tcp"].items()]
+    rows += [(m, "tls, turns", s) for m, s in compared["tls"].items()]
     rows += [(m, "in-process", s) for m, s in local_stats.items()]
     print()
     print("Round trips (wall time, MotionClient in this process)")
@@ -322,7 +383,25 @@ def main() -> int:
         f"(p99 {accept.p99:.3f} ms, p50 {accept.p50:.3f} ms, max {accept.max:.3f} ms, "
         f"n = {accept.n})"
     )
-    return 0 if verdict == "PASS" else 1
+    print()
+    print("Mutual TLS against plain TCP (robots side by side, goals in turns; TLS / plain)")
+    for metric, plain in compared["tcp"].items():
+        secure = compared["tls"][metric]
+        print(
+            f"  {metric:<30} p50 {secure.p50:.3f} / {plain.p50:.3f} ms = "
+            f"{secure.p50 / plain.p50:.2f}x   p99 {secure.p99:.3f} / {plain.p99:.3f} ms = "
+            f"{secure.p99 / plain.p99:.2f}x"
+        )
+    tls_accept = compared["tls"]["goal -> accepted"]
+    plain_accept = compared["tcp"]["goal -> accepted"]
+    ratio = tls_accept.p99 / plain_accept.p99
+    tls_verdict = "PASS" if ratio <= TARGET_TLS_RATIO else "FAIL"
+    print(
+        f"Target: goal acceptance p99 over TLS <= {TARGET_TLS_RATIO:g}x plain TCP: {tls_verdict} "
+        f"(TLS p99 {tls_accept.p99:.3f} ms, plain p99 {plain_accept.p99:.3f} ms, "
+        f"ratio {ratio:.2f})"
+    )
+    return 0 if verdict == tls_verdict == "PASS" else 1
 
 
 if __name__ == "__main__":
