@@ -254,3 +254,30 @@ def test_the_operator_identity_may_not_bypass_the_actions(robot: Robot, watch: S
     finally:
         session.close()
     _assert_held_still(watch, before)
+
+
+@pytest.mark.slow
+def test_a_demo_over_tls_is_canceled_by_the_operator_not_the_observer(
+    robot: Robot, tmp_path: Path
+) -> None:
+    good = str(robot.keys.good)
+    planner = f"tls/127.0.0.1:{free_port()}"
+    with spawner(tmp_path) as spawn:
+        demo = spawn(
+            "demo",
+            *("demo", "--pattern", "pyramid", "--no-figures", "--out", str(tmp_path / "out")),
+            *("--connect", robot.endpoint, "--listen", planner, "--tls", good),
+        )
+        demo.wait_for_output("SELECT -> PICK")
+        refused = run_cli(
+            *("cancel", "--connect", planner, "--tls", good, "--identity", "observer"),
+            *("--wait", "2"),
+        )
+        assert refused.returncode == 1, refused.stdout
+        assert demo.popen.poll() is None  # the task runs on
+        done = run_cli("cancel", "--connect", planner, "--tls", good, "--wait", "5")
+        assert done.returncode == 0, done.stderr
+        assert "canceled" in done.stdout
+        assert demo.popen.wait(timeout=WAIT + START_TIMEOUT) == 1
+        report = json.loads((tmp_path / "out" / "report.json").read_text())
+        assert report["canceled"] is True

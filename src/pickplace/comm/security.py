@@ -166,7 +166,7 @@ def _rules(keys: Keys) -> dict[Identity, list[Rule]]:
         Rule(
             "task-cancel-in",
             Flow.INGRESS,
-            (Message.QUERY, Message.DECLARE_QUERYABLE),
+            (Message.QUERY, Message.REPLY, Message.DECLARE_QUERYABLE),
             (keys.task_cancel,),
         ),
         Rule(
