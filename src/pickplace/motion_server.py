@@ -56,6 +56,7 @@ from pickplace.messages import (
     decode,
     encode,
 )
+from pickplace.nodes.command_guard import CommandGuard
 from pickplace.reference import ReferenceKind
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
@@ -171,6 +172,7 @@ class MotionServer:
         self.keys = keys
         self.description = description
         self.arm = Arm(description)
+        self._guard = CommandGuard(description)  # the robot checks again; this names the reason
         self.retention = retention
         self._wall = wall_clock
         # held while publishing too: a goal accepted just after another ended can then never
@@ -272,6 +274,10 @@ class MotionServer:
             q_target = self.arm.ik_nearest(T, q_now)
         except PickPlaceError as exc:
             raise _GoalRejectedError(ErrorCode.UNREACHABLE, str(exc)) from None
+        command = JointCommand(ReferenceMode.MOVE, goal.reference, tuple(q_target.tolist()))
+        verdict = self._guard.check(command, q_now)
+        if not verdict.allowed:
+            raise _GoalRejectedError(ErrorCode.UNREACHABLE, verdict.reason)
         return _Reach(
             request, action, t0, self.arm, q_target, goal.tolerance, goal.timeout, goal.reference
         )

@@ -7,14 +7,16 @@ spinner in process, or a paced loop in a standalone process).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
+from collections import deque
 
 import numpy as np
 
 from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
-from pickplace.ik import LIMIT_TOLERANCE, tool_yaw
+from pickplace.ik import tool_yaw
 from pickplace.messages import (
     Clock,
     ErrorReply,
@@ -29,9 +31,13 @@ from pickplace.messages import (
     decode,
     encode,
 )
+from pickplace.nodes.command_guard import CommandGuard
 from pickplace.plant import PlantOptions
 from pickplace.simulation import ClosedLoop
 from pickplace.world import World
+
+log = logging.getLogger(__name__)
+MAX_REFUSALS = 100  # refused commands remembered (newest kept)
 
 
 class RobotNode:
@@ -54,7 +60,8 @@ class RobotNode:
         )
         self.world = World.of([])
         self._command_pending: JointCommand | None = None  # the latest one wins
-        self._lower, self._upper = description.lower, description.upper
+        self._guard = CommandGuard(description)
+        self.refusals: deque[str] = deque(maxlen=MAX_REFUSALS)  # why commands were refused
         self._grip_pending: list[GripCommand] = []
         self._grip_seq = 0
         self._lock = threading.Lock()
@@ -72,11 +79,14 @@ class RobotNode:
             command = decode(data, JointCommand)
         except MessageError:
             return  # a malformed command is ignored; the arm keeps its reference
-        q = np.array(command.q)
-        if command.mode is ReferenceMode.MOVE and not np.all(
-            (q >= self._lower - LIMIT_TOLERANCE) & (q <= self._upper + LIMIT_TOLERANCE)
-        ):
-            return  # so is a target outside the joint limits (the motion server never sends one)
+        with self._lock:
+            q_now = self.loop.plant.q.copy()
+        verdict = self._guard.check(command, q_now)
+        if not verdict.allowed:
+            # the last line of defence: whoever sent it, the arm holds where it is
+            log.warning("refused joint command: %s; the arm holds", verdict.reason)
+            self.refusals.append(verdict.reason)
+            command = JointCommand(ReferenceMode.HOLD, command.reference, (0.0,) * 6)
         with self._lock:
             # applied at the start of the next tick (the arm does not move before it), so
             # the sender's request handler is not held up by the reference computation

@@ -1,0 +1,144 @@
+"""The robot checks every joint command itself: limits, the table, finite values."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+import zenoh
+from nodes_helpers import free_port
+from security_helpers import START_TIMEOUT, StateWatch, raw_config, spawner
+
+from pickplace.bus import Keys, LocalBus
+from pickplace.description import RobotDescription
+from pickplace.messages import JointCommand, JointState, ReferenceMode, decode, encode
+from pickplace.nodes.command_guard import CommandGuard
+from pickplace.reference import ReferenceKind
+from pickplace.robot_node import RobotNode
+
+KEYS = Keys("crane")
+TABLE_MARGIN = 1e-6  # [m] as documented for the guard
+
+
+def _below_table_q(description: RobotDescription) -> np.ndarray:
+    """q2 and q3 at their lower limits: the arm folds down past the table (about 15 cm)."""
+    return np.array([0.0, description.lower[1], description.lower[2], 0.0, 0.0, 0.0])
+
+
+def _move(q: np.ndarray, kind: ReferenceKind = ReferenceKind.STEP) -> JointCommand:
+    return JointCommand(ReferenceMode.MOVE, kind, tuple(float(v) for v in q))
+
+
+def test_a_target_with_the_end_effector_below_the_table_is_refused(
+    description: RobotDescription, dh_frames: Callable[[np.ndarray], list[np.ndarray]]
+) -> None:
+    q = _below_table_q(description)
+    ee_z = dh_frames(q)[-1][2, 3]  # the independent DH chain of conftest
+    assert ee_z < -0.10
+    verdict = CommandGuard(description).check(_move(q), np.array(description.rest_q))
+    assert not verdict.allowed
+    assert "end effector" in verdict.reason
+    assert f"{-ee_z * 100:.1f} cm below the table" in verdict.reason
+
+
+def test_the_guard_agrees_with_an_independent_chain_on_random_targets(
+    description: RobotDescription,
+    sample_q: Callable[[np.random.Generator, int], np.ndarray],
+    dh_frames: Callable[[np.ndarray], list[np.ndarray]],
+) -> None:
+    guard = CommandGuard(description)
+    rest = np.array(description.rest_q)
+    rng = np.random.default_rng(9)
+    refused = 0
+    for q in sample_q(rng, 400):
+        # DH frame i-1 holds joint i's origin; frame 6 is the end effector
+        heights = [frame[2, 3] for frame in dh_frames(q)]
+        safe = bool(min(heights) >= -TABLE_MARGIN)
+        verdict = guard.check(_move(q), rest)
+        assert verdict.allowed is safe, (q, heights, verdict.reason)
+        refused += not safe
+    assert 10 < refused < 390  # both kinds were drawn
+
+
+@pytest.mark.parametrize(
+    ("joint", "value", "message"),
+    [
+        (1, 1.7, "joint 2 target +1.7000 rad is outside its limits"),
+        (2, -2.2, "joint 3 target -2.2000 rad is outside its limits"),
+        (0, math.nan, "not 6 finite angles"),
+        (4, math.inf, "not 6 finite angles"),
+    ],
+)
+def test_targets_outside_the_limits_or_not_finite_are_refused(
+    description: RobotDescription, joint: int, value: float, message: str
+) -> None:
+    q = np.array(description.rest_q, dtype=float)
+    q[joint] = value
+    verdict = CommandGuard(description).check(_move(q), np.array(description.rest_q))
+    assert not verdict.allowed
+    assert message in verdict.reason
+
+
+def test_hold_and_the_rest_pose_are_allowed(description: RobotDescription) -> None:
+    guard = CommandGuard(description)
+    rest = np.array(description.rest_q)
+    hold = JointCommand(ReferenceMode.HOLD, ReferenceKind.STEP, (math.nan,) * 6)
+    assert guard.check(hold, rest).allowed
+    assert guard.check(_move(rest, ReferenceKind.SMOOTH), rest).allowed
+
+
+def test_the_robot_node_refuses_a_bad_command_logs_it_and_holds(
+    description: RobotDescription, caplog: pytest.LogCaptureFixture
+) -> None:
+    bus = LocalBus()
+    robot = RobotNode(bus, KEYS, description)
+    states: list[JointState] = []
+    bus.subscribe(KEYS.joint_state, lambda data: states.append(decode(data, JointState)))
+    # first a legitimate move, so that holding is visible as a change of reference
+    target = np.array(description.rest_q) + np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    bus.publish(KEYS.joint_command, encode(_move(target, ReferenceKind.SMOOTH)))
+    for _ in range(10):
+        robot.tick()
+    moving = states[-1]
+    assert moving.q_ref != tuple(description.rest_q)
+    with caplog.at_level("WARNING"):
+        bus.publish(KEYS.joint_command, encode(_move(_below_table_q(description))))
+        for _ in range(100):
+            robot.tick()
+    assert "below the table" in robot.refusals[-1]
+    assert any("refused joint command" in r.getMessage() for r in caplog.records)
+    # held: the arm braked and stopped short of the smooth target, nowhere near the bad one
+    last = states[-1]
+    assert float(np.max(np.abs(last.qd))) < 1e-3
+    assert abs(last.q[0] - target[0]) > 0.1
+    assert last.q[1] > description.lower[1] + 0.5
+    bus.close()
+
+
+@pytest.mark.zenoh
+def test_a_raw_peer_putting_a_below_table_command_moves_nothing(tmp_path) -> None:
+    """The issue's first attack, on a robot process listening on plain TCP on loopback."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with spawner(tmp_path) as spawn:
+        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "10")
+        robot.wait_for_output("Ctrl-C stops")
+        session = zenoh.open(raw_config(endpoint))
+        try:
+            watch = StateWatch(session)
+            session.declare_subscriber(KEYS.joint_state, watch.on_sample)
+            assert watch.wait_for(1, START_TIMEOUT)
+            before = decode(watch.payloads[-1], JointState)
+            from pickplace.description import load_description
+
+            q = _below_table_q(load_description())
+            session.put(KEYS.joint_command, encode(_move(q)))
+            assert watch.wait_for(len(watch.payloads) + 50)
+            after = decode(watch.payloads[-1], JointState)
+        finally:
+            session.close()
+        assert after.t > before.t
+        assert float(np.max(np.abs(np.subtract(after.q, before.q)))) < 1e-3
+        assert min(after.q_ref[1] - q[1], after.q_ref[2] - q[2]) > 0.5  # not the bad target
+    assert "refused joint command" in robot.errors()
