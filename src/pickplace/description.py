@@ -25,6 +25,8 @@ N_JOINTS = 6
 # Tuples, not sets: missing keys are reported in this order, the same in every process.
 _TOP_KEYS = ("name", "control", "payload", "rest", "joint")
 _CONTROL_KEYS = ("rate_hz", "reach_threshold")
+_CONTROL_OPTIONAL = ("max_goal_timeout",)
+DEFAULT_MAX_GOAL_TIMEOUT = 120.0  # [s] simulated; the longest shipped move takes ~4 s
 _PAYLOAD_KEYS = ("mass",)
 _REST_KEYS = ("q",)
 _JOINT_REQUIRED = (
@@ -90,6 +92,8 @@ class RobotDescription:
     payload_mass: float  # [kg] point mass at the end effector while carrying
     rest_q: np.ndarray  # [rad] (6,) rest configuration, read-only
     source: str  # where the description was read from
+    # [s] simulated: the motion server rejects goals whose timeout is longer
+    max_goal_timeout: float = DEFAULT_MAX_GOAL_TIMEOUT
 
     @property
     def dt(self) -> float:
@@ -159,7 +163,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     reader = _Reader(source)
     reader.keys(raw, "", required=_TOP_KEYS, optional=())
     control = reader.table(raw, "control")
-    reader.keys(control, "control.", required=_CONTROL_KEYS, optional=())
+    reader.keys(control, "control.", required=_CONTROL_KEYS, optional=_CONTROL_OPTIONAL)
     payload = reader.table(raw, "payload")
     reader.keys(payload, "payload.", required=_PAYLOAD_KEYS, optional=())
     rest = reader.table(raw, "rest")
@@ -190,6 +194,11 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         payload_mass=reader.number(payload, "mass", "payload.mass", non_negative=True),
         rest_q=_readonly(rest_q, (N_JOINTS,)),
         source=source,
+        max_goal_timeout=(
+            reader.number(control, "max_goal_timeout", "control.max_goal_timeout", positive=True)
+            if "max_goal_timeout" in control
+            else DEFAULT_MAX_GOAL_TIMEOUT
+        ),
     )
 
 

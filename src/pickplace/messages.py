@@ -102,6 +102,7 @@ class ErrorCode(enum.Enum):
     SERVER_LOST = "server_lost"
     NOTHING_TO_GRIP = "nothing_to_grip"
     BAD_REQUEST = "bad_request"
+    NOT_ALIVE = "not_alive"  # the client holds no liveliness token
 
 
 class CancelCode(enum.Enum):

@@ -62,6 +62,7 @@ from pickplace.reference import ReferenceKind
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
 MAX_RESULTS = 1000  # results kept at most, oldest dropped first
 MAX_SEEN_IDS = 100_000  # goal ids remembered to refuse a repeat
+TOKEN_GRACE = 0.5  # [s] wall a goal waits for its client's liveliness token to arrive
 GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionName.REST: RestGoal}
 
 Outbox = list[tuple[str, bytes]]  # messages a handler publishes, in order, before unlocking
@@ -182,6 +183,8 @@ class MotionServer:
         self._active: _Execution | None = None
         self._results: OrderedDict[str, tuple[Result, float]] = OrderedDict()
         self._seen: OrderedDict[str, None] = OrderedDict()
+        self._alive_clients: set[str] = set()  # ids whose liveliness token is up
+        self._tokens_changed = threading.Condition(self._lock)
         self._handles: list[Closeable] = [bus.subscribe(keys.joint_state, self._on_state)]
         for name in ActionName:
             self._handles += [
@@ -203,6 +206,10 @@ class MotionServer:
                 reply = GoalResponse("", False, ErrorCode.BAD_REQUEST, str(exc))
                 return encode(reply)
             with self._lock:
+                # a client's token and its first goal travel separately: give it a moment
+                self._tokens_changed.wait_for(
+                    lambda: request.client_id in self._alive_clients, TOKEN_GRACE
+                )
                 try:
                     outbox = self._accept(action, request)
                     reply = GoalResponse(request.goal_id, True, ErrorCode.NONE, "accepted")
@@ -227,6 +234,12 @@ class MotionServer:
         if not isinstance(request.goal, GOAL_TYPES[action]):
             expected = GOAL_TYPES[action].__name__
             raise _GoalRejectedError(ErrorCode.INVALID_GOAL, f"{action.value} takes a {expected}")
+        if request.client_id not in self._alive_clients:
+            raise _GoalRejectedError(
+                ErrorCode.NOT_ALIVE,
+                f"client {request.client_id} holds no liveliness token "
+                f"({self.keys.client_alive(request.client_id)})",
+            )
         state = self._state
         if state is None:
             raise _GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
@@ -242,6 +255,12 @@ class MotionServer:
         if not (math.isfinite(timeout) and timeout > 0):
             raise _GoalRejectedError(
                 ErrorCode.INVALID_GOAL, f"timeout must be > 0 s, got {timeout}"
+            )
+        cap = self.description.max_goal_timeout
+        if timeout > cap:
+            raise _GoalRejectedError(
+                ErrorCode.INVALID_GOAL,
+                f"timeout {timeout:g} s exceeds the robot's cap of {cap:g} s",
             )
         q_now = np.array(state.q)
         if isinstance(goal, GripGoal):
@@ -378,9 +397,13 @@ class MotionServer:
             return encode(ResultResponse(request.goal_id, running))
 
     def _on_client_token(self, key: str, alive: bool) -> None:
-        if alive:
-            return
         client_id = key.rsplit("/", 1)[-1]
+        with self._lock:
+            if alive:
+                self._alive_clients.add(client_id)
+                self._tokens_changed.notify_all()
+                return
+            self._alive_clients.discard(client_id)
         outbox: Outbox = []
         with self._lock:
             if self._active is not None and self._active.client_id == client_id:

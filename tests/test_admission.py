@@ -1,0 +1,133 @@
+"""Goal admission: capped timeouts and clients that must hold a liveliness token.
+
+The issue's attack: one goal from a client id with no token and a timeout of 1e300 kept the
+robot BUSY until a restart. Over both buses in process, and against a robot process with a
+raw Zenoh peer.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+import uuid
+
+import pytest
+import zenoh
+from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
+from security_helpers import START_TIMEOUT, raw_config, spawner
+
+from pickplace.bus import Keys
+from pickplace.client import MotionClient
+from pickplace.description import (
+    DEFAULT_MAX_GOAL_TIMEOUT,
+    default_description_path,
+    parse_description,
+)
+from pickplace.errors import DescriptionError
+from pickplace.messages import (
+    ActionName,
+    ErrorCode,
+    GoalRequest,
+    GoalResponse,
+    MoveToGoal,
+    RestGoal,
+    decode,
+    encode,
+)
+from pickplace.reference import ReferenceKind
+from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+
+NEAR = (0.4, 0.1, 0.05)  # [m] reachable at table height
+
+
+@pytest.fixture(params=BUS_KINDS)
+def harness(request: pytest.FixtureRequest, description) -> Harness:
+    with open_harness(request.param, description) as h:
+        yield h
+
+
+def _move(timeout: float) -> MoveToGoal:
+    return MoveToGoal(0.01, timeout, ReferenceKind.STEP, position=NEAR)
+
+
+def test_a_timeout_beyond_the_cap_is_rejected_and_the_robot_stays_free(harness: Harness) -> None:
+    cap = harness.description.max_goal_timeout
+    assert cap == DEFAULT_MAX_GOAL_TIMEOUT == 120.0  # the shipped file's value
+    for timeout in (1e300, cap * 1.01):
+        handle = harness.client.send(ActionName.MOVE_TO, _move(timeout))
+        assert not handle.accepted
+        assert handle.code is ErrorCode.INVALID_GOAL
+        assert "exceeds the robot's cap of 120 s" in handle.reason
+    handle = harness.client.send(ActionName.REST, RestGoal(timeout=cap))  # at the cap: fine
+    assert handle.accepted, handle.reason
+
+
+def test_a_goal_from_a_client_with_no_token_is_rejected(harness: Harness) -> None:
+    ghost = GoalRequest(uuid.uuid4().hex, "ghost", _move(10.0))
+    reply = harness.raw_goal(ActionName.MOVE_TO, encode(ghost))
+    assert not reply.accepted
+    assert reply.code is ErrorCode.NOT_ALIVE
+    assert "client ghost holds no liveliness token" in reply.reason
+    # the server is free: the real client's goal is accepted at once
+    assert harness.client.send(ActionName.MOVE_TO, _move(10.0)).accepted
+
+
+def test_the_cap_comes_from_the_description(description) -> None:
+    with default_description_path().open("rb") as f:
+        raw = tomllib.load(f)
+    changed = copy.deepcopy(raw)
+    changed["control"]["max_goal_timeout"] = 30.0
+    assert parse_description(changed).max_goal_timeout == 30.0
+    del changed["control"]["max_goal_timeout"]
+    assert parse_description(changed).max_goal_timeout == DEFAULT_MAX_GOAL_TIMEOUT
+    changed["control"]["max_goal_timeout"] = -1.0
+    with pytest.raises(DescriptionError, match=r"control\.max_goal_timeout: must be > 0"):
+        parse_description(changed)
+
+
+@pytest.mark.zenoh
+def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
+    keys = Keys("crane")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with spawner(tmp_path) as spawn:
+        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "10")
+        robot.wait_for_output("Ctrl-C stops")
+        raw = zenoh.open(raw_config(endpoint))  # plain zenoh-python, no token declared
+        try:
+            request = GoalRequest(uuid.uuid4().hex, "intruder", _move(1e300))
+            replies = [
+                r.ok.payload.to_bytes()
+                for r in raw.get(
+                    keys.action("move_to", "send_goal"), payload=encode(request), timeout=5
+                )
+                if r.ok is not None
+            ]
+            assert len(replies) == 1
+            reply = decode(replies[0], GoalResponse)
+            assert not reply.accepted
+            assert reply.code is ErrorCode.NOT_ALIVE
+            # with a token but still the huge timeout: refused by the cap
+            token = raw.liveliness().declare_token(keys.client_alive("intruder"))
+            request = GoalRequest(uuid.uuid4().hex, "intruder", _move(1e300))
+            reply = decode(
+                next(
+                    r.ok.payload.to_bytes()
+                    for r in raw.get(
+                        keys.action("move_to", "send_goal"), payload=encode(request), timeout=5
+                    )
+                    if r.ok is not None
+                ),
+                GoalResponse,
+            )
+            assert reply.code is ErrorCode.INVALID_GOAL
+            token.undeclare()
+        finally:
+            raw.close()
+        with (
+            ZenohBus(ZenohOptions(connect=(endpoint,))) as bus,
+            MotionClient(bus, keys) as client,
+        ):
+            assert client.wait_for_server(START_TIMEOUT)
+            handle = client.send(ActionName.MOVE_TO, _move(10.0))
+            assert handle.accepted, handle.reason  # available, not BUSY
+        assert robot.popen.poll() is None
