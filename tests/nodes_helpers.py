@@ -109,8 +109,11 @@ class Harness:
         return self.arm.ee_position(np.array(state.q))
 
     def world(self, bricks: tuple[Brick, ...] | None = None) -> WorldState:
-        """The robot's world (replaced by `bricks` first when given)."""
-        reply = self.bus.request(self.keys.world, encode(WorldRequest(bricks)), 2.0)
+        """The robot's world (replaced by `bricks` first when given, under the lease)."""
+        if bricks is not None:
+            self.client.acquire_lease()
+        request = WorldRequest(bricks, self.client.client_id)
+        reply = self.bus.request(self.keys.world, encode(request), 2.0)
         return decode(reply, WorldState)
 
     def raw_goal(self, action: ActionName, data: bytes) -> GoalResponse:

@@ -57,12 +57,18 @@ class Keys:
         self.grip_command = f"{self.root}/grip_command"
         self.world = f"{self.root}/world"
         self.task_cancel = f"{self.root}/task/cancel"
+        self.lease = f"{self.root}/lease"
+        self.lease_holders = f"{self.root}/alive/lease/*"
         self.server_alive = f"{self.root}/alive/motion_server"
         self.clients_alive = f"{self.root}/alive/client/*"
 
     def client_alive(self, client_id: str) -> str:
         """Liveliness token key of one client."""
         return f"{self.root}/alive/client/{client_id}"
+
+    def lease_holder(self, client_id: str) -> str:
+        """Liveliness token key the robot declares for its lease holder."""
+        return f"{self.root}/alive/lease/{client_id}"
 
     def action(self, name: str, part: str) -> str:
         """Key of one part (send_goal, cancel, get_result, feedback, result) of an action."""

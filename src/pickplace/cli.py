@@ -13,7 +13,7 @@ import numpy as np
 
 from pickplace import __version__
 from pickplace.arm import Arm
-from pickplace.errors import ConfigError, PickPlaceError
+from pickplace.errors import ConfigError, PickPlaceError, RobotInUseError
 from pickplace.reference import ReferenceKind
 
 EXIT_OK = 0
@@ -285,7 +285,7 @@ def cmd_move(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from pickplace.bus import Keys
-    from pickplace.client import MotionClient
+    from pickplace.client import MotionClient, planner_id
     from pickplace.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
     from pickplace.runtime import InProcessSystem
 
@@ -315,11 +315,15 @@ def cmd_move(args: argparse.Namespace) -> int:
                     f"  t = {feedback.t:7.2f} s   distance = {feedback.distance:.4f} m", flush=True
                 )
 
-        client = stack.enter_context(MotionClient(bus, keys, on_feedback=show))
+        client = stack.enter_context(
+            MotionClient(bus, keys, on_feedback=show, client_id=planner_id("move"))
+        )
         if not client.wait_for_server(args.wait):
             if _networked(args):
                 raise _unreached(args, bus, args.wait)
             raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
+        if not (args.tls and args.identity == "observer"):  # an observer may not ask
+            client.acquire_lease()  # RobotInUseError (exit 1) names the planner holding it
         handle = client.send(ActionName.MOVE_TO, goal)
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST and args.tls:
             # the robot is there (its token and state arrived) but the goal got no answer:
@@ -629,6 +633,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)
+    except RobotInUseError as exc:  # not bad input: the robot is busy with another planner
+        print(f"pickplace: {exc}", file=sys.stderr)
+        return 1
     except PickPlaceError as exc:
         print(f"pickplace: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

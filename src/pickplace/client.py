@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import re
+import socket
 import threading
 import time
 import uuid
@@ -16,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pickplace.bus import Bus, BusError, Closeable, Keys
+from pickplace.errors import RobotInUseError
 from pickplace.messages import (
     ActionName,
     CancelCode,
@@ -28,6 +32,9 @@ from pickplace.messages import (
     GoalResponse,
     GoalStatus,
     JointState,
+    LeaseAction,
+    LeaseRequest,
+    LeaseResponse,
     MessageError,
     Result,
     ResultRequest,
@@ -35,6 +42,7 @@ from pickplace.messages import (
     decode,
     encode,
 )
+from pickplace.nodes.lease import in_use_message
 
 REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
 SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
@@ -60,6 +68,12 @@ class GoalHandle:
         return not self.accepted or self.result is not None
 
 
+def planner_id(role: str) -> str:
+    """A client id people can read in `robot in use by <id>`: role, host, process, nonce."""
+    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:40] or "host"
+    return f"{role}-{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
 class MotionClient:
     """Client of one robot's motion server; use as a context manager."""
 
@@ -69,10 +83,11 @@ class MotionClient:
         keys: Keys,
         server_timeout: float = SERVER_TIMEOUT,
         on_feedback: Callable[[GoalHandle, Feedback], None] | None = None,
+        client_id: str | None = None,
     ) -> None:
         self.bus = bus
         self.keys = keys
-        self.client_id = uuid.uuid4().hex
+        self.client_id = uuid.uuid4().hex if client_id is None else client_id
         self.server_timeout = server_timeout
         self.on_feedback = on_feedback
         self._last_state: JointState | None = None
@@ -233,7 +248,8 @@ class MotionClient:
         """Ask the server to cancel; its answer, or None if it did not answer in time."""
         key = self.keys.action(handle.action.value, "cancel")
         try:
-            reply = self.bus.request(key, encode(CancelRequest(handle.goal_id)), timeout)
+            request = CancelRequest(handle.goal_id, self.client_id)
+            reply = self.bus.request(key, encode(request), timeout)
             return decode(reply, CancelResponse).code
         except (BusError, MessageError):
             return None
@@ -248,6 +264,24 @@ class MotionClient:
             return decode(reply, ResultResponse)
         except (BusError, MessageError):
             return None
+
+    def acquire_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
+        """Take the robot's lease for as long as this client lives (its liveliness token).
+
+        Raises RobotInUseError naming the holder if another planner has it, BusError if the
+        robot does not answer.
+        """
+        request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE)
+        try:
+            reply = decode(
+                self.bus.request(self.keys.lease, encode(request), timeout), LeaseResponse
+            )
+        except MessageError as exc:
+            raise BusError(f"bad lease reply from the robot: {exc}") from None
+        if not reply.granted:
+            if reply.holder:
+                raise RobotInUseError(in_use_message(reply.holder))
+            raise BusError(f"the robot did not grant its lease to {self.client_id}")
 
     def wait_for_server(self, timeout: float) -> bool:
         """Wait until the server's token and a joint state have been seen."""

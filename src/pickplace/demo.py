@@ -21,7 +21,7 @@ from pickplace import __version__
 from pickplace.arm import Arm
 from pickplace.bus import Bus, BusError, Keys
 from pickplace.clearance import clearance_violations, joint_limit_violations
-from pickplace.client import MotionClient
+from pickplace.client import MotionClient, planner_id
 from pickplace.errors import ConfigError
 from pickplace.messages import (
     ErrorReply,
@@ -128,10 +128,11 @@ def run_task(bus: Bus, keys: Keys, options: DemoOptions) -> dict:
     recorder = Recorder()
     wall_start = time.perf_counter()
     say = (lambda *a: None) if options.quiet else (lambda *a: print(*a, flush=True))
-    with MotionClient(bus, keys) as client:
+    with MotionClient(bus, keys, client_id=planner_id("demo")) as client:
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
-        _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
+        client.acquire_lease()  # one planner at a time; RobotInUseError names the holder
+        _world(bus, keys, WorldRequest(pattern.start_bricks(), client.client_id))
         client.add_state_listener(recorder.add)
         recorder.recording = True
         count = len(pattern.bricks)

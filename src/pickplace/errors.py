@@ -17,6 +17,10 @@ class ConfigError(PickPlaceError):
     """A command-line value, pattern or other user input is invalid."""
 
 
+class RobotInUseError(PickPlaceError):
+    """Another planner holds the robot's lease; the message names it (exit code 1)."""
+
+
 class UnreachableReason(enum.Enum):
     """Why the inverse kinematics found no solution within the joint limits."""
 

@@ -109,8 +109,16 @@ class CancelCode(enum.Enum):
     """Answer to a cancel request (ROS 2 action_msgs/CancelGoal)."""
 
     ERROR_NONE = "error_none"
+    REJECTED = "rejected"  # ROS 2 ERROR_REJECTED: the goal is not the asker's to cancel
     UNKNOWN_GOAL_ID = "unknown_goal_id"
     GOAL_TERMINATED = "goal_terminated"
+
+
+class LeaseAction(enum.Enum):
+    """What a planner asks of the robot's lease."""
+
+    ACQUIRE = "acquire"
+    RELEASE = "release"
 
 
 # -- robot topics -------------------------------------------------------------------------
@@ -177,6 +185,7 @@ class WorldRequest:
     """Ask for the world; with `bricks`, replace it first (the planner's set-up)."""
 
     bricks: tuple[Brick, ...] | None = None
+    client_id: str = ""  # who asks: replacing the bricks takes the robot's lease
 
 
 # -- action goals, feedback, results ------------------------------------------------------
@@ -256,9 +265,10 @@ class Result:
 
 @dataclass(frozen=True)
 class CancelRequest:
-    """Client to server: cancel a goal by id."""
+    """Client to server: cancel a goal by id (only the client that sent it may)."""
 
     goal_id: str
+    client_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -301,6 +311,22 @@ class TaskCancelResponse:
 
 
 @dataclass(frozen=True)
+class LeaseRequest:
+    """Planner to robot: take or give back the lease (one planner at a time)."""
+
+    client_id: str
+    action: LeaseAction = LeaseAction.ACQUIRE
+
+
+@dataclass(frozen=True)
+class LeaseResponse:
+    """Whether the asker holds the lease now; `holder` is who does ("" for nobody)."""
+
+    granted: bool
+    holder: str
+
+
+@dataclass(frozen=True)
 class ErrorReply:
     """Answer to a request that could not be decoded."""
 
@@ -330,6 +356,8 @@ MESSAGE_TYPES: dict[str, type] = {
         ResultResponse,
         TaskCancelRequest,
         TaskCancelResponse,
+        LeaseRequest,
+        LeaseResponse,
         ErrorReply,
     )
 }

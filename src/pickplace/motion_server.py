@@ -57,6 +57,7 @@ from pickplace.messages import (
     encode,
 )
 from pickplace.nodes.command_guard import CommandGuard
+from pickplace.nodes.lease import LeaseKeeper
 from pickplace.reference import ReferenceKind
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
@@ -168,8 +169,10 @@ class MotionServer:
         description: RobotDescription,
         retention: float = RESULT_RETENTION,
         wall_clock: Callable[[], float] = time.monotonic,
+        lease: LeaseKeeper | None = None,
     ) -> None:
         self.bus = bus
+        self.lease = lease  # when given and held, only its holder's goals are accepted
         self.keys = keys
         self.description = description
         self.arm = Arm(description)
@@ -240,6 +243,9 @@ class MotionServer:
                 f"client {request.client_id} holds no liveliness token "
                 f"({self.keys.client_alive(request.client_id)})",
             )
+        in_use = self.lease.refusal(request.client_id) if self.lease is not None else ""
+        if in_use:
+            raise _GoalRejectedError(ErrorCode.BUSY, in_use)
         state = self._state
         if state is None:
             raise _GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
@@ -367,7 +373,10 @@ class MotionServer:
             return encode(CancelResponse("", CancelCode.UNKNOWN_GOAL_ID))
         outbox: Outbox = []
         with self._lock:
-            if self._active is not None and self._active.goal_id == request.goal_id:
+            mine = self._active is not None and self._active.client_id == request.client_id
+            if self._active is not None and self._active.goal_id == request.goal_id and not mine:
+                code = CancelCode.REJECTED  # only the client that sent a goal may cancel it
+            elif self._active is not None and self._active.goal_id == request.goal_id:
                 outbox = self._finish(
                     GoalStatus.CANCELED,
                     ErrorCode.CANCELED,

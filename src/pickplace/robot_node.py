@@ -18,6 +18,7 @@ from pickplace.bus import Bus, Closeable, Keys
 from pickplace.description import RobotDescription
 from pickplace.ik import tool_yaw
 from pickplace.messages import (
+    Brick,
     Clock,
     ErrorReply,
     GripAction,
@@ -32,12 +33,39 @@ from pickplace.messages import (
     encode,
 )
 from pickplace.nodes.command_guard import CommandGuard
+from pickplace.nodes.lease import LeaseKeeper
 from pickplace.plant import PlantOptions
 from pickplace.simulation import ClosedLoop
 from pickplace.world import World
 
 log = logging.getLogger(__name__)
 MAX_REFUSALS = 100  # refused commands remembered (newest kept)
+MAX_BRICKS = 100  # bricks in one world
+MAX_BRICK_SIZE = 0.2  # [m] edge; the gripper takes 5 cm cubes
+MAX_REACH = 1.5  # [m] |x|, |y| and z of a brick centre (the arm spans under 1 m)
+
+
+def _bricks_problem(bricks: tuple[Brick, ...]) -> str:
+    """Why these bricks cannot be the world ("" if they can)."""
+    names = [b.name for b in bricks]
+    if len(bricks) > MAX_BRICKS:
+        return f"at most {MAX_BRICKS} bricks, got {len(bricks)}"
+    if len(set(names)) != len(names):
+        return "duplicate brick names"
+    if any(not b.name for b in bricks):
+        return "brick names must be non-empty"
+    for b in bricks:
+        if not (math.isfinite(b.size) and 0 < b.size <= MAX_BRICK_SIZE):
+            return f"brick {b.name}: size must be in (0, {MAX_BRICK_SIZE:g}] m, got {b.size:g}"
+        x, y, z = b.position
+        if not all(math.isfinite(v) for v in (x, y, z, b.yaw)):
+            return f"brick {b.name}: position and yaw must be finite"
+        if max(abs(x), abs(y), z) > MAX_REACH or z < 0.5 * b.size - 1e-6:
+            return (
+                f"brick {b.name}: centre {b.position} must lie above the table "
+                f"within {MAX_REACH:g} m"
+            )
+    return ""
 
 
 class RobotNode:
@@ -50,8 +78,10 @@ class RobotNode:
         description: RobotDescription,
         q0: np.ndarray | None = None,
         plant_options: PlantOptions | None = None,
+        lease: LeaseKeeper | None = None,
     ) -> None:
         self.bus = bus
+        self.lease = lease  # when given, only its holder may replace the world
         self.keys = keys
         self.description = description
         start = description.rest_q if q0 is None else q0
@@ -105,15 +135,14 @@ class RobotNode:
             request = decode(data, WorldRequest)
         except MessageError as exc:
             return encode(ErrorReply(str(exc)))
+        if request.bricks is not None:
+            problem = _bricks_problem(request.bricks)
+            if not problem and self.lease is not None:
+                problem = self.lease.may_change_world(request.client_id)
+            if problem:
+                return encode(ErrorReply(problem))
         with self._lock:
             if request.bricks is not None:
-                names = [b.name for b in request.bricks]
-                if len(set(names)) != len(names):
-                    return encode(ErrorReply("duplicate brick names"))
-                if any(not (math.isfinite(b.size) and b.size > 0) for b in request.bricks):
-                    return encode(ErrorReply("brick size must be > 0"))
-                if any(not b.name for b in request.bricks):
-                    return encode(ErrorReply("brick names must be non-empty"))
                 self.release_all()
                 self.world = World.of(list(request.bricks))
             return encode(WorldState(self.world.snapshot(), self.world.held))

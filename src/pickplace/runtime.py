@@ -15,6 +15,7 @@ from pickplace.bus import Bus, Keys, LocalBus
 from pickplace.description import RobotDescription
 from pickplace.errors import ConfigError
 from pickplace.motion_server import MotionServer
+from pickplace.nodes.lease import LeaseKeeper
 from pickplace.plant import PlantOptions
 from pickplace.robot_node import RobotNode
 
@@ -27,11 +28,13 @@ class RobotSide:
 
     robot: RobotNode
     server: MotionServer
+    lease: LeaseKeeper
 
     def close(self) -> None:
-        """Stop both nodes (the bus stays open)."""
+        """Stop the nodes and the lease (the bus stays open)."""
         self.server.close()
         self.robot.close()
+        self.lease.close()
 
 
 def start_robot_side(
@@ -41,10 +44,11 @@ def start_robot_side(
     plant_options: PlantOptions | None = None,
 ) -> RobotSide:
     """Create the robot node and the motion server on `bus` and publish the first state."""
-    robot = RobotNode(bus, keys, description, plant_options=plant_options)
-    server = MotionServer(bus, keys, description)
+    lease = LeaseKeeper(bus, keys)
+    robot = RobotNode(bus, keys, description, plant_options=plant_options, lease=lease)
+    server = MotionServer(bus, keys, description, lease=lease)
     robot.publish_state()
-    return RobotSide(robot, server)
+    return RobotSide(robot, server, lease)
 
 
 class InProcessSystem:
