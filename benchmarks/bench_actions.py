@@ -45,11 +45,8 @@ import numpy as np
 from common import free_port, timed
 
 from pickplace.app.keys import create_key_set
-from pickplace.arm import Arm
-from pickplace.bus import Bus, Keys
-from pickplace.client import MotionClient
-from pickplace.comm.security import Identity, TlsOptions
-from pickplace.messages import (
+from pickplace.comm.bus import Bus, Keys
+from pickplace.comm.messages import (
     ActionName,
     CancelCode,
     GoalStatus,
@@ -58,8 +55,11 @@ from pickplace.messages import (
     as_vector,
     decode,
 )
-from pickplace.runtime import DEFAULT_ROBOT_NAME, InProcessSystem
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.comm.security import Identity, TlsOptions
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.model.arm import Arm
+from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 
 SPEED = 10.0  # robot process: simulated seconds per wall second
 WARMUP = 30  # round trips of each kind run first and thrown away
@@ -245,7 +245,7 @@ def robot_session(
     """
     port = free_port()
     endpoint = f"{'tcp' if key_dir is None else 'tls'}/127.0.0.1:{port}"
-    command = [sys.executable, "-m", "pickplace.cli", "robot", "--listen", endpoint]
+    command = [sys.executable, "-m", "pickplace", "robot", "--listen", endpoint]
     command += ["--speed", f"{SPEED:g}", "--name", keys.robot]
     tls = None
     if key_dir is not None:

@@ -93,7 +93,7 @@ def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
         out, err = directory / f"{name}.out", directory / f"{name}.err"
         with out.open("w") as stdout, err.open("w") as stderr:
             popen = subprocess.Popen(
-                [sys.executable, "-m", "pickplace.cli", *args],
+                [sys.executable, "-m", "pickplace", *args],
                 stdout=stdout,
                 stderr=stderr,
                 stdin=subprocess.DEVNULL,
@@ -115,7 +115,7 @@ def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
 def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     """`python -m pickplace.cli *args` to completion (the timeout fails a hang)."""
     return subprocess.run(
-        [sys.executable, "-m", "pickplace.cli", *args],
+        [sys.executable, "-m", "pickplace", *args],
         capture_output=True,
         text=True,
         timeout=timeout,

@@ -16,26 +16,25 @@ import zenoh
 from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
 from security_helpers import START_TIMEOUT, raw_config, spawner
 
-from pickplace.bus import Keys
-from pickplace.client import MotionClient
-from pickplace.description import (
-    DEFAULT_MAX_GOAL_TIMEOUT,
-    default_description_path,
-    parse_description,
-)
-from pickplace.errors import DescriptionError
-from pickplace.messages import (
+from pickplace.comm.bus import Keys
+from pickplace.comm.codec import decode, encode
+from pickplace.comm.messages import (
     ActionName,
     ErrorCode,
     GoalRequest,
     GoalResponse,
     MoveToGoal,
     RestGoal,
-    decode,
-    encode,
 )
-from pickplace.reference import ReferenceKind
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.errors import DescriptionError
+from pickplace.model.description import (
+    DEFAULT_MAX_GOAL_TIMEOUT,
+    default_description_path,
+    parse_description,
+)
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import MotionClient
 
 NEAR = (0.4, 0.1, 0.05)  # [m] reachable at table height
 
@@ -64,7 +63,7 @@ def test_a_timeout_beyond_the_cap_is_rejected_and_the_robot_stays_free(harness: 
 
 def test_a_goal_from_a_client_with_no_token_is_rejected(harness: Harness) -> None:
     ghost = GoalRequest(uuid.uuid4().hex, "ghost", _move(10.0))
-    reply = harness.raw_goal(ActionName.MOVE_TO, encode(ghost))
+    reply = harness.goal_request(ActionName.MOVE_TO, ghost)
     assert not reply.accepted
     assert reply.code is ErrorCode.NOT_ALIVE
     assert "client ghost holds no liveliness token" in reply.reason

@@ -11,12 +11,14 @@ import zenoh
 from nodes_helpers import free_port
 from security_helpers import START_TIMEOUT, StateWatch, raw_config, spawner
 
-from pickplace.bus import Keys, LocalBus
-from pickplace.description import RobotDescription
-from pickplace.messages import JointCommand, JointState, ReferenceMode, decode, encode
+from pickplace.comm.bus import Keys
+from pickplace.comm.codec import decode, encode
+from pickplace.comm.local_bus import LocalBus
+from pickplace.comm.messages import JointCommand, JointState, ReferenceMode
+from pickplace.model.description import RobotDescription
+from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.command_guard import CommandGuard
-from pickplace.reference import ReferenceKind
-from pickplace.robot_node import RobotNode
+from pickplace.nodes.robot_node import RobotNode
 
 KEYS = Keys("crane")
 TABLE_MARGIN = 1e-6  # [m] as documented for the guard
@@ -95,16 +97,16 @@ def test_the_robot_node_refuses_a_bad_command_logs_it_and_holds(
     bus = LocalBus()
     robot = RobotNode(bus, KEYS, description)
     states: list[JointState] = []
-    bus.subscribe(KEYS.joint_state, lambda data: states.append(decode(data, JointState)))
+    bus.subscribe(KEYS.joint_state, JointState, states.append)
     # first a legitimate move, so that holding is visible as a change of reference
     target = np.array(description.rest_q) + np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
-    bus.publish(KEYS.joint_command, encode(_move(target, ReferenceKind.SMOOTH)))
+    bus.publish(KEYS.joint_command, _move(target, ReferenceKind.SMOOTH))
     for _ in range(10):
         robot.tick()
     moving = states[-1]
     assert moving.q_ref != tuple(description.rest_q)
     with caplog.at_level("WARNING"):
-        bus.publish(KEYS.joint_command, encode(_move(_below_table_q(description))))
+        bus.publish(KEYS.joint_command, _move(_below_table_q(description)))
         for _ in range(100):
             robot.tick()
     assert "below the table" in robot.refusals[-1]
@@ -130,7 +132,7 @@ def test_a_raw_peer_putting_a_below_table_command_moves_nothing(tmp_path) -> Non
             session.declare_subscriber(KEYS.joint_state, watch.on_sample)
             assert watch.wait_for(1, START_TIMEOUT)
             before = decode(watch.payloads[-1], JointState)
-            from pickplace.description import load_description
+            from pickplace.model.description import load_description
 
             q = _below_table_q(load_description())
             session.put(KEYS.joint_command, encode(_move(q)))

@@ -16,11 +16,11 @@ from cryptography.x509.oid import NameOID
 from nodes_helpers import free_port
 from security_helpers import START_TIMEOUT, run_cli, spawner
 
-from pickplace.bus import Keys
-from pickplace.cli import main
-from pickplace.cli_security import is_loopback
+from pickplace.cli.main import main
+from pickplace.cli.security import is_loopback
+from pickplace.comm.bus import Keys
 from pickplace.comm.security import Identity, access_control, tls_options
-from pickplace.zenoh_bus import ZenohOptions, _config
+from pickplace.comm.zenoh_bus import ZenohOptions, _config
 
 SET = ["ca.crt"] + [f"{i}.{s}" for i in ("robot", "operator", "observer") for s in ("crt", "key")]
 

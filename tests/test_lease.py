@@ -16,10 +16,9 @@ import zenoh
 from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
 from security_helpers import START_TIMEOUT, WAIT, raw_config, run_cli, spawner
 
-from pickplace.bus import Keys
-from pickplace.client import MotionClient
-from pickplace.errors import RobotInUseError
-from pickplace.messages import (
+from pickplace.comm.bus import Bus, Keys, RequestRefusedError
+from pickplace.comm.codec import decode, encode
+from pickplace.comm.messages import (
     ActionName,
     Brick,
     CancelCode,
@@ -30,11 +29,12 @@ from pickplace.messages import (
     GoalStatus,
     MoveToGoal,
     WorldRequest,
-    decode,
-    encode,
+    WorldState,
 )
-from pickplace.reference import ReferenceKind
-from pickplace.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.errors import RobotInUseError
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import MotionClient
 
 KEYS = Keys("crane")
 NEAR = (0.4, 0.1, 0.05)  # [m]
@@ -48,12 +48,12 @@ def harness(request: pytest.FixtureRequest, description) -> Harness:
         yield h
 
 
-def _world(bus, request: WorldRequest) -> object:
-    reply = bus.request(KEYS.world, encode(request), 2.0)
+def _world(bus: Bus, request: WorldRequest) -> WorldState | ErrorReply:
+    """The world reply, or the refusal as an ErrorReply (its text after the bus's prefix)."""
     try:
-        return decode(reply, ErrorReply)
-    except Exception:
-        return reply
+        return bus.request(KEYS.world, request, WorldState, 2.0)
+    except RequestRefusedError as exc:
+        return ErrorReply(str(exc).split("refused the request: ", 1)[1])
 
 
 def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
@@ -118,8 +118,10 @@ def test_only_the_client_that_sent_a_goal_may_cancel_it(harness: Harness) -> Non
     assert handle.accepted
     key = harness.keys.action("move_to", "cancel")
     for spoofed in ("", "someone-else"):
-        reply = harness.bus.request(key, encode(CancelRequest(handle.goal_id, spoofed)), 2.0)
-        assert decode(reply, CancelResponse).code is CancelCode.REJECTED
+        reply = harness.bus.request(
+            key, CancelRequest(handle.goal_id, spoofed), CancelResponse, 2.0
+        )
+        assert reply.code is CancelCode.REJECTED
     result = harness.result(handle)
     assert result.status is GoalStatus.SUCCEEDED
 

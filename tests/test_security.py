@@ -30,18 +30,17 @@ from security_helpers import (
     wait_for_peers,
 )
 
-from pickplace.bus import Keys
-from pickplace.description import load_description
-from pickplace.messages import (
+from pickplace.comm.bus import Keys
+from pickplace.comm.codec import decode, encode
+from pickplace.comm.messages import (
     GoalRequest,
     JointCommand,
     JointState,
     MoveToGoal,
     ReferenceMode,
-    decode,
-    encode,
 )
-from pickplace.reference import ReferenceKind
+from pickplace.model.description import load_description
+from pickplace.model.reference_kind import ReferenceKind
 
 pytestmark = pytest.mark.zenoh
 
@@ -138,7 +137,7 @@ def test_the_operator_moves_the_arm_over_tls(robot: Robot, watch: StateWatch) ->
     assert done.returncode == 0, done.stderr
     assert "result: succeeded" in done.stdout
     # the observer's own stream shows the arm there
-    from pickplace.arm import Arm
+    from pickplace.model.arm import Arm
 
     ee = Arm.default().ee_position(np.array(_latest(watch).q))
     assert float(np.linalg.norm(ee - [0.35, 0.05, 0.2])) < 0.02

@@ -6,7 +6,7 @@ import enum
 from dataclasses import dataclass
 from pathlib import Path
 
-from pickplace.bus import Keys
+from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError
 
 CA_FILE = "ca.crt"
@@ -140,6 +140,7 @@ def _rules(keys: Keys) -> dict[Identity, list[Rule]]:
         keys.action("*", "cancel"),
         keys.action("*", "get_result"),
         keys.world,
+        keys.lease,
     )
     alive = (f"{keys.root}/alive/**",)
     common = [

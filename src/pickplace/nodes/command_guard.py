@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pickplace.angles import nearest_equivalent
-from pickplace.arm import Arm
-from pickplace.description import RobotDescription
-from pickplace.ik import LIMIT_TOLERANCE
-from pickplace.messages import JointCommand, ReferenceMode
-from pickplace.reference import ReferenceKind
+from pickplace.comm.messages import JointCommand, ReferenceMode
+from pickplace.model.angles import nearest_equivalent
+from pickplace.model.arm import Arm
+from pickplace.model.description import RobotDescription
+from pickplace.model.ik import LIMIT_TOLERANCE
+from pickplace.model.reference_kind import ReferenceKind
 
 TABLE_MARGIN = 1e-6  # [m] a point this far below z = 0 counts as below the table
 PATH_SAMPLES = 50  # configurations checked along a smooth reference (straight in joint space)

@@ -13,16 +13,8 @@ from __future__ import annotations
 
 import threading
 
-from pickplace.bus import Bus, Closeable, Keys
-from pickplace.messages import (
-    ErrorReply,
-    LeaseAction,
-    LeaseRequest,
-    LeaseResponse,
-    MessageError,
-    decode,
-    encode,
-)
+from pickplace.comm.bus import Bus, Closeable, Keys
+from pickplace.comm.messages import LeaseAction, LeaseRequest, LeaseResponse
 
 TOKEN_GRACE = 0.5  # [s] wall a request waits for its client's liveliness token
 
@@ -45,7 +37,7 @@ class LeaseKeeper:
         self._holder_token: Closeable | None = None
         self._handles: list[Closeable] = [
             bus.watch_tokens(keys.clients_alive, self._on_client_token),
-            bus.serve(keys.lease, self._on_request),
+            bus.serve(keys.lease, LeaseRequest, self._on_request),
         ]
 
     @property
@@ -70,27 +62,23 @@ class LeaseKeeper:
                 return in_use_message(self._holder)
             return "take the robot's lease before changing its world"
 
-    def _on_request(self, data: bytes) -> bytes:
-        try:
-            request = decode(data, LeaseRequest)
-        except MessageError as exc:
-            return encode(ErrorReply(str(exc)))
+    def _on_request(self, request: LeaseRequest) -> LeaseResponse:
         client = request.client_id
         with self._lock:
             if request.action is LeaseAction.RELEASE:
                 if self._holder == client:
                     self._end()
-                return encode(LeaseResponse(False, self._holder))
+                return LeaseResponse(False, self._holder)
             # the asker's token and this request travel separately: give it a moment
             self._changed.wait_for(lambda: client in self._alive, TOKEN_GRACE)
             if not client or client not in self._alive:
-                return encode(LeaseResponse(False, self._holder))
+                return LeaseResponse(False, self._holder)
             if self._holder and self._holder != client:
-                return encode(LeaseResponse(False, self._holder))
+                return LeaseResponse(False, self._holder)
             if not self._holder:
                 self._holder = client
                 self._holder_token = self.bus.declare_token(self.keys.lease_holder(client))
-            return encode(LeaseResponse(True, self._holder))
+            return LeaseResponse(True, self._holder)
 
     def _end(self) -> None:
         """Free the lease (lock held)."""
