@@ -7,12 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-import zenoh
-from nodes_helpers import free_port
-from security_helpers import START_TIMEOUT, StateWatch, raw_config, spawner
 
 from pickplace.comm.bus import Keys
-from pickplace.comm.codec import decode, encode
 from pickplace.comm.local_bus import LocalBus
 from pickplace.comm.messages import JointCommand, JointState, ReferenceMode
 from pickplace.model.description import RobotDescription
@@ -117,30 +113,3 @@ def test_the_robot_node_refuses_a_bad_command_logs_it_and_holds(
     assert abs(last.q[0] - target[0]) > 0.1
     assert last.q[1] > description.lower[1] + 0.5
     bus.close()
-
-
-@pytest.mark.zenoh
-def test_a_raw_peer_putting_a_below_table_command_moves_nothing(tmp_path) -> None:
-    """The issue's first attack, on a robot process listening on plain TCP on loopback."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with spawner(tmp_path) as spawn:
-        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "10")
-        robot.wait_for_output("Ctrl-C stops")
-        session = zenoh.open(raw_config(endpoint))
-        try:
-            watch = StateWatch(session)
-            session.declare_subscriber(KEYS.joint_state, watch.on_sample)
-            assert watch.wait_for(1, START_TIMEOUT)
-            before = decode(watch.payloads[-1], JointState)
-            from pickplace.model.description import load_description
-
-            q = _below_table_q(load_description())
-            session.put(KEYS.joint_command, encode(_move(q)))
-            assert watch.wait_for(len(watch.payloads) + 50)
-            after = decode(watch.payloads[-1], JointState)
-        finally:
-            session.close()
-        assert after.t > before.t
-        assert float(np.max(np.abs(np.subtract(after.q, before.q)))) < 1e-3
-        assert min(after.q_ref[1] - q[1], after.q_ref[2] - q[2]) > 0.5  # not the bad target
-    assert "refused joint command" in robot.errors()

@@ -47,7 +47,9 @@ pytestmark = pytest.mark.zenoh
 KEYS = Keys("crane")
 NO_LINK_WINDOW = 2.0  # [s] wall a refused peer is given to (not) get a link
 STATES_AFTER = 50  # joint states (1 s simulated) watched after an attack
-MOVE_TOLERANCE = 1e-3  # [rad] "did not move": q within this of where it was
+MOVE_TOLERANCE = (
+    0.01  # [rad] "did not move": q within this (it may still settle); attacks aim 1 rad away
+)
 
 
 @dataclass

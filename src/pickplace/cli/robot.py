@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import time
+from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
@@ -13,7 +15,31 @@ from pickplace.cli.options import (
     positive,
 )
 from pickplace.cli.security import check_listen
+from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError, ExitCode
+
+if TYPE_CHECKING:
+    from pickplace.comm.zenoh_bus import ZenohBus
+
+DUPLICATE_WAIT = 2.0  # [s] wall: time to link with the configured peers and ask for a robot
+
+
+def refuse_duplicate(network: ZenohBus, keys: Keys, has_peers: bool) -> None:
+    """Refuse to start when a robot of the same name already answers on this network.
+
+    Only peers this session links with can be asked: with connect endpoints (or a config
+    file), wait up to DUPLICATE_WAIT for a link first; a robot that only listens has nobody
+    to ask yet (the one that later connects to it will refuse).
+    """
+    if has_peers:
+        deadline = time.monotonic() + DUPLICATE_WAIT
+        while network.peer_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)  # polling Zenoh's session info, which has no event to wait on
+    if network.peer_count() and network.live_tokens(keys.server_alive, DUPLICATE_WAIT):
+        raise ConfigError(
+            f"a robot named {keys.robot!r} already runs on this network; "
+            "give this one another --name"
+        )
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -22,6 +48,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
     import threading
 
     from pickplace.comm.bus import Keys
+    from pickplace.comm.local_bus import LocalBus
+    from pickplace.nodes.boundary import NetworkBoundary
     from pickplace.nodes.system import run_paced, start_robot_side
 
     arm = load_arm(args.robot)
@@ -32,8 +60,13 @@ def cmd_robot(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
-    with open_zenoh(args) as bus:
-        side = start_robot_side(bus, keys, arm.description)
+    network = open_zenoh(args)
+    with network:
+        refuse_duplicate(network, keys, bool(args.connect or args.zenoh_config))
+        # the nodes talk in process; only the action interface crosses the boundary
+        local = LocalBus()
+        side = start_robot_side(local, keys, arm.description)
+        boundary = NetworkBoundary(local, network, keys)
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
             f"robot {keys.robot!r} on {where} at {args.speed:g}x real time; Ctrl-C stops",
@@ -42,7 +75,9 @@ def cmd_robot(args: argparse.Namespace) -> int:
         try:
             run_paced(side.robot, args.speed, stop)
         finally:
+            boundary.close()
             side.close()
+            local.close()
     print("robot stopped", flush=True)
     return ExitCode.OK
 

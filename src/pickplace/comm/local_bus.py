@@ -51,15 +51,19 @@ class LocalBus(Bus):
         self._servers[key] = (kind, handler)
         return CallbackHandle(lambda: _forget(self._servers, key))
 
-    def request(self, key: str, message: Message, reply_kind: type[M], timeout: float) -> M:
+    def answer(self, key: str, message: Message) -> Message:
+        """The local server's reply to `message`, an ErrorReply included (for a bridge that
+        passes refusals on as they are); BusError if no server answers on `key`."""
         server = self._servers.get(key)
         if server is None:
             raise BusError(f"no server answers on {key}")
         kind, handler = server
         if isinstance(message, kind):
-            reply = handler(message)
-        else:
-            reply = ErrorReply(f"expected a {kind.__name__}, got a {type(message).__name__}")
+            return handler(message)
+        return ErrorReply(f"expected a {kind.__name__}, got a {type(message).__name__}")
+
+    def request(self, key: str, message: Message, reply_kind: type[M], timeout: float) -> M:
+        reply = self.answer(key, message)
         refused(reply)
         if not isinstance(reply, reply_kind):
             raise MessageError(

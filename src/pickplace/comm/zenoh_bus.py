@@ -116,6 +116,12 @@ class ZenohBus(Bus):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
 
+    def live_tokens(self, pattern: str, timeout: float) -> list[str]:
+        """Keys of the liveliness tokens matching `pattern` that peers report within
+        `timeout` [s] (a one-off query, unlike `watch_tokens`)."""
+        replies = self._session.liveliness().get(pattern, timeout=timeout)
+        return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+
     def peer_count(self) -> int:
         """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS
         handshake that failed: Zenoh then still opens the session, and retries silently)."""

@@ -1,0 +1,104 @@
+"""The network boundary of `pickplace robot`: a raw peer on plain TCP moves nothing.
+
+The robot process listens on 127.0.0.1 without TLS; a plain zenoh-python session (no
+pickplace code but the encoder of well-formed packets) puts what the robot's own nodes
+exchange in process: a joint command that the robot's checks would allow, a gripper command,
+a forged joint state from the far future. None of it reaches the nodes: the arm keeps its
+reference, a victim's running goal is not disturbed, and the robot stays available.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zenoh
+from nodes_helpers import free_port
+from security_helpers import START_TIMEOUT, WAIT, Process, StateWatch, raw_config, spawner
+
+from pickplace.comm.bus import Keys
+from pickplace.comm.codec import decode, encode
+from pickplace.comm.messages import (
+    ActionName,
+    GoalStatus,
+    GripAction,
+    GripCommand,
+    JointCommand,
+    JointState,
+    MoveToGoal,
+    ReferenceMode,
+)
+from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+from pickplace.model.description import load_description
+from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.motion_client import MotionClient
+
+pytestmark = pytest.mark.zenoh
+
+KEYS = Keys("crane")
+FAR = (-0.4, 0.0, 0.05)  # [m] joint 1 turns by pi: ~3.9 s simulated with a smooth reference
+
+
+def _forged_state() -> bytes:
+    zeros = (0.0,) * 6
+    return encode(JointState(1e9, zeros, zeros, zeros, zeros, (False,) * 6))
+
+
+def _safe_command() -> bytes:
+    """A MOVE the robot's own checks would let through: joint 1 turned by 1 rad."""
+    q = np.array(load_description().rest_q, dtype=float)
+    q[0] += 1.0
+    return encode(JointCommand(ReferenceMode.MOVE, ReferenceKind.STEP, tuple(q.tolist())))
+
+
+def _start(spawn) -> tuple[Process, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "10")
+    robot.wait_for_output("Ctrl-C stops")
+    return robot, endpoint
+
+
+def test_commands_put_by_a_raw_peer_reach_nobody(tmp_path) -> None:
+    with spawner(tmp_path) as spawn:
+        robot, endpoint = _start(spawn)
+        session = zenoh.open(raw_config(endpoint))
+        try:
+            watch = StateWatch(session)
+            session.declare_subscriber(KEYS.joint_state, watch.on_sample)
+            assert watch.wait_for(1, START_TIMEOUT)
+            before = decode(watch.payloads[-1], JointState)
+            session.put(KEYS.joint_command, _safe_command())
+            session.put(KEYS.grip_command, encode(GripCommand(1, GripAction.CLOSE)))
+            session.put(KEYS.joint_state, _forged_state())
+            assert watch.wait_for(len(watch.payloads) + 50)
+            after = decode(watch.payloads[-1], JointState)
+        finally:
+            session.close()
+        assert 0.9 < after.t - before.t < 1e3  # its own clock, not the forged one
+        assert after.q_ref == before.q_ref
+        assert after.grip_seq == before.grip_seq == 0
+        assert float(np.max(np.abs(np.subtract(after.q, before.q)))) < 1e-3
+        assert "refused joint command" not in robot.errors()  # it never got that far
+
+
+def test_a_forged_joint_state_does_not_abort_a_victims_goal(tmp_path) -> None:
+    with spawner(tmp_path) as spawn:
+        _, endpoint = _start(spawn)
+        with (
+            ZenohBus(ZenohOptions(connect=(endpoint,))) as bus,
+            MotionClient(bus, KEYS) as victim,
+        ):
+            assert victim.wait_for_server(START_TIMEOUT)
+            raw = zenoh.open(raw_config(endpoint))
+            try:
+                goal = MoveToGoal(0.01, 20.0, ReferenceKind.SMOOTH, position=FAR)
+                handle = victim.send(ActionName.MOVE_TO, goal)
+                assert handle.accepted, handle.reason
+                assert bus.wait_until(lambda: len(handle.feedback) >= 3, WAIT)
+                for _ in range(5):
+                    raw.put(KEYS.joint_state, _forged_state())
+            finally:
+                raw.close()
+            result = victim.wait(handle, WAIT)
+            assert result is not None
+            assert result.status is GoalStatus.SUCCEEDED, result
+            assert result.duration < 20.0
