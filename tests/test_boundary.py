@@ -102,3 +102,24 @@ def test_a_forged_joint_state_does_not_abort_a_victims_goal(tmp_path) -> None:
             assert result is not None
             assert result.status is GoalStatus.SUCCEEDED, result
             assert result.duration < 20.0
+
+
+def test_a_second_robot_of_the_same_name_refuses_to_start(tmp_path) -> None:
+    with spawner(tmp_path) as spawn:
+        first, endpoint = _start(spawn)
+        second = spawn(
+            "second",
+            *("robot", "--connect", endpoint, "--listen", f"tcp/127.0.0.1:{free_port()}"),
+        )
+        assert second.popen.wait(timeout=START_TIMEOUT) == 2
+        assert second.errors().strip() == (
+            "pickplace: error: a robot named 'crane' already runs on this network; "
+            "give this one another --name"
+        )
+        other = spawn(
+            "other",
+            *("robot", "--connect", endpoint, "--listen", f"tcp/127.0.0.1:{free_port()}"),
+            *("--name", "crane2"),
+        )
+        other.wait_for_output("Ctrl-C stops")  # another name is fine
+        assert first.popen.poll() is None

@@ -194,6 +194,9 @@ def test_a_second_demo_against_a_leased_robot_is_refused_and_the_first_finishes(
         assert second.returncode == 1, second.stderr
         assert second.stderr.startswith("pickplace: robot in use by demo-")
         assert len(second.stderr.strip().splitlines()) == 1
+        status = run_cli("status", "--connect", endpoint)
+        assert status.returncode == 0, status.stderr
+        assert "  lease: held by demo-" in status.stdout
         moved = run_cli("move", *map(str, NEAR), "--connect", endpoint)
         assert moved.returncode == 1
         assert "robot in use by demo-" in moved.stderr

@@ -282,3 +282,16 @@ def test_a_demo_over_tls_is_canceled_by_the_operator_not_the_observer(
         assert demo.popen.wait(timeout=WAIT + START_TIMEOUT) == 1
         report = json.loads((tmp_path / "out" / "report.json").read_text())
         assert report["canceled"] is True
+
+
+def test_the_observer_runs_status(robot: Robot) -> None:
+    done = run_cli(
+        *("status", "--connect", robot.endpoint, "--tls", str(robot.keys.good)),
+        *("--identity", "observer", "--wait", str(START_TIMEOUT)),
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == f"robot 'crane' at {robot.endpoint}"
+    q_line = next(line for line in lines if "q [rad] = " in line)
+    assert len(q_line.split("=", 1)[1].split(",")) == 6
+    assert "  lease: free" in lines

@@ -14,7 +14,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.cli import arm, cancel, demo, keys, move, robot, step
+from pickplace.cli import arm, cancel, demo, keys, move, robot, status, step
 from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError
 from pickplace.version import __version__
 
@@ -25,6 +25,7 @@ SUBCOMMANDS = (
     move,
     demo,
     cancel,
+    status,
     keys,
 )  # modules, in the order --help lists them
 
