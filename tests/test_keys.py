@@ -187,3 +187,12 @@ def test_the_access_control_is_valid_for_zenoh_and_denies_by_default() -> None:
         for name in policies[identity.value]:
             rule = rules[name]
             assert not ("ingress" in rule["flows"] and "put" in rule["messages"]), name
+
+
+def test_robot_refuses_a_config_file_that_listens_beyond_loopback(tmp_path: Path) -> None:
+    path = tmp_path / "zenoh.json5"
+    path.write_text(f'{{ mode: "peer", listen: {{ endpoints: ["tcp/0.0.0.0:{free_port()}"] }} }}')
+    done = run_cli("robot", "--zenoh-config", str(path))
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert "refusing to listen on tcp/0.0.0.0" in done.stderr

@@ -295,3 +295,21 @@ def test_the_observer_runs_status(robot: Robot) -> None:
     q_line = next(line for line in lines if "q [rad] = " in line)
     assert len(q_line.split("=", 1)[1].split(",")) == 6
     assert "  lease: free" in lines
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["demo", "status"])
+def test_demo_and_status_with_a_wrong_certificate_exit_2_naming_the_handshake(
+    robot: Robot, tmp_path: Path, command: str
+) -> None:
+    extra = ["--no-figures", "--out", str(tmp_path / "out")] if command == "demo" else []
+    done = run_cli(
+        command,
+        *("--connect", robot.endpoint, "--tls", str(robot.keys.other), *extra),
+        timeout=60.0,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert "TLS handshake" in lines[0]
+    assert not (tmp_path / "out" / "report.json").exists()

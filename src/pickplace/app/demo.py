@@ -33,7 +33,7 @@ from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import MotionClient, planner_id
+from pickplace.nodes.motion_client import MotionClient, planner_id, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.client_port import ClientPort
@@ -145,7 +145,7 @@ def run_task(
     say = options.progress
     with MotionClient(bus, keys, client_id=planner_id("demo")) as client:
         if not client.wait_for_server(SERVER_WAIT):
-            raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
+            raise ConfigError(unreached_message(keys.robot, SERVER_WAIT, bus))
         client.acquire_lease()  # one planner at a time; RobotInUseError names the holder
         _world(bus, keys, WorldRequest(pattern.start_bricks(), client.client_id))
         client.add_state_listener(recorder.add)

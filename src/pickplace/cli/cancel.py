@@ -28,7 +28,12 @@ def cmd_cancel(args: argparse.Namespace) -> int:
                 keys.task_cancel, TaskCancelRequest(args.reason), TaskCancelResponse, args.wait
             )
         except (BusError, MessageError) as exc:
-            print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
+            why = bus.link_diagnosis()
+            print(
+                f"pickplace: no planner of robot {keys.robot!r} answered: {exc}"
+                + (f" ({why})" if why else ""),
+                file=sys.stderr,
+            )
             return ExitCode.FAILED
     if answer.accepted:
         print(f"task of robot {keys.robot!r} canceled (it was in {answer.state.upper()})")

@@ -16,12 +16,11 @@ from pickplace.cli.options import (
     networked,
     open_zenoh,
     positive,
-    unreached,
 )
 from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import GoalHandle
+from pickplace.nodes.motion_client import GoalHandle, unreached_message
 
 
 def cmd_move(args: argparse.Namespace) -> int:
@@ -30,7 +29,6 @@ def cmd_move(args: argparse.Namespace) -> int:
 
     from pickplace.comm.bus import Keys
     from pickplace.comm.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
-    from pickplace.comm.zenoh_bus import ZenohBus
     from pickplace.nodes.motion_client import MotionClient, planner_id
     from pickplace.nodes.system import InProcessSystem
 
@@ -64,9 +62,7 @@ def cmd_move(args: argparse.Namespace) -> int:
             MotionClient(bus, keys, on_feedback=show, client_id=planner_id("move"))
         )
         if not client.wait_for_server(args.wait):
-            if isinstance(bus, ZenohBus):
-                raise unreached(args, bus, args.wait)
-            raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
+            raise ConfigError(unreached_message(keys.robot, args.wait, bus))
         observer = args.tls is not None and args.identity == "observer"
         if not observer:  # an observer may not ask; its goal below shows the robot refusing
             client.acquire_lease()  # RobotInUseError (exit 1) names the planner holding it

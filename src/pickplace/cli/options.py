@@ -6,13 +6,12 @@ import argparse
 import math
 from typing import TYPE_CHECKING
 
-from pickplace.cli.security import add_tls_options, tls_from_args, unreached_message
-from pickplace.errors import ConfigError
+from pickplace.cli.security import add_tls_options, tls_from_args
 from pickplace.model.arm import Arm
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
-    from pickplace.comm.zenoh_bus import ZenohBus
+    from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 
 
 def add_robot_option(parser: argparse.ArgumentParser) -> None:
@@ -91,27 +90,22 @@ def networked(args: argparse.Namespace) -> bool:
     return bool(args.listen or args.connect or args.zenoh_config)
 
 
-def open_zenoh(args: argparse.Namespace) -> ZenohBus:
-    """A Zenoh bus from the network options (imported here: only networked commands pay)."""
-    from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
+    """The session options the network flags ask for (TLS files checked)."""
+    from pickplace.comm.zenoh_bus import ZenohOptions
 
-    return ZenohBus(
-        ZenohOptions(
-            listen=tuple(args.listen),
-            connect=tuple(args.connect),
-            config_file=args.zenoh_config,
-            multicast_scouting=args.multicast,
-            tls=tls_from_args(args),
-            robot_name=args.name,
-        )
+    return ZenohOptions(
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        config_file=args.zenoh_config,
+        multicast_scouting=args.multicast,
+        tls=tls_from_args(args),
+        robot_name=args.name,
     )
 
 
-def unreached(args: argparse.Namespace, bus: ZenohBus, wait: float) -> ConfigError:
-    """The one-line error of a client whose robot never showed up (TLS failures named)."""
-    if bus.peer_count() > 0:
-        return ConfigError(
-            f"no robot {args.name!r} answered within {wait:g} s (a session is up, but no motion "
-            "server of that name is visible to this identity)"
-        )
-    return ConfigError(unreached_message(args.name, args.connect, tls_from_args(args), wait))
+def open_zenoh(args: argparse.Namespace) -> ZenohBus:
+    """A Zenoh bus from the network options (imported here: only networked commands pay)."""
+    from pickplace.comm.zenoh_bus import ZenohBus
+
+    return ZenohBus(zenoh_options(args))

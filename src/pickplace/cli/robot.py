@@ -13,6 +13,7 @@ from pickplace.cli.options import (
     networked,
     open_zenoh,
     positive,
+    zenoh_options,
 )
 from pickplace.cli.security import check_listen
 from pickplace.comm.bus import Keys
@@ -56,7 +57,10 @@ def cmd_robot(args: argparse.Namespace) -> int:
     keys = Keys(args.name)
     if not networked(args):
         raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
-    check_listen(args.listen, args.tls is not None, args.insecure)
+    from pickplace.comm.zenoh_bus import listen_endpoints
+
+    # the config file's endpoints count too: the rule holds however they were given
+    check_listen(list(listen_endpoints(zenoh_options(args))), args.tls is not None, args.insecure)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())

@@ -6,14 +6,10 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
-import socket
 import sys
-from pathlib import Path
 
 from pickplace.comm.security import Identity, TlsOptions, tls_options
 from pickplace.errors import ConfigError
-
-PROBE_TIMEOUT = 1.0  # [s] TCP connect probe that tells "nothing listens" from "TLS refused"
 
 
 def add_tls_options(group: argparse._ArgumentGroup, client: bool) -> None:
@@ -82,31 +78,3 @@ def check_listen(endpoints: list[str], tls: bool, insecure: bool) -> None:
         file=sys.stderr,
         flush=True,
     )
-
-
-def _tcp_open(endpoint: str) -> bool:
-    """Whether something accepts TCP connections at the endpoint (nothing is sent)."""
-    host = _host(endpoint)
-    port = endpoint.split("#", 1)[0].rsplit(":", 1)[-1]
-    if host is None or not port.isdigit():
-        return False
-    try:
-        with socket.create_connection((host, int(port)), timeout=PROBE_TIMEOUT):
-            return True
-    except OSError:
-        return False
-
-
-def unreached_message(robot: str, endpoints: list[str], tls: TlsOptions | None, wait: float) -> str:
-    """Why no robot answered, as one line; says when the TLS handshake or trust failed."""
-    where = ", ".join(endpoints) or "the configured endpoints"
-    if tls is None:
-        return f"no robot {robot!r} answered within {wait:g} s at {where}"
-    listening = [e for e in endpoints if _tcp_open(e)]
-    if listening:
-        return (
-            f"TLS handshake with {', '.join(listening)} failed within {wait:g} s: the robot's "
-            f"certificate is not trusted by {Path(tls.ca)} or the robot does not trust "
-            f"{Path(tls.certificate)} (another authority, expired, or not yet valid)"
-        )
-    return f"no robot {robot!r} answered within {wait:g} s: nothing listens at {where}"

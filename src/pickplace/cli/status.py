@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from pickplace.cli.options import add_bus_options, networked, open_zenoh, positive, unreached
+from pickplace.cli.options import add_bus_options, networked, open_zenoh, positive
 from pickplace.errors import ConfigError, ExitCode
 
 LEASE_QUERY_TIMEOUT = 1.0  # [s] wall: the robot's answer to "who holds the lease?"
@@ -18,6 +18,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     """Print the robot's name, joint positions and lease holder once; exit 0."""
     from pickplace.comm.bus import Keys
     from pickplace.comm.messages import JointState
+    from pickplace.nodes.motion_client import unreached_message
 
     if not networked(args):
         raise ConfigError("pickplace status needs --connect ENDPOINT (where the robot listens)")
@@ -33,7 +34,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         bus.subscribe(keys.joint_state, JointState, on_state)
         bus.watch_tokens(keys.server_alive, lambda key, alive: server.set() if alive else None)
         if not bus.wait_until(lambda: server.is_set() and "state" in seen, args.wait):
-            raise unreached(args, bus, args.wait)
+            raise ConfigError(unreached_message(keys.robot, args.wait, bus))
         holders = bus.live_tokens(keys.lease_holders, LEASE_QUERY_TIMEOUT)
     state = seen["state"]
     print(f"robot {keys.robot!r} at {', '.join(args.connect) or args.zenoh_config}")

@@ -145,6 +145,11 @@ class Bus(abc.ABC):
     def close(self) -> None:
         """Release everything this bus holds."""
 
+    def link_diagnosis(self) -> str:
+        """Why a peer may not have answered, as a phrase for an error line ("" if nothing is
+        known: in process, or a network link is up)."""
+        return ""
+
     def __enter__(self) -> Bus:
         return self
 

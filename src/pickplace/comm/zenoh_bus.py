@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -84,6 +85,33 @@ def _config(options: ZenohOptions) -> zenoh.Config:
     return config
 
 
+PROBE_TIMEOUT = 1.0  # [s] TCP connect probe of a diagnosis (nothing is sent)
+
+
+def _tcp_open(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at a tcp/ or tls/ endpoint."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls"):
+        return False
+    address = address.split("#", 1)[0]
+    host, _, port = address.rpartition(":")
+    if not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT):
+            return True
+    except OSError:
+        return False
+
+
+def listen_endpoints(options: ZenohOptions) -> tuple[str, ...]:
+    """Every endpoint a session with `options` would listen on, the config file's included."""
+    value = json.loads(_config(options).get_json("listen/endpoints"))
+    if isinstance(value, dict):  # per mode: a peer's
+        value = value.get("peer", [])
+    return tuple(str(e) for e in value)
+
+
 def _has_listen(config: zenoh.Config) -> bool:
     """Whether the config names its own listen endpoints (not Zenoh's listen-everywhere
     default, which `get_json` reports when the file has no listen section)."""
@@ -111,6 +139,7 @@ class ZenohBus(Bus):
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise ConfigError(f"cannot open Zenoh session: {_one_line(exc)}") from None
+        self._options = options
         self._changed = threading.Condition()
         self._entities: list[Closeable] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -121,6 +150,26 @@ class ZenohBus(Bus):
         `timeout` [s] (a one-off query, unlike `watch_tokens`)."""
         replies = self._session.liveliness().get(pattern, timeout=timeout)
         return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+
+    def link_diagnosis(self) -> str:
+        """ "" when a link with a peer is up; else what the connect endpoints tell: with TLS,
+        a port that accepts TCP but gave no session means the handshake failed (Zenoh opens
+        the session anyway and retries silently, so this is the only sign)."""
+        if self.peer_count() > 0:
+            return ""
+        endpoints = list(self._options.connect)
+        where = ", ".join(endpoints) or "no connect endpoint"
+        listening = [e for e in endpoints if _tcp_open(e)]
+        tls = self._options.tls
+        if tls is not None and listening:
+            return (
+                f"the TLS handshake with {', '.join(listening)} failed: the robot's "
+                f"certificate is not trusted by {tls.ca} or the robot does not trust "
+                f"{tls.certificate} (another authority, expired, or not yet valid)"
+            )
+        if listening:
+            return f"something listens at {', '.join(listening)} but no Zenoh session came up"
+        return f"nothing listens at {where}"
 
     def peer_count(self) -> int:
         """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS

@@ -65,6 +65,12 @@ class GoalHandle:
         return not self.accepted or self.result is not None
 
 
+def unreached_message(robot: str, wait: float, bus: Bus) -> str:
+    """One line for a robot that did not show up; names a failed TLS handshake if so."""
+    why = bus.link_diagnosis()
+    return f"no robot {robot!r} answered within {wait:g} s" + (f": {why}" if why else "")
+
+
 def planner_id(role: str) -> str:
     """A client id people can read in `robot in use by <id>`: role, host, process, nonce."""
     host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:40] or "host"
