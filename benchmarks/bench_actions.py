@@ -53,7 +53,6 @@ from pickplace.comm.messages import (
     JointState,
     MoveToGoal,
     as_vector,
-    decode,
 )
 from pickplace.comm.security import Identity, TlsOptions
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
@@ -219,10 +218,10 @@ class Throughput:
 
 
 def measure_joint_states(bus: ZenohBus, keys: Keys, seconds: float) -> Throughput:
-    """Joint states received on `bus` over `seconds` of wall time (decoded afterwards)."""
-    received: list[tuple[float, bytes]] = []
+    """Joint states received on `bus` over `seconds` of wall time."""
+    received: list[tuple[float, JointState]] = []
     subscription = bus.subscribe(
-        keys.joint_state, lambda data: received.append((time.perf_counter(), data))
+        keys.joint_state, JointState, lambda state: received.append((time.perf_counter(), state))
     )
     try:
         time.sleep(seconds)  # the measurement window itself, not a readiness wait
@@ -231,7 +230,7 @@ def measure_joint_states(bus: ZenohBus, keys: Keys, seconds: float) -> Throughpu
     samples = list(received)
     if len(samples) < 2:
         raise RuntimeError(f"only {len(samples)} joint states in {seconds:g} s")
-    first, last = decode(samples[0][1], JointState), decode(samples[-1][1], JointState)
+    first, last = samples[0][1], samples[-1][1]
     return Throughput(len(samples), samples[-1][0] - samples[0][0], last.t - first.t)
 
 
