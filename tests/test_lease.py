@@ -181,11 +181,13 @@ def test_a_second_demo_against_a_leased_robot_is_refused_and_the_first_finishes(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with spawner(tmp_path) as spawn:
-        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "10")
+        # 5x real time: the pyramid's ~45 s simulated leave ~9 s for the others to try
+        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "5")
         robot.wait_for_output("Ctrl-C stops")
         first = spawn(
             "first",
-            *("demo", "--connect", endpoint, "--no-figures", "--out", str(tmp_path / "first")),
+            *("demo", "--pattern", "pyramid", "--connect", endpoint),
+            *("--no-figures", "--out", str(tmp_path / "first")),
         )
         first.wait_for_output("SELECT -> PICK")
         second = run_cli(

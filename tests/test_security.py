@@ -1,6 +1,6 @@
 """Mutual TLS and access control against a real robot process on 127.0.0.1.
 
-One robot subprocess (`pickplace robot --tls`, 10x real time) serves the whole module. Each
+One robot subprocess (`pickplace robot --tls`, 5x real time) serves the whole module. Each
 attack is made the way a hostile peer would make it, by a raw zenoh-python session or the
 CLI with the wrong certificates; afterwards a raw observer session checks that the arm did
 not move: the controller's reference q_ref is exactly what it was, and q is within 1e-3 rad.
@@ -66,7 +66,8 @@ def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Robot]:
     with spawner(root) as spawn:
         process = spawn(
             "robot",
-            *("robot", "--listen", endpoint, "--tls", str(keys.good), "--speed", "10"),
+            # 5x real time: a pyramid demo (~45 s simulated) runs ~9 s, time to cancel it
+            *("robot", "--listen", endpoint, "--tls", str(keys.good), "--speed", "5"),
         )
         process.wait_for_output("Ctrl-C stops")
         yield Robot(endpoint, keys)
