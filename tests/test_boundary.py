@@ -1,5 +1,7 @@
 """The network boundary of `pickplace robot`: a raw peer on plain TCP moves nothing.
 
+First in process, the network side played by a second LocalBus; then for real:
+
 The robot process listens on 127.0.0.1 without TLS; a plain zenoh-python session (no
 pickplace code but the encoder of well-formed packets) puts what the robot's own nodes
 exchange in process: a joint command that the robot's checks would allow, a gripper command,
@@ -9,6 +11,9 @@ reference, a victim's running goal is not disturbed, and the robot stays availab
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 import zenoh
@@ -17,6 +22,7 @@ from security_helpers import START_TIMEOUT, WAIT, Process, StateWatch, raw_confi
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.codec import decode, encode
+from pickplace.comm.local_bus import LocalBus
 from pickplace.comm.messages import (
     ActionName,
     GoalStatus,
@@ -30,11 +36,12 @@ from pickplace.comm.messages import (
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.model.description import load_description
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.boundary import NetworkBoundary
 from pickplace.nodes.motion_client import MotionClient
-
-pytestmark = pytest.mark.zenoh
+from pickplace.nodes.system import RobotSide, start_robot_side
 
 KEYS = Keys("crane")
+NEAR = (0.4, 0.1, 0.05)  # [m] reachable at table height
 FAR = (-0.4, 0.0, 0.05)  # [m] joint 1 turns by pi: ~3.9 s simulated with a smooth reference
 
 
@@ -57,6 +64,57 @@ def _start(spawn) -> tuple[Process, str]:
     return robot, endpoint
 
 
+@contextlib.contextmanager
+def _bridged(description) -> Iterator[tuple[LocalBus, RobotSide]]:
+    """The robot side on its own bus, bridged to a second LocalBus standing in for the
+    network (inline and deterministic; the Zenoh tests below use the real thing)."""
+    local, network = LocalBus(), LocalBus()
+    side = start_robot_side(local, KEYS, description)
+    boundary = NetworkBoundary(local, network, KEYS)
+    network.add_spinner(side.robot.tick)
+    try:
+        yield network, side
+    finally:
+        boundary.close()
+        side.close()
+        local.close()
+        network.close()
+
+
+def test_only_the_action_interface_crosses_the_boundary(description) -> None:
+    with _bridged(description) as (network, side):
+        states: list[JointState] = []
+        network.subscribe(KEYS.joint_state, JointState, states.append)
+        with MotionClient(network, KEYS, client_id="planner") as client:
+            assert client.wait_for_server(WAIT)
+            client.acquire_lease()
+            # what the robot's nodes exchange, put on the network side, reaches nobody
+            q = np.array(description.rest_q, dtype=float)
+            q[0] += 1.0
+            network.publish(
+                KEYS.joint_command,
+                JointCommand(ReferenceMode.MOVE, ReferenceKind.STEP, tuple(q.tolist())),
+            )
+            network.publish(KEYS.grip_command, GripCommand(1, GripAction.CLOSE))
+            for _ in range(25):
+                side.robot.tick()
+            assert states[-1].q_ref == tuple(description.rest_q)
+            assert states[-1].grip_seq == 0
+            # the actions do cross, and their feedback and result come back
+            handle = client.send(ActionName.MOVE_TO, MoveToGoal(0.01, 10.0, position=NEAR))
+            assert handle.accepted, handle.reason
+            result = client.wait(handle, WAIT)
+            assert result is not None and result.status is GoalStatus.SUCCEEDED
+            assert handle.feedback
+            holders: list[tuple[str, bool]] = []
+            network.watch_tokens(KEYS.lease_holders, lambda k, a: holders.append((k, a)))
+            assert holders == [(KEYS.lease_holder("planner"), True)]
+        # the client's token went on the network side: the lease ends on the robot side
+        assert side.lease.holder == ""
+        assert holders[-1] == (KEYS.lease_holder("planner"), False)
+
+
+@pytest.mark.zenoh
 def test_commands_put_by_a_raw_peer_reach_nobody(tmp_path) -> None:
     with spawner(tmp_path) as spawn:
         robot, endpoint = _start(spawn)
@@ -80,6 +138,7 @@ def test_commands_put_by_a_raw_peer_reach_nobody(tmp_path) -> None:
         assert "refused joint command" not in robot.errors()  # it never got that far
 
 
+@pytest.mark.zenoh
 def test_a_forged_joint_state_does_not_abort_a_victims_goal(tmp_path) -> None:
     with spawner(tmp_path) as spawn:
         _, endpoint = _start(spawn)
@@ -104,6 +163,7 @@ def test_a_forged_joint_state_does_not_abort_a_victims_goal(tmp_path) -> None:
             assert result.duration < 20.0
 
 
+@pytest.mark.zenoh
 def test_a_second_robot_of_the_same_name_refuses_to_start(tmp_path) -> None:
     with spawner(tmp_path) as spawn:
         first, endpoint = _start(spawn)

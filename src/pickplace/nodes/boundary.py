@@ -63,10 +63,10 @@ class NetworkBoundary:
         self.local = local
         self.network = network
         self.keys = keys
-        # token bookkeeping: callbacks come on Zenoh's threads, and inline from the local bus
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()  # token bookkeeping: callbacks come on Zenoh's threads
         self._inbound_tokens: dict[str, Closeable] = {}
         self._outbound_tokens: dict[str, Closeable] = {}
+        self._declaring: dict[str, bool] = {}  # key -> vanished meanwhile
         self._handles: list[Closeable] = []
         for key, kind in bridged_topics(keys):
             self._handles.append(local.subscribe(key, kind, self._publisher(key)))
@@ -95,13 +95,35 @@ class NetworkBoundary:
         self._mirror(self.network, self._outbound_tokens, key, alive)
 
     def _mirror(self, target: Bus, held: dict[str, Closeable], key: str, alive: bool) -> None:
+        """Declare or drop the copy of token `key` on `target`.
+
+        The declaring happens outside the lock: on the local bus it calls the nodes' watchers
+        inline, and they take their own locks, which a node may hold while it declares a
+        token that comes back here (the lease holder's). A token that vanishes while its copy
+        is being declared is dropped right after.
+        """
+        token: Closeable | None = None
         with self._lock:
-            if alive and key not in held:
-                held[key] = target.declare_token(key)
+            if alive:
+                if key in held or key in self._declaring:
+                    return
+                self._declaring[key] = False
+            elif key in self._declaring:
+                self._declaring[key] = True  # gone before its copy exists: drop it after
                 return
-            token = None if alive else held.pop(key, None)
-        if token is not None:
-            token.close()  # outside the lock: the local bus calls its watchers inline
+            else:
+                token = held.pop(key, None)
+        if not alive:
+            if token is not None:
+                token.close()
+            return
+        token = target.declare_token(key)
+        with self._lock:
+            vanished = self._declaring.pop(key)
+            if not vanished:
+                held[key] = token
+        if vanished:
+            token.close()
 
     def close(self) -> None:
         """Stop bridging; the mirrored tokens go."""
