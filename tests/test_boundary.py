@@ -1,8 +1,7 @@
 """The network boundary of `pickplace robot`: a raw peer on plain TCP moves nothing.
 
-First in process, the network side played by a second LocalBus; then for real:
-
-The robot process listens on 127.0.0.1 without TLS; a plain zenoh-python session (no
+First in process, the network side played by a second LocalBus; then for real: the robot
+process listens on 127.0.0.1 without TLS, and a plain zenoh-python session (no
 pickplace code but the encoder of well-formed packets) puts what the robot's own nodes
 exchange in process: a joint command that the robot's checks would allow, a gripper command,
 a forged joint state from the far future. None of it reaches the nodes: the arm keeps its
