@@ -118,6 +118,16 @@ def test_tls_options_name_a_missing_file(tmp_path: Path) -> None:
         tls_options(tmp_path / "k", "admin")
 
 
+def test_a_private_key_others_may_read_is_refused(tmp_path: Path) -> None:
+    assert main(["keys", "init", str(tmp_path / "k")]) == 0
+    key = tmp_path / "k" / "operator.key"
+    key.chmod(0o644)
+    with pytest.raises(Exception, match=r"operator\.key may be read by others \(mode 0644\)"):
+        tls_options(tmp_path / "k", "operator")
+    key.chmod(0o600)
+    assert tls_options(tmp_path / "k", "operator").private_key == key
+
+
 def test_with_tls_a_plain_tcp_endpoint_is_refused(tmp_path: Path, capsys) -> None:
     assert main(["keys", "init", str(tmp_path / "k")]) == 0
     code = main(

@@ -68,6 +68,11 @@ def tls_options(directory: str | Path, identity: str) -> TlsOptions:
             raise ConfigError(f"--tls: cannot read {path}: {exc.strerror}") from None
         if b"-----BEGIN " not in head:
             raise ConfigError(f"--tls: {path} is not a PEM file")
+    mode = options.private_key.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ConfigError(
+            f"--tls: {options.private_key} may be read by others (mode {mode:04o}); chmod 600 it"
+        )
     return options
 
 
