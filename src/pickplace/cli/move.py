@@ -67,7 +67,7 @@ def cmd_move(args: argparse.Namespace) -> int:
         if not observer:  # an observer may not ask; its goal below shows the robot refusing
             client.acquire_lease()  # RobotInUseError (exit 1) names the planner holding it
         handle = client.send(ActionName.MOVE_TO, goal)
-        if not handle.accepted and handle.code is ErrorCode.SERVER_LOST and args.tls:
+        if not handle.accepted and handle.code is ErrorCode.SERVER_LOST and observer:
             # the robot is there (its token and state arrived) but the goal got no answer:
             # its access control drops requests this identity may not make
             raise ConfigError(
