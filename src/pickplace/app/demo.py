@@ -30,11 +30,14 @@ from pickplace.comm.messages import (
     WorldState,
 )
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm
+from pickplace.model.arm import Arm, description_of
+from pickplace.model.brick import Brick
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient, planner_id, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
+from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.client_port import ClientPort
 from pickplace.task.pattern import Pattern
@@ -57,7 +60,7 @@ def _quiet(line: str) -> None:
 class DemoOptions:
     """How to run the task; the defaults run the seed arm in process, silently."""
 
-    robot: RobotDescription | None = None  # None: the shipped seed arm
+    robot: Arm | RobotDescription | None = None  # None: the seed arm; kept as a description
     reference: ReferenceKind = ReferenceKind.STEP
     max_retries: int = 2  # per phase, before the brick fails
     robot_name: str = DEFAULT_ROBOT_NAME
@@ -66,8 +69,20 @@ class DemoOptions:
     figures: bool = True  # with `out`: also the four PNGs
     handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
+    # in process only: the robot's plant and controller (None: ideal plant; the description's)
+    plant_options: PlantOptions | None = None
+    controller: ControllerKind | None = None
 
     def __post_init__(self) -> None:
+        if self.robot is not None:  # frozen means frozen: keep the immutable description only
+            object.__setattr__(self, "robot", description_of(self.robot))
+        if not isinstance(self.reference, ReferenceKind):
+            kinds = ", ".join(k.value for k in ReferenceKind)
+            raise ConfigError(
+                f"reference must be a ReferenceKind ({kinds}), got {self.reference!r}"
+            )
+        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int):
+            raise ConfigError(f"retries must be an integer, got {self.max_retries!r}")
         if self.max_retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
         if self.speed is not None and not self.speed > 0:
@@ -85,13 +100,19 @@ def run_demo(
     Raises `ConfigError` when the robot cannot be reached or refuses the bricks.
     """
     options = options or DemoOptions()
-    description = options.robot or load_description()
+    description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
     with ExitStack() as stack:
         bus: Bus
         if bus_factory is None:
             system = stack.enter_context(
-                InProcessSystem(description, options.robot_name, speed=options.speed)
+                InProcessSystem(
+                    description,
+                    options.robot_name,
+                    plant_options=options.plant_options,
+                    speed=options.speed,
+                    controller=options.controller,
+                )
             )
             bus, keys = system.bus, system.keys
         else:
@@ -159,8 +180,8 @@ def run_task(
             if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
                 where = f" brick {order[brick.name]} of {count} ({brick.name})"
             say(
-                f"  t = {transition.t:6.2f} s  {transition.source.label:>8} -> "
-                f"{transition.target.label:<8}{where}"
+                f"  t = {transition.t:6.2f} s  {transition.source.name:>8} -> "
+                f"{transition.target.name:<8}{where}"
             )
 
         runner = TaskRunner(
@@ -193,22 +214,33 @@ def run_task(
         t_end = runner.port.now()
         final = _world(bus, keys, WorldRequest())
     wall = time.perf_counter() - wall_start
-    return _report(pattern, description, options, runner, recorder, final, t_end - t_start, wall)
+    return build_report(
+        pattern,
+        description,
+        options.reference,
+        runner,
+        recorder,
+        final.bricks,
+        t_end - t_start,
+        wall,
+    )
 
 
-def _report(
+def build_report(
     pattern: Pattern,
     description: RobotDescription,
-    options: DemoOptions,
+    reference: ReferenceKind,
     runner: TaskRunner,
     recorder: Recorder,
-    final: WorldState,
+    final: tuple[Brick, ...],
     task_time: float,
     wall: float,
 ) -> Report:
+    """The report of a finished task from its runner and recording; `final` is where the
+    bricks ended (the bus path and the direct port both build it here)."""
     arm = Arm(description)
     log = recorder.log(arm)
-    final_bricks = {b.name: b for b in final.bricks}
+    final_bricks = {b.name: b for b in final}
     bricks = []
     for task in pattern.bricks:
         record = runner.records[task.name]
@@ -225,7 +257,7 @@ def _report(
         schema_version=REPORT_SCHEMA_VERSION,
         pickplace_version=__version__,
         pattern=pattern.name,
-        reference=options.reference,
+        reference=reference,
         task_time_s=float(task_time),
         wall_time_s=float(wall),
         bricks=tuple(bricks),
@@ -238,7 +270,7 @@ def _report(
         transitions=tuple(runner.transitions),
         reach_threshold_m=description.reach_threshold,
         log=log,
-        final_bricks=tuple(final.bricks),
+        final_bricks=tuple(final),
         goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
         violations=tuple(violations),
         description=description,
@@ -257,9 +289,7 @@ def write_outputs(report: Report, out: Path, figures: bool = True) -> list[Path]
 
         log, name = report.log, report.pattern
         events = [
-            (tr.t, tr.target.label)
-            for tr in report.transitions
-            if tr.target is not TaskState.SELECT
+            (tr.t, tr.target.name) for tr in report.transitions if tr.target is not TaskState.SELECT
         ]
         q_end = log.q[-1] if len(log.t) else report.description.rest_q
         scene = scene_figure(

@@ -6,8 +6,10 @@ import argparse
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_controller_option,
     add_reference_option,
     add_robot_option,
+    controller_of,
     load_arm,
     networked,
     open_zenoh,
@@ -48,6 +50,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--speed applies in process; a remote robot runs at the speed "
             "`pickplace robot --speed N` was started with"
         )
+    if networked(args) and args.controller is not None:
+        raise ConfigError(
+            "--controller applies in process; a remote robot runs the controller "
+            "`pickplace robot --controller` was started with"
+        )
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     options = DemoOptions(
@@ -60,6 +67,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         handle_sigint=True,
         progress=lambda line: print(line, flush=True),
+        controller=controller_of(args),
     )
     factory = (lambda: open_zenoh(args)) if networked(args) else None
     report = run_demo(pattern, options, factory)
@@ -106,4 +114,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="in process, simulate at most N times real time (default: as fast as possible)",
     )
+    add_controller_option(demo)
     demo.set_defaults(run=cmd_demo)

@@ -14,20 +14,12 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.cli import arm, cancel, demo, keys, move, robot, status, step
+from pickplace.cli import arm, cancel, demo, keys, move, robot, status, step, sweep
 from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError
 from pickplace.version import __version__
 
-SUBCOMMANDS = (
-    arm,
-    step,
-    robot,
-    move,
-    demo,
-    cancel,
-    status,
-    keys,
-)  # modules, in the order --help lists them
+# modules, in the order --help lists them
+SUBCOMMANDS = (arm, step, robot, move, demo, sweep, cancel, status, keys)
 
 
 class _Parser(argparse.ArgumentParser):

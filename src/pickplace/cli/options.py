@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli.security import add_tls_options, tls_from_args
 from pickplace.model.arm import Arm
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -115,3 +116,19 @@ def open_zenoh(args: argparse.Namespace) -> ZenohBus:
     from pickplace.comm.zenoh_bus import ZenohBus
 
     return ZenohBus(zenoh_options(args))
+
+
+def add_controller_option(parser: argparse.ArgumentParser) -> None:
+    """`--controller seed|robust` (default: the description's)."""
+    parser.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind],
+        default=None,
+        help="seed: the seed's computed torque; robust: plus a disturbance observer "
+        "(default: the description's, seed)",
+    )
+
+
+def controller_of(args: argparse.Namespace) -> ControllerKind | None:
+    """The `--controller` asked for, or None for the description's."""
+    return None if args.controller is None else ControllerKind(args.controller)

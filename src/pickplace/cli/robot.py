@@ -8,7 +8,9 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli.options import (
     add_bus_options,
+    add_controller_option,
     add_robot_option,
+    controller_of,
     load_arm,
     networked,
     open_zenoh,
@@ -69,7 +71,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         refuse_duplicate(network, keys, bool(args.connect or args.zenoh_config))
         # the nodes talk in process; only the action interface crosses the boundary
         local = LocalBus()
-        side = start_robot_side(local, keys, arm.description)
+        side = start_robot_side(local, keys, arm.description, controller=controller_of(args))
         boundary = NetworkBoundary(local, network, keys)
         where = ", ".join(args.listen + args.connect) or args.zenoh_config
         print(
@@ -103,4 +105,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="simulate at N times real time (default: 1)",
     )
+    add_controller_option(robot)
     robot.set_defaults(run=cmd_robot)

@@ -1,8 +1,10 @@
 """`Bus` in one process: the message objects themselves, handed over inline and in order.
 
 Nothing is encoded: messages are frozen dataclasses of plain values, so every subscriber can
-share one object. A waiter drives the registered spinners (the robot's tick), so a run is
-deterministic and goes as fast as the simulation.
+share one object. A request meets the same field checks as over Zenoh (`codec.check`, on the
+object, no JSON), so a server sees the same requests on both buses. A waiter drives the
+registered spinners (the robot's tick), so a run is deterministic and goes as fast as the
+simulation.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pickplace.comm.bus import (
     key_matches,
     refused,
 )
+from pickplace.comm.codec import check
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.errors import ConfigError
 
@@ -58,9 +61,13 @@ class LocalBus(Bus):
         if server is None:
             raise BusError(f"no server answers on {key}")
         kind, handler = server
-        if isinstance(message, kind):
-            return handler(message)
-        return ErrorReply(f"expected a {kind.__name__}, got a {type(message).__name__}")
+        if not isinstance(message, kind):
+            return ErrorReply(f"expected a {kind.__name__}, got a {type(message).__name__}")
+        try:
+            check(message)
+        except MessageError as exc:
+            return ErrorReply(str(exc))
+        return handler(message)
 
     def request(self, key: str, message: Message, reply_kind: type[M], timeout: float) -> M:
         reply = self.answer(key, message)

@@ -19,13 +19,14 @@ from typing import Any, NoReturn
 import numpy as np
 
 from pickplace.errors import DescriptionError
+from pickplace.model.controller_kind import ControllerKind
 
 N_JOINTS = 6
 
 # Tuples, not sets: missing keys are reported in this order, the same in every process.
 _TOP_KEYS = ("name", "control", "payload", "rest", "joint")
 _CONTROL_KEYS = ("rate_hz", "reach_threshold")
-_CONTROL_OPTIONAL = ("max_goal_timeout",)
+_CONTROL_OPTIONAL = ("controller", "max_goal_timeout")
 DEFAULT_MAX_GOAL_TIMEOUT = 120.0  # [s] simulated; the longest shipped move takes ~4 s
 _PAYLOAD_KEYS = ("mass",)
 _REST_KEYS = ("q",)
@@ -92,6 +93,7 @@ class RobotDescription:
     payload_mass: float  # [kg] point mass at the end effector while carrying
     rest_q: np.ndarray  # [rad] (6,) rest configuration, read-only
     source: str  # where the description was read from
+    controller: ControllerKind = ControllerKind.SEED  # the joint controller it runs with
     # [s] simulated: the motion server rejects goals whose timeout is longer
     max_goal_timeout: float = DEFAULT_MAX_GOAL_TIMEOUT
 
@@ -194,6 +196,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         payload_mass=reader.number(payload, "mass", "payload.mass", non_negative=True),
         rest_q=_readonly(rest_q, (N_JOINTS,)),
         source=source,
+        controller=reader.controller(control),
         max_goal_timeout=(
             reader.number(control, "max_goal_timeout", "control.max_goal_timeout", positive=True)
             if "max_goal_timeout" in control
@@ -219,6 +222,13 @@ class _Reader:
         for key in table:
             if key not in allowed:
                 self.fail(f"{prefix}{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+    def controller(self, control: Mapping[str, Any]) -> ControllerKind:
+        value = control.get("controller", ControllerKind.SEED.value)
+        kinds = [k.value for k in ControllerKind]
+        if value not in kinds:
+            self.fail("control.controller", f"must be one of {', '.join(kinds)}, got {value!r}")
+        return ControllerKind(value)
 
     def table(self, raw: Mapping[str, Any], key: str) -> Mapping[str, Any]:
         value = raw[key]

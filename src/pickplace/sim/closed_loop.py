@@ -14,6 +14,7 @@ import numpy as np
 
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm, description_of
+from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.sim.controller import ComputedTorqueController, ControlOutput, Gains
 from pickplace.sim.log import SimulationLog
@@ -25,10 +26,14 @@ from pickplace.sim.reference import (
     StopReference,
     make_reference,
 )
+from pickplace.sim.robust_controller import RobustController
 
 
 class ClosedLoop:
-    """A plant driven by the computed-torque controller towards the current reference."""
+    """A plant driven by the computed-torque controller towards the current reference.
+
+    `controller` picks the seed's or the robust controller (None: the description's).
+    """
 
     def __init__(
         self,
@@ -38,13 +43,19 @@ class ClosedLoop:
         plant_options: PlantOptions | None = None,
         gains: Gains | None = None,
         controller_robot: Arm | RobotDescription | None = None,
+        controller: ControllerKind | None = None,
     ) -> None:
         description = description_of(robot)
         self.description = description
         self.plant = Plant(description, q0, options=plant_options)
         # the controller's own model: it may differ from the plant's (model error, payload)
-        controller = description if controller_robot is None else controller_robot
-        self.controller = ComputedTorqueController(Arm(description_of(controller)), gains)
+        model = Arm(description_of(description if controller_robot is None else controller_robot))
+        kind = description.controller if controller is None else controller
+        self.controller: ComputedTorqueController | RobustController
+        if kind is ControllerKind.ROBUST:
+            self.controller = RobustController(model, gains)
+        else:
+            self.controller = ComputedTorqueController(model, gains)
         self.reference: Reference = StepReference(self.plant.q.copy(), 0.0)
         self.last_output = ControlOutput(np.zeros(6), np.zeros(6, dtype=bool))
 
