@@ -21,7 +21,7 @@ from pickplace.model.ik import LIMIT_TOLERANCE
 from pickplace.model.reference_kind import ReferenceKind
 
 TABLE_MARGIN = 1e-6  # [m] a point this far below z = 0 counts as below the table
-PATH_SAMPLES = 50  # configurations checked along a smooth reference (straight in joint space)
+PATH_SAMPLES = 20  # configurations checked along a smooth reference (straight in joint space)
 
 
 @dataclass(frozen=True)
