@@ -3,20 +3,31 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
 
+from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_bus_options,
     add_controller_option,
+    add_record_option,
     add_reference_option,
     add_robot_option,
+    add_view_options,
     controller_of,
     load_arm,
     networked,
     open_zenoh,
-    positive,
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
+
+if TYPE_CHECKING:
+    import threading
+
+    from pickplace.app.observer import RunObserver
+    from pickplace.model.arm import Arm
+    from pickplace.task.pattern import Pattern
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -37,9 +48,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run a pattern through the task; write report.json and the figures."""
-    import sys
-
-    from pickplace.app.demo import FIGURES, DemoOptions, run_demo
     from pickplace.app.output import prepare_dir
     from pickplace.task.pattern import load_pattern
 
@@ -55,19 +63,58 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--controller applies in process; a remote robot runs the controller "
             "`pickplace robot --controller` was started with"
         )
-    if args.retries < 0:
-        raise ConfigError(f"--retries must be >= 0, got {args.retries}")
+    out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
+    if not args.view:
+        return _run(args, arm, pattern, out)
+    import contextlib
+    import threading
+
+    from pickplace.app.view import LiveView, ViewOptions
+
+    cancel = threading.Event()
+    view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port), cancel)
+    try:
+        print(f"live view at {view.url}", flush=True)
+        code = _run(args, arm, pattern, out, view, cancel)
+        how = f"for {args.view_for:g} s" if args.view_for is not None else "until Ctrl-C"
+        print(f"the view keeps serving at {view.url} {how}", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            threading.Event().wait(args.view_for)  # None: until Ctrl-C
+        return code
+    finally:
+        view.close()
+
+
+def _run(
+    args: argparse.Namespace,
+    arm: Arm,
+    pattern: Pattern,
+    out: Path,
+    view: RunObserver | None = None,
+    cancel: threading.Event | None = None,
+) -> int:
+    import sys
+
+    from pickplace.app.demo import FIGURES, DemoOptions, run_demo
+
+    speed = args.speed
+    if view is not None and speed is None and not networked(args):
+        speed = 1.0  # to be watched: real time unless --speed says otherwise
     options = DemoOptions(
         robot=arm.description,
         reference=ReferenceKind(args.reference),
         max_retries=args.retries,
         robot_name=args.name,
-        speed=args.speed,
-        out=prepare_dir(args.out),  # before the run: a bad folder is refused at once
+        speed=speed,
+        out=out,
         figures=not args.no_figures,
         handle_sigint=True,
+        reconnect=args.reconnect,
         progress=lambda line: print(line, flush=True),
         controller=controller_of(args),
+        record=None if args.record is None else Path(args.record),
+        observers=() if view is None else (view,),
+        cancel=cancel,
     )
     factory = (lambda: open_zenoh(args)) if networked(args) else None
     report = run_demo(pattern, options, factory)
@@ -79,7 +126,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(report.summary())
     written = ["report.json"] + ([] if args.no_figures else list(FIGURES))
     assert options.out is not None
-    print(f"wrote {', '.join(str(options.out / w) for w in written)}")
+    files = [str(options.out / w) for w in written] + [str(args.record)] * bool(args.record)
+    print(f"wrote {', '.join(files)}")
     return report.exit_code
 
 
@@ -101,18 +149,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_reference_option(demo)
     demo.add_argument(
         "--retries",
-        type=int,
+        type=bounds.integer(bounds.RETRIES),
         default=2,
         metavar="N",
-        help="retries of a failed PICK or PLACE before the brick fails (default: 2)",
+        help="retries of a failed PICK or PLACE before the brick fails, "
+        f"{bounds.RETRIES.text()} (default: 2)",
     )
     demo.add_argument("--no-figures", action="store_true", help="write report.json only")
     demo.add_argument(
+        "--reconnect",
+        type=bounds.number(bounds.RECONNECT),
+        default=5.0,
+        metavar="S",
+        help="wall seconds to wait for a robot that vanished mid-task before its bricks end "
+        f"as 'robot lost', {bounds.RECONNECT.text()} (default: 5)",
+    )
+    demo.add_argument(
         "--speed",
-        type=positive,
+        type=bounds.number(bounds.SPEED),
         default=None,
         metavar="N",
-        help="in process, simulate at most N times real time (default: as fast as possible)",
+        help=f"in process, simulate at most N times real time, {bounds.SPEED.text()} "
+        "(default: as fast as possible)",
     )
     add_controller_option(demo)
+    add_record_option(demo)
+    add_view_options(demo)
     demo.set_defaults(run=cmd_demo)

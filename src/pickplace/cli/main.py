@@ -14,12 +14,12 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.cli import arm, cancel, demo, keys, move, robot, status, step, sweep
-from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError
+from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
+from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError, SimulationDivergedError
 from pickplace.version import __version__
 
 # modules, in the order --help lists them
-SUBCOMMANDS = (arm, step, robot, move, demo, sweep, cancel, status, keys)
+SUBCOMMANDS = (arm, step, robot, move, demo, sweep, replay, cancel, status, keys)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -66,6 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)
+    except SimulationDivergedError as exc:  # a fault of the run, not bad input
+        print(f"pickplace: error: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
     except RobotInUseError as exc:  # not bad input: the robot is busy with another planner
         print(f"pickplace: {exc}", file=sys.stderr)
         return ExitCode.FAILED

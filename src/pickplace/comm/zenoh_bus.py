@@ -16,7 +16,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -33,6 +32,7 @@ from pickplace.comm.bus import (
     refused,
 )
 from pickplace.comm.codec import check, decode, encode
+from pickplace.comm.endpoint import EndpointRole, check_endpoint
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.comm.security import (
     TlsOptions,
@@ -41,6 +41,7 @@ from pickplace.comm.security import (
     tls_settings,
 )
 from pickplace.errors import ConfigError
+from pickplace.files import check_json5_nesting, read_text
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,12 @@ class ZenohOptions:
     tls: TlsOptions | None = None  # mutual TLS and access control; then tls/ endpoints only
     robot_name: str = "crane"  # whose keys the access control covers
 
+    def __post_init__(self) -> None:
+        for endpoint in self.listen:
+            check_endpoint(endpoint, EndpointRole.LISTEN)
+        for endpoint in self.connect:
+            check_endpoint(endpoint, EndpointRole.CONNECT)
+
 
 def _one_line(error: Exception) -> str:
     """Zenoh's (often multi-line, Rust-formatted) error text as one short line."""
@@ -66,9 +73,10 @@ def _one_line(error: Exception) -> str:
 def _config(options: ZenohOptions) -> zenoh.Config:
     try:
         if options.config_file is not None:
-            if not Path(options.config_file).exists():
-                raise ConfigError(f"Zenoh config file {options.config_file} does not exist")
-            config = zenoh.Config.from_file(options.config_file)
+            # read here, not by Zenoh: only a bounded regular file, not too deeply nested
+            text = read_text(options.config_file, "Zenoh config", ConfigError)
+            check_json5_nesting(text, options.config_file, "Zenoh config", ConfigError)
+            config = zenoh.Config.from_json5(text)
         else:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
@@ -82,7 +90,8 @@ def _config(options: ZenohOptions) -> zenoh.Config:
         if options.tls is not None:
             _secure(config, options.tls, Keys(options.robot_name))
     except zenoh.ZError as exc:
-        raise ConfigError(f"invalid Zenoh configuration: {_one_line(exc)}") from None
+        where = f"{options.config_file}: " if options.config_file is not None else ""
+        raise ConfigError(f"{where}invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
 
 

@@ -1,0 +1,57 @@
+"""`pickplace replay`: redraw a recording's figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pickplace.cli.options import add_robot_option, add_view_options, load_arm
+from pickplace.errors import ConfigError, ExitCode
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Redraw joints.png, torques.png and scene.png from an MCAP recording."""
+    from pickplace.app.output import prepare_dir
+    from pickplace.app.replay import load_recording, write_figures
+
+    arm = load_arm(args.robot)
+    path = Path(args.file)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    replay = load_recording(path, arm)
+    out = prepare_dir(args.out)
+    written = write_figures(replay, arm, out, f"replay of {path.name}")
+    log = replay.log
+    print(
+        f"{path}: {len(log.t)} joint states over {log.t[-1] - log.t[0]:.2f} s, "
+        f"{len(replay.transitions)} transitions, {len(replay.bricks)} bricks"
+    )
+    print(f"wrote {', '.join(str(w) for w in written)}")
+    if args.view:
+        import contextlib
+        import threading
+
+        from pickplace.app.view import LiveView, ViewOptions
+
+        view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port))
+        try:
+            view.show_replay(replay)
+            how = f"for {args.view_for:g} s" if args.view_for is not None else "until Ctrl-C"
+            print(f"replay view at {view.url} {how} (Play, Pause, the slider)", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                threading.Event().wait(args.view_for)  # None: until Ctrl-C
+        finally:
+            view.close()
+    return ExitCode.OK
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the subcommand(s) of this module."""
+    replay = sub.add_parser(
+        "replay", help="redraw joints.png, torques.png and scene.png from an MCAP recording"
+    )
+    add_robot_option(replay)
+    replay.add_argument("file", metavar="FILE.mcap", help="a recording (demo --record)")
+    replay.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    add_view_options(replay)
+    replay.set_defaults(run=cmd_replay)
