@@ -213,7 +213,7 @@ def run_task(
             observer.start(t_now, pattern.start_bricks(), goals)
 
         def on_state(state: JointState) -> None:
-            if recorder.add(state):  # observers see exactly the states of the log
+            if recorder.keep(state):  # observers see exactly the states of the log
                 for observer in observers:
                     observer.joint_state(state)
 

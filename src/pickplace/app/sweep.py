@@ -3,7 +3,7 @@
 Each run draws its parameters from its own random stream, seeded by (seed, run index) alone,
 so a run's numbers do not depend on how the runs are split across processes or machines:
 the same `--seed` gives the same `runs.csv`, byte for byte, for any `--jobs` and backend.
-A run is the real TaskRunner and motion logic on a direct, bus-free port (`direct_port`).
+A run is the real TaskRunner and motion logic on a direct, bus-free port (`task.direct_port`).
 
 Outputs: `runs.csv` (one row a run), `summary.json` (success rates with 95 % Wilson
 intervals, percentiles, sensitivity of success to each varied parameter), `sweep.png`.
@@ -12,16 +12,16 @@ intervals, percentiles, sensitivity of success to each varied parameter), `sweep
 from __future__ import annotations
 
 import csv
-import enum
 import io
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from pickplace.app.direct_run import DirectRun, RunSpec
+from pickplace.app.variation import NOMINAL, Variation
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
@@ -35,22 +35,6 @@ JITTER_ATTEMPTS = 100  # redraws of a run's brick jitter before the sweep gives 
 WILSON_Z = 1.959963984540054  # two-sided 95 % normal quantile
 PERCENTILES = (5, 50, 95, 99)
 SENSITIVITY_BINS = 5
-
-
-class Variation(enum.Enum):
-    """A parameter a sweep can vary (`--vary NAME=LO:HI`), with its unit in the comment."""
-
-    MASS_SCALE = "mass_scale"  # plant masses and inertias = model's x this
-    UNKNOWN_PAYLOAD = "unknown_payload"  # [kg] at the ee, unknown to the controller
-    VISCOUS_FRICTION = "viscous_friction"  # [N m s/rad] on every joint
-    COULOMB_FRICTION = "coulomb_friction"  # [N m] on every joint
-    MOTOR_LAG = "motor_lag"  # [s] first-order motor time constant
-    BRICK_JITTER = "brick_jitter"  # [m] start x and y each moved by up to this
-    BRICK_YAW_JITTER = "brick_yaw_jitter"  # [rad] start yaw turned by up to this
-
-
-# the value when not varied (the seed's ideal plant, the pattern as written)
-NOMINAL = {v: (1.0 if v is Variation.MASS_SCALE else 0.0) for v in Variation}
 
 
 @dataclass(frozen=True)
@@ -107,6 +91,8 @@ class SweepConfig:
     def __post_init__(self) -> None:
         if self.runs < 1:
             raise ConfigError(f"--runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         seen = [r.variation for r in self.ranges]
         if len(set(seen)) != len(seen):
             raise ConfigError("--vary: each parameter may be given once")
@@ -117,8 +103,8 @@ class RunParameters:
     """The drawn parameters of one run and the pattern they perturbed."""
 
     index: int
-    values: dict[Variation, float] = field(default_factory=dict)  # every Variation
-    pattern: Pattern | None = None
+    values: dict[Variation, float]  # every Variation, varied or nominal
+    pattern: Pattern  # the pattern with its start poses jittered (checked)
 
 
 def _range_of(config: SweepConfig, variation: Variation) -> tuple[float, float]:
@@ -181,7 +167,6 @@ def run_spec(config: SweepConfig, params: RunParameters) -> RunSpec:
         mass_scale=v[Variation.MASS_SCALE],
         unknown_payload=v[Variation.UNKNOWN_PAYLOAD],
     )
-    assert params.pattern is not None
     return RunSpec(
         params.pattern,
         config.description,
