@@ -28,6 +28,7 @@ CANCEL_WAIT = 2.0  # [s] wall: for a canceled goal's final result
 RECONNECT = 5.0  # [s] wall: how long to wait for a vanished robot by default
 FIRST_BACKOFF = 0.05  # [s] wall: the first wait between checks; doubles each time
 MAX_BACKOFF = 1.0  # [s] wall: the longest wait between two checks
+LEASE_RETRY = 0.2  # [s] wall between two asks for the lease after a reconnect
 ROBOT_LOST = "robot lost"
 ROBOT_RESTARTED = "robot restarted"
 
@@ -106,15 +107,21 @@ class ClientPort:
 
     def _retake_lease(self) -> str:
         """Take the lease again (it ended when the robot stopped seeing this client): "" if
-        held, else why not (another planner took the robot meanwhile)."""
-        try:
-            self.client.acquire_lease()
-        except RobotInUseError as exc:
-            self._say(f"lease lost while away: {exc}")
-            return f"lease lost while away: {exc}"
-        except BusError:
-            return ROBOT_LOST
-        return ""
+        held, else why not (another planner took the robot meanwhile, or the robot did not
+        see this client's liveliness token again within the reconnect window)."""
+        deadline = time.monotonic() + self.reconnect
+        while True:
+            try:
+                self.client.acquire_lease()
+                return ""
+            except RobotInUseError as exc:
+                self._say(f"lease lost while away: {exc}")
+                return f"lease lost while away: {exc}"
+            except BusError:
+                # refused while our token is not back at the robot yet: ask again shortly
+                if time.monotonic() > deadline:
+                    return ROBOT_LOST
+                time.sleep(LEASE_RETRY)
 
     def _say(self, line: str) -> None:
         if self.on_event is not None:
