@@ -111,8 +111,11 @@ class Harness:
         return self.arm.ee_position(np.array(state.q))
 
     def world(self, bricks: tuple[Brick, ...] | None = None) -> WorldState:
-        """The robot's world (replaced by `bricks` first when given)."""
-        return self.bus.request(self.keys.world, WorldRequest(bricks), WorldState, 2.0)
+        """The robot's world (replaced by `bricks` first when given, under the lease)."""
+        if bricks is not None:
+            self.client.acquire_lease()
+        request = WorldRequest(bricks, self.client.client_id)
+        return self.bus.request(self.keys.world, request, WorldState, 2.0)
 
     def goal_request(self, action: ActionName, request: GoalRequest) -> GoalResponse:
         """Send a hand-made GoalRequest to an action's send_goal server; its reply."""

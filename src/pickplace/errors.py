@@ -32,6 +32,10 @@ class SimulationDivergedError(PickPlaceError):
         self.detail = detail
 
 
+class RobotInUseError(PickPlaceError):
+    """Another planner holds the robot's lease; the message names it (exit code 1)."""
+
+
 class UnreachableReason(enum.Enum):
     """Why the inverse kinematics found no solution within the joint limits."""
 

@@ -42,7 +42,7 @@ from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.motion_client import MotionClient, planner_id, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
@@ -202,10 +202,11 @@ def run_task(
     recorder = Recorder()
     wall_start = time.perf_counter()
     say = options.progress
-    with MotionClient(bus, keys) as client:
+    with MotionClient(bus, keys, client_id=planner_id("demo")) as client:
         if not client.wait_for_server(SERVER_WAIT):
-            raise ConfigError(f"no robot {keys.robot!r} answered within {SERVER_WAIT:g} s")
-        _world(bus, keys, WorldRequest(bricks=pattern.start_bricks()))
+            raise ConfigError(unreached_message(keys.robot, SERVER_WAIT, bus))
+        client.acquire_lease()  # one planner at a time; RobotInUseError names the holder
+        _world(bus, keys, WorldRequest(pattern.start_bricks(), client.client_id))
         goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
         t_now = client.last_state.t if client.last_state is not None else 0.0
         for observer in observers:

@@ -34,7 +34,12 @@ def cmd_cancel(args: argparse.Namespace) -> int:
             print(f"pickplace: bad answer from the planner: {exc}", file=sys.stderr)
             return ExitCode.FAILED
         except BusError as exc:
-            print(f"pickplace: no planner of robot {keys.robot!r} answered: {exc}", file=sys.stderr)
+            why = bus.link_diagnosis()
+            print(
+                f"pickplace: no planner of robot {keys.robot!r} answered: {exc}"
+                + (f" ({why})" if why else ""),
+                file=sys.stderr,
+            )
             return ExitCode.FAILED
     if answer.accepted:
         print(f"task of robot {keys.robot!r} canceled (it was in {answer.state.upper()})")

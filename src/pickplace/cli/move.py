@@ -20,7 +20,7 @@ from pickplace.cli.options import (
 from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import GoalHandle
+from pickplace.nodes.motion_client import GoalHandle, unreached_message
 
 
 def cmd_move(args: argparse.Namespace) -> int:
@@ -29,7 +29,7 @@ def cmd_move(args: argparse.Namespace) -> int:
 
     from pickplace.comm.bus import Keys
     from pickplace.comm.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
-    from pickplace.nodes.motion_client import MotionClient
+    from pickplace.nodes.motion_client import MotionClient, planner_id
     from pickplace.nodes.system import InProcessSystem
 
     arm = load_arm(args.robot)
@@ -58,10 +58,22 @@ def cmd_move(args: argparse.Namespace) -> int:
                     f"  t = {feedback.t:7.2f} s   distance = {feedback.distance:.4f} m", flush=True
                 )
 
-        client = stack.enter_context(MotionClient(bus, keys, on_feedback=show))
+        client = stack.enter_context(
+            MotionClient(bus, keys, on_feedback=show, client_id=planner_id("move"))
+        )
         if not client.wait_for_server(args.wait):
-            raise ConfigError(f"no robot {keys.robot!r} answered within {args.wait:g} s")
+            raise ConfigError(unreached_message(keys.robot, args.wait, bus))
+        observer = args.tls is not None and args.identity == "observer"
+        if not observer:  # an observer may not ask; its goal below shows the robot refusing
+            client.acquire_lease()  # RobotInUseError (exit 1) names the planner holding it
         handle = client.send(ActionName.MOVE_TO, goal)
+        if not handle.accepted and handle.code is ErrorCode.SERVER_LOST and observer:
+            # the robot is there (its token and state arrived) but the goal got no answer:
+            # its access control drops requests this identity may not make
+            raise ConfigError(
+                f"robot {keys.robot!r} refused the goal from identity {args.identity!r} "
+                "(its access control allows this identity no goals)"
+            )
         if not handle.accepted:
             print(
                 f"pickplace: goal rejected ({handle.code.value}): {handle.reason}", file=sys.stderr

@@ -7,12 +7,13 @@ import math
 from typing import TYPE_CHECKING
 
 from pickplace.cli import bounds
+from pickplace.cli.security import add_tls_options, tls_from_args
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
-    from pickplace.comm.zenoh_bus import ZenohBus
+    from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 
 
 def add_robot_option(parser: argparse.ArgumentParser) -> None:
@@ -102,8 +103,9 @@ def non_negative(text: str) -> float:
     return value
 
 
-def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
-    """Add --listen, --connect, --zenoh-config, --multicast and --name."""
+def add_bus_options(parser: argparse.ArgumentParser, title: str = "", client: bool = True) -> None:
+    """Add --listen, --connect, --zenoh-config, --multicast, --name, --tls (and on clients
+    --identity)."""
     group = parser.add_argument_group(
         title or "network (Zenoh; without these, everything runs in process)"
     )
@@ -136,6 +138,7 @@ def add_bus_options(parser: argparse.ArgumentParser, title: str = "") -> None:
         default="crane",
         help="robot name in the key expressions pickplace/<name>/... (default: crane)",
     )
+    add_tls_options(group, client)
 
 
 def networked(args: argparse.Namespace) -> bool:
@@ -143,18 +146,25 @@ def networked(args: argparse.Namespace) -> bool:
     return bool(args.listen or args.connect or args.zenoh_config)
 
 
+def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
+    """The session options the network flags ask for (TLS files checked)."""
+    from pickplace.comm.zenoh_bus import ZenohOptions
+
+    return ZenohOptions(
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        config_file=args.zenoh_config,
+        multicast_scouting=args.multicast,
+        tls=tls_from_args(args),
+        robot_name=args.name,
+    )
+
+
 def open_zenoh(args: argparse.Namespace) -> ZenohBus:
     """A Zenoh bus from the network options (imported here: only networked commands pay)."""
-    from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
+    from pickplace.comm.zenoh_bus import ZenohBus
 
-    return ZenohBus(
-        ZenohOptions(
-            listen=tuple(args.listen),
-            connect=tuple(args.connect),
-            config_file=args.zenoh_config,
-            multicast_scouting=args.multicast,
-        )
-    )
+    return ZenohBus(zenoh_options(args))
 
 
 def add_controller_option(parser: argparse.ArgumentParser) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -17,11 +18,35 @@ from pickplace.cli.options import (
     load_arm,
     networked,
     open_zenoh,
+    zenoh_options,
 )
+from pickplace.cli.security import check_listen
+from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError, ExitCode
 
 if TYPE_CHECKING:
     from pickplace.comm.messages import JointState
+    from pickplace.comm.zenoh_bus import ZenohBus
+
+DUPLICATE_WAIT = 2.0  # [s] wall: time to link with the configured peers and ask for a robot
+
+
+def refuse_duplicate(network: ZenohBus, keys: Keys, has_peers: bool) -> None:
+    """Refuse to start when a robot of the same name already answers on this network.
+
+    Only peers this session links with can be asked: with connect endpoints (or a config
+    file), wait up to DUPLICATE_WAIT for a link first; a robot that only listens has nobody
+    to ask yet (the one that later connects to it will refuse).
+    """
+    if has_peers:
+        deadline = time.monotonic() + DUPLICATE_WAIT
+        while network.peer_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)  # polling Zenoh's session info, which has no event to wait on
+    if network.peer_count() and network.live_tokens(keys.server_alive, DUPLICATE_WAIT):
+        raise ConfigError(
+            f"a robot named {keys.robot!r} already runs on this network; "
+            "give this one another --name"
+        )
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -32,12 +57,18 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from pickplace.comm.bus import Keys
+    from pickplace.comm.local_bus import LocalBus
+    from pickplace.nodes.boundary import NetworkBoundary
     from pickplace.nodes.system import run_paced, start_robot_side
 
     arm = load_arm(args.robot)
     keys = Keys(args.name)
     if not networked(args):
         raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
+    from pickplace.comm.zenoh_bus import listen_endpoints
+
+    # the config file's endpoints count too: the rule holds however they were given
+    check_listen(list(listen_endpoints(zenoh_options(args))), args.tls is not None, args.insecure)
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
@@ -48,8 +79,14 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
             # entered first, left last: the file is finished after the robot stops
             recording = stack.enter_context(McapRecording(Path(args.record), arm.description))
-        bus = stack.enter_context(open_zenoh(args))
-        side = start_robot_side(bus, keys, arm.description, controller=controller_of(args))
+        network = open_zenoh(args)
+        stack.enter_context(network)
+        refuse_duplicate(network, keys, bool(args.connect or args.zenoh_config))
+        # the nodes talk in process; only the action interface crosses the boundary
+        local = LocalBus()
+        stack.callback(local.close)
+        side = start_robot_side(local, keys, arm.description, controller=controller_of(args))
+        boundary = NetworkBoundary(local, network, keys)
         sinks: list[Callable[[JointState], None]] = []
         if args.record is not None:
             sinks.append(RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick)
@@ -74,6 +111,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         try:
             run_paced(side.robot, args.speed, stop, on_tick)
         finally:
+            boundary.close()
             side.close()
     print("robot stopped" + (f"; recorded {args.record}" if args.record else ""), flush=True)
     return ExitCode.OK
@@ -83,7 +121,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the subcommand(s) of this module."""
     robot = sub.add_parser("robot", help="run the robot and motion server as a Zenoh node")
     add_robot_option(robot)
-    add_bus_options(robot)
+    add_bus_options(robot, client=False)
+    robot.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening beyond loopback without --tls (prints a warning)",
+    )
     robot.add_argument(
         "--speed",
         type=bounds.number(bounds.SPEED),

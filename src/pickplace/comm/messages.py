@@ -92,6 +92,7 @@ class ErrorCode(enum.Enum):
     NOTHING_TO_GRIP = "nothing_to_grip"
     BAD_REQUEST = "bad_request"
     SIMULATION_DIVERGED = "simulation_diverged"  # the robot's simulation blew up; it holds
+    NOT_ALIVE = "not_alive"  # the client holds no liveliness token
 
 
 class CancelCode(enum.Enum):
@@ -100,6 +101,14 @@ class CancelCode(enum.Enum):
     ERROR_NONE = "error_none"
     UNKNOWN_GOAL_ID = "unknown_goal_id"
     GOAL_TERMINATED = "goal_terminated"
+    REJECTED = "rejected"  # ROS 2 ERROR_REJECTED: the goal is not the asker's to cancel
+
+
+class LeaseAction(enum.Enum):
+    """What a planner asks of the robot's lease."""
+
+    ACQUIRE = "acquire"
+    RELEASE = "release"
 
 
 # -- robot topics -------------------------------------------------------------------------
@@ -151,6 +160,7 @@ class WorldRequest:
     """Ask for the world; with `bricks`, replace it first (the planner's set-up)."""
 
     bricks: tuple[Brick, ...] | None = None
+    client_id: str = ""  # who asks: replacing the bricks takes the robot's lease
 
 
 # -- action goals, feedback, results ------------------------------------------------------
@@ -230,9 +240,10 @@ class Result:
 
 @dataclass(frozen=True)
 class CancelRequest:
-    """Client to server: cancel a goal by id."""
+    """Client to server: cancel a goal by id (only the client that sent it may)."""
 
     goal_id: str
+    client_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -275,6 +286,22 @@ class TaskCancelResponse:
 
 
 @dataclass(frozen=True)
+class LeaseRequest:
+    """Planner to robot: take or give back the lease (one planner at a time)."""
+
+    client_id: str
+    action: LeaseAction = LeaseAction.ACQUIRE
+
+
+@dataclass(frozen=True)
+class LeaseResponse:
+    """Whether the asker holds the lease now; `holder` is who does ("" for nobody)."""
+
+    granted: bool
+    holder: str
+
+
+@dataclass(frozen=True)
 class ErrorReply:
     """Answer to a request that could not be decoded."""
 
@@ -303,6 +330,8 @@ MESSAGE_TYPES: dict[str, type] = {
         ResultResponse,
         TaskCancelRequest,
         TaskCancelResponse,
+        LeaseRequest,
+        LeaseResponse,
         ErrorReply,
     )
 }

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from pickplace.comm.bus import (
     BusError,
     CallbackHandle,
     Closeable,
+    Keys,
     M,
     Message,
     RequestRefusedError,
@@ -32,6 +34,12 @@ from pickplace.comm.bus import (
 from pickplace.comm.codec import check, decode, encode
 from pickplace.comm.endpoint import EndpointRole, check_endpoint
 from pickplace.comm.messages import ErrorReply, MessageError
+from pickplace.comm.security import (
+    TlsOptions,
+    access_control,
+    check_tls_endpoints,
+    tls_settings,
+)
 from pickplace.errors import ConfigError
 from pickplace.files import check_json5_nesting, read_text
 
@@ -46,6 +54,8 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()  # endpoints of peers to connect to
     config_file: str | None = None  # Zenoh JSON5 config; flags above are applied on top
     multicast_scouting: bool = False
+    tls: TlsOptions | None = None  # mutual TLS and access control; then tls/ endpoints only
+    robot_name: str = "crane"  # whose keys the access control covers
 
     def __post_init__(self) -> None:
         for endpoint in self.listen:
@@ -71,15 +81,63 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
-        if options.listen or options.config_file is None:
-            # a peer without listen endpoints would listen on every interface by default
+        if options.listen or not _has_listen(config):
+            # a peer without listen endpoints would listen on every interface by default;
+            # a config file that names none listens nowhere
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        if options.tls is not None:
+            _secure(config, options.tls, Keys(options.robot_name))
     except zenoh.ZError as exc:
         where = f"{options.config_file}: " if options.config_file is not None else ""
         raise ConfigError(f"{where}invalid Zenoh configuration: {_one_line(exc)}") from None
     return config
+
+
+PROBE_TIMEOUT = 1.0  # [s] TCP connect probe of a diagnosis (nothing is sent)
+
+
+def _tcp_open(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at a tcp/ or tls/ endpoint."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls"):
+        return False
+    address = address.split("#", 1)[0]
+    host, _, port = address.rpartition(":")
+    if not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT):
+            return True
+    except OSError:
+        return False
+
+
+def listen_endpoints(options: ZenohOptions) -> tuple[str, ...]:
+    """Every endpoint a session with `options` would listen on, the config file's included."""
+    value = json.loads(_config(options).get_json("listen/endpoints"))
+    if isinstance(value, dict):  # per mode: a peer's
+        value = value.get("peer", [])
+    return tuple(str(e) for e in value)
+
+
+def _has_listen(config: zenoh.Config) -> bool:
+    """Whether the config names its own listen endpoints (not Zenoh's listen-everywhere
+    default, which `get_json` reports when the file has no listen section)."""
+    return config.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
+
+
+def _secure(config: zenoh.Config, tls: TlsOptions, keys: Keys) -> None:
+    """Mutual TLS as the only link protocol, and access control by certificate name."""
+    endpoints: list[str] = []
+    for section in ("listen/endpoints", "connect/endpoints"):
+        value = json.loads(config.get_json(section))
+        endpoints += value if isinstance(value, list) else [e for v in value.values() for e in v]
+    check_tls_endpoints(tuple(endpoints))
+    config.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    config.insert_json5("transport/link/tls", json.dumps(tls_settings(tls)))
+    config.insert_json5("access_control", json.dumps(access_control(keys)))
 
 
 class ZenohBus(Bus):
@@ -91,10 +149,42 @@ class ZenohBus(Bus):
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             raise ConfigError(f"cannot open Zenoh session: {_one_line(exc)}") from None
+        self._options = options
         self._changed = threading.Condition()
         self._entities: list[Closeable] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
+
+    def live_tokens(self, pattern: str, timeout: float) -> list[str]:
+        """Keys of the liveliness tokens matching `pattern` that peers report within
+        `timeout` [s] (a one-off query, unlike `watch_tokens`)."""
+        replies = self._session.liveliness().get(pattern, timeout=timeout)
+        return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
+
+    def link_diagnosis(self) -> str:
+        """ "" when a link with a peer is up; else what the connect endpoints tell: with TLS,
+        a port that accepts TCP but gave no session means the handshake failed (Zenoh opens
+        the session anyway and retries silently, so this is the only sign)."""
+        if self.peer_count() > 0:
+            return ""
+        endpoints = list(self._options.connect)
+        where = ", ".join(endpoints) or "no connect endpoint"
+        listening = [e for e in endpoints if _tcp_open(e)]
+        tls = self._options.tls
+        if tls is not None and listening:
+            return (
+                f"the TLS handshake with {', '.join(listening)} failed: the robot's "
+                f"certificate is not trusted by {tls.ca} or the robot does not trust "
+                f"{tls.certificate} (another authority, expired, or not yet valid)"
+            )
+        if listening:
+            return f"something listens at {', '.join(listening)} but no Zenoh session came up"
+        return f"nothing listens at {where}"
+
+    def peer_count(self) -> int:
+        """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS
+        handshake that failed: Zenoh then still opens the session, and retries silently)."""
+        return len(list(self._session.info.peers_zid()))
 
     def _delivered(self) -> None:
         with self._changed:

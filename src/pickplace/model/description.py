@@ -27,7 +27,8 @@ N_JOINTS = 6
 # Tuples, not sets: missing keys are reported in this order, the same in every process.
 _TOP_KEYS = ("name", "control", "payload", "rest", "joint")
 _CONTROL_KEYS = ("rate_hz", "reach_threshold")
-_CONTROL_OPTIONAL = ("controller",)
+_CONTROL_OPTIONAL = ("controller", "max_goal_timeout")
+DEFAULT_MAX_GOAL_TIMEOUT = 120.0  # [s] simulated; the longest shipped move takes ~4 s
 _PAYLOAD_KEYS = ("mass",)
 _REST_KEYS = ("q",)
 _JOINT_REQUIRED = (
@@ -141,6 +142,8 @@ class RobotDescription:
     rest_q: np.ndarray  # [rad] (6,) rest configuration, read-only
     source: str  # where the description was read from
     controller: ControllerKind = ControllerKind.SEED  # the joint controller it runs with
+    # [s] simulated: the motion server rejects goals whose timeout is longer
+    max_goal_timeout: float = DEFAULT_MAX_GOAL_TIMEOUT
 
     @property
     def dt(self) -> float:
@@ -252,6 +255,11 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         rest_q=_readonly(rest_q, (N_JOINTS,)),
         source=source,
         controller=reader.controller(control),
+        max_goal_timeout=(
+            reader.number(control, "max_goal_timeout", "control.max_goal_timeout", positive=True)
+            if "max_goal_timeout" in control
+            else DEFAULT_MAX_GOAL_TIMEOUT
+        ),
     )
 
 

@@ -8,6 +8,9 @@ state has arrived for `server_timeout` seconds, every unfinished goal ends LOST.
 from __future__ import annotations
 
 import math
+import os
+import re
+import socket
 import threading
 import time
 import uuid
@@ -27,11 +30,16 @@ from pickplace.comm.messages import (
     GoalResponse,
     GoalStatus,
     JointState,
+    LeaseAction,
+    LeaseRequest,
+    LeaseResponse,
     MessageError,
     Result,
     ResultRequest,
     ResultResponse,
 )
+from pickplace.errors import RobotInUseError
+from pickplace.nodes.lease import in_use_message
 
 REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
 SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
@@ -57,6 +65,18 @@ class GoalHandle:
         return not self.accepted or self.result is not None
 
 
+def unreached_message(robot: str, wait: float, bus: Bus) -> str:
+    """One line for a robot that did not show up; names a failed TLS handshake if so."""
+    why = bus.link_diagnosis()
+    return f"no robot {robot!r} answered within {wait:g} s" + (f": {why}" if why else "")
+
+
+def planner_id(role: str) -> str:
+    """A client id people can read in `robot in use by <id>`: role, host, process, nonce."""
+    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:40] or "host"
+    return f"{role}-{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
 class MotionClient:
     """Client of one robot's motion server; use as a context manager."""
 
@@ -66,10 +86,11 @@ class MotionClient:
         keys: Keys,
         server_timeout: float = SERVER_TIMEOUT,
         on_feedback: Callable[[GoalHandle, Feedback], None] | None = None,
+        client_id: str | None = None,
     ) -> None:
         self.bus = bus
         self.keys = keys
-        self.client_id = uuid.uuid4().hex
+        self.client_id = uuid.uuid4().hex if client_id is None else client_id
         self.server_timeout = server_timeout
         self.on_feedback = on_feedback
         self._last_state: JointState | None = None
@@ -207,7 +228,7 @@ class MotionClient:
         key = self.keys.action(handle.action.value, "cancel")
         try:
             return self.bus.request(
-                key, CancelRequest(handle.goal_id), CancelResponse, timeout
+                key, CancelRequest(handle.goal_id, self.client_id), CancelResponse, timeout
             ).code
         except (BusError, MessageError):
             return None
@@ -221,6 +242,22 @@ class MotionClient:
             return self.bus.request(key, ResultRequest(goal_id), ResultResponse, timeout)
         except (BusError, MessageError):
             return None
+
+    def acquire_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
+        """Take the robot's lease for as long as this client lives (its liveliness token).
+
+        Raises RobotInUseError naming the holder if another planner has it, BusError if the
+        robot does not answer.
+        """
+        request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE)
+        try:
+            reply = self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
+        except MessageError as exc:
+            raise BusError(f"bad lease reply from the robot: {exc}") from None
+        if not reply.granted:
+            if reply.holder:
+                raise RobotInUseError(in_use_message(reply.holder))
+            raise BusError(f"the robot did not grant its lease to {self.client_id}")
 
     def wait_for_robot_since(self, since: float, timeout: float) -> bool:
         """Wait up to `timeout` [s] until the server's token is up and a joint state arrived

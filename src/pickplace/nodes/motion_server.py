@@ -54,10 +54,13 @@ from pickplace.model.arm import Arm, description_of
 from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose, validate_pose
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.command_guard import CommandGuard
+from pickplace.nodes.lease import LeaseKeeper
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
 MAX_RESULTS = 1000  # results kept at most, oldest dropped first
 MAX_SEEN_IDS = 100_000  # goal ids remembered to refuse a repeat
+TOKEN_GRACE = 0.5  # [s] wall a goal waits for its client's liveliness token to arrive
 GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionName.REST: RestGoal}
 
 Outbox = list[tuple[str, Message]]  # what a handler publishes, in order, before unlocking
@@ -186,6 +189,8 @@ class GoalPlanner:
     def __init__(self, robot: Arm | RobotDescription) -> None:
         self.description = description_of(robot)
         self.arm = Arm(self.description)
+        # the robot checks every command again; this names the reason in the rejection
+        self._guard = CommandGuard(self.description)
 
     def plan(self, action: ActionName, request: GoalRequest, state: JointState) -> Execution:
         """The execution of `request` from `state`; raises GoalRejectedError."""
@@ -194,6 +199,12 @@ class GoalPlanner:
         timeout = goal.timeout
         if not (math.isfinite(timeout) and timeout > 0):
             raise GoalRejectedError(ErrorCode.INVALID_GOAL, f"timeout must be > 0 s, got {timeout}")
+        cap = self.description.max_goal_timeout
+        if timeout > cap:
+            raise GoalRejectedError(
+                ErrorCode.INVALID_GOAL,
+                f"timeout {timeout:g} s exceeds the robot's cap of {cap:g} s",
+            )
         q_now = np.array(state.q)
         if isinstance(goal, GripGoal):
             return Grip(request, action, state.t, goal, state.grip_seq + 1)
@@ -232,6 +243,10 @@ class GoalPlanner:
             q_target = self.arm.ik_nearest(T, q_now)
         except PickPlaceError as exc:
             raise GoalRejectedError(ErrorCode.UNREACHABLE, str(exc)) from None
+        command = JointCommand(ReferenceMode.MOVE, goal.reference, tuple(q_target.tolist()))
+        verdict = self._guard.check(command, q_now)
+        if not verdict.allowed:
+            raise GoalRejectedError(ErrorCode.UNREACHABLE, verdict.reason)
         return Reach(
             request, action, t0, self.arm, q_target, goal.tolerance, goal.timeout, goal.reference
         )
@@ -254,8 +269,10 @@ class MotionServer:
         robot: Arm | RobotDescription,
         retention: float = RESULT_RETENTION,
         wall_clock: Callable[[], float] = time.monotonic,
+        lease: LeaseKeeper | None = None,
     ) -> None:
         self.bus = bus
+        self.lease = lease  # when given and held, only its holder's goals are accepted
         self.keys = keys
         self._planner = GoalPlanner(robot)
         self.description = self._planner.description
@@ -269,6 +286,8 @@ class MotionServer:
         self._active: Execution | None = None
         self._results: OrderedDict[str, tuple[Result, float]] = OrderedDict()
         self._seen: OrderedDict[str, None] = OrderedDict()
+        self._alive_clients: set[str] = set()  # ids whose liveliness token is up
+        self._tokens_changed = threading.Condition(self._lock)
         self._handles: list[Closeable] = [
             bus.subscribe(keys.joint_state, JointState, self._on_state)
         ]
@@ -291,6 +310,10 @@ class MotionServer:
         def handle(request: GoalRequest) -> GoalResponse:
             outbox: Outbox = []
             with self._lock:
+                # a client's token and its first goal travel separately: give it a moment
+                self._tokens_changed.wait_for(
+                    lambda: request.client_id in self._alive_clients, TOKEN_GRACE
+                )
                 try:
                     outbox = self._accept(action, request)
                     reply = GoalResponse(request.goal_id, True, ErrorCode.NONE, "accepted")
@@ -313,6 +336,15 @@ class MotionServer:
             )
         self._remember(request.goal_id)
         check_goal_type(action, request)
+        if request.client_id not in self._alive_clients:
+            raise GoalRejectedError(
+                ErrorCode.NOT_ALIVE,
+                f"client {request.client_id} holds no liveliness token "
+                f"({self.keys.client_alive(request.client_id)})",
+            )
+        in_use = self.lease.refusal(request.client_id) if self.lease is not None else ""
+        if in_use:
+            raise GoalRejectedError(ErrorCode.BUSY, in_use)
         state = self._state
         if state is None:
             raise GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
@@ -393,7 +425,10 @@ class MotionServer:
     def _on_cancel(self, request: CancelRequest) -> CancelResponse:
         outbox: Outbox = []
         with self._lock:
-            if self._active is not None and self._active.goal_id == request.goal_id:
+            mine = self._active is not None and self._active.client_id == request.client_id
+            if self._active is not None and self._active.goal_id == request.goal_id and not mine:
+                code = CancelCode.REJECTED  # only the client that sent a goal may cancel it
+            elif self._active is not None and self._active.goal_id == request.goal_id:
                 outbox = self._finish(
                     GoalStatus.CANCELED,
                     ErrorCode.CANCELED,
@@ -417,9 +452,13 @@ class MotionServer:
             return ResultResponse(request.goal_id, running)
 
     def _on_client_token(self, key: str, alive: bool) -> None:
-        if alive:
-            return
         client_id = key.rsplit("/", 1)[-1]
+        with self._lock:
+            if alive:
+                self._alive_clients.add(client_id)
+                self._tokens_changed.notify_all()
+                return
+            self._alive_clients.discard(client_id)
         outbox: Outbox = []
         with self._lock:
             if self._active is not None and self._active.client_id == client_id:

@@ -7,8 +7,10 @@ latest wins), gripper commands are carried out in order before the controller ru
 
 from __future__ import annotations
 
+import logging
 import math
 import uuid
+from collections import deque
 
 import numpy as np
 
@@ -24,10 +26,41 @@ from pickplace.model.arm import Arm, description_of
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
-from pickplace.model.ik import LIMIT_TOLERANCE, tool_yaw
+from pickplace.model.ik import tool_yaw
+from pickplace.nodes.command_guard import CommandGuard
 from pickplace.sim.closed_loop import ClosedLoop
 from pickplace.sim.plant import PlantOptions
 from pickplace.sim.world import World
+
+log = logging.getLogger(__name__)
+MAX_REFUSALS = 100  # refused commands remembered (newest kept)
+MAX_BRICKS = 100  # bricks in one world
+MAX_BRICK_SIZE = 0.2  # [m] edge; the gripper takes 5 cm cubes
+MAX_REACH = 1.5  # [m] |x|, |y| and z of a brick centre (the arm spans under 1 m)
+ZEROS = (0.0,) * 6  # [rad] the ignored target of a HOLD
+
+
+def bricks_problem(bricks: tuple[Brick, ...]) -> str:
+    """Why these bricks cannot be the world ("" if they can)."""
+    names = [b.name for b in bricks]
+    if len(bricks) > MAX_BRICKS:
+        return f"at most {MAX_BRICKS} bricks, got {len(bricks)}"
+    if len(set(names)) != len(names):
+        return "duplicate brick names"
+    if any(not b.name for b in bricks):
+        return "brick names must be non-empty"
+    for b in bricks:
+        if not (math.isfinite(b.size) and 0 < b.size <= MAX_BRICK_SIZE):
+            return f"brick {b.name}: size must be in (0, {MAX_BRICK_SIZE:g}] m, got {b.size:g}"
+        x, y, z = b.position
+        if not all(math.isfinite(v) for v in (x, y, z, b.yaw)):
+            return f"brick {b.name}: position and yaw must be finite"
+        if max(abs(x), abs(y), z) > MAX_REACH or z < 0.5 * b.size - 1e-6:
+            return (
+                f"brick {b.name}: centre {b.position} must lie above the table "
+                f"within {MAX_REACH:g} m"
+            )
+    return ""
 
 
 class Robot:
@@ -53,18 +86,21 @@ class Robot:
         # new at every start: a planner that sees it change knows the world it set up is gone
         self.instance = uuid.uuid4().hex
         self._command_pending: JointCommand | None = None  # the latest one wins
-        self._lower, self._upper = description.lower, description.upper
+        self._guard = CommandGuard(description)
+        self.refusals: deque[str] = deque(maxlen=MAX_REFUSALS)  # why commands were refused
         self._grip_pending: list[GripCommand] = []
         self._grip_seq = 0
         self.state = self._state()
 
     def command(self, command: JointCommand) -> bool:
-        """Take a joint command for the next tick; False (ignored) for a target outside the
-        joint limits (the motion server never sends one)."""
-        q = np.array(command.q)
-        if command.mode is ReferenceMode.MOVE and not np.all(
-            (q >= self._lower - LIMIT_TOLERANCE) & (q <= self._upper + LIMIT_TOLERANCE)
-        ):
+        """Take a joint command for the next tick; False when the robot's own checks refuse
+        it (see `CommandGuard`): then the refusal is logged and the arm holds instead."""
+        verdict = self._guard.check(command, self.loop.plant.q)
+        if not verdict.allowed:
+            # the last line of defence: whoever sent it, the arm holds where it is
+            log.warning("refused joint command: %s; the arm holds", verdict.reason)
+            self.refusals.append(verdict.reason)
+            self._command_pending = JointCommand(ReferenceMode.HOLD, command.reference, ZEROS)
             return False
         self._command_pending = command
         return True
@@ -75,13 +111,9 @@ class Robot:
 
     def set_bricks(self, bricks: tuple[Brick, ...]) -> str:
         """Replace the bricks (nothing held); "" or why they were refused."""
-        names = [b.name for b in bricks]
-        if len(set(names)) != len(names):
-            return "duplicate brick names"
-        if any(not (math.isfinite(b.size) and b.size > 0) for b in bricks):
-            return "brick size must be > 0"
-        if any(not b.name for b in bricks):
-            return "brick names must be non-empty"
+        problem = bricks_problem(bricks)
+        if problem:
+            return problem
         self.release_all()
         self.world = World.of(list(bricks))
         return ""

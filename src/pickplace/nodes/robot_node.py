@@ -8,6 +8,7 @@ spinner in process, or a paced loop in a standalone process).
 from __future__ import annotations
 
 import threading
+from collections import deque
 
 import numpy as np
 
@@ -23,7 +24,8 @@ from pickplace.comm.messages import (
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
-from pickplace.nodes.robot import Robot
+from pickplace.nodes.lease import LeaseKeeper
+from pickplace.nodes.robot import Robot, bricks_problem
 from pickplace.sim.closed_loop import ClosedLoop
 from pickplace.sim.plant import PlantOptions
 from pickplace.sim.world import World
@@ -40,8 +42,10 @@ class RobotNode:
         q0: np.ndarray | None = None,
         plant_options: PlantOptions | None = None,
         controller: ControllerKind | None = None,
+        lease: LeaseKeeper | None = None,
     ) -> None:
         self.bus = bus
+        self.lease = lease  # when given, only its holder may replace the world
         self.keys = keys
         self.robot = Robot(robot, q0, plant_options, controller)
         self.description = self.robot.description
@@ -58,6 +62,11 @@ class RobotNode:
         return self.robot.loop
 
     @property
+    def refusals(self) -> deque[str]:
+        """Why the latest joint commands were refused (the robot's own checks), oldest first."""
+        return self.robot.refusals
+
+    @property
     def world(self) -> World:
         """The robot's bricks."""
         return self.robot.world
@@ -68,7 +77,7 @@ class RobotNode:
         with self._lock:
             # applied at the start of the next tick (the arm does not move before it), so
             # the sender's request handler is not held up by the reference computation; a
-            # target outside the joint limits is ignored (the motion server never sends one)
+            # command the robot's checks refuse is logged and the arm holds
             self.robot.command(command)
 
     def _on_grip_command(self, command: GripCommand) -> None:
@@ -76,6 +85,13 @@ class RobotNode:
             self.robot.grip(command)
 
     def _on_world(self, request: WorldRequest) -> WorldState | ErrorReply:
+        if request.bricks is not None:
+            # what is wrong with the bricks first, then whether the asker may set them
+            problem = bricks_problem(request.bricks)
+            if not problem and self.lease is not None:
+                problem = self.lease.may_change_world(request.client_id)
+            if problem:
+                return ErrorReply(problem)
         with self._lock:
             if request.bricks is not None:
                 refused = self.robot.set_bricks(request.bricks)

@@ -19,6 +19,7 @@ from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
+from pickplace.nodes.lease import LeaseKeeper
 from pickplace.nodes.motion_server import MotionServer
 from pickplace.nodes.robot_node import RobotNode
 from pickplace.sim.plant import PlantOptions
@@ -32,11 +33,13 @@ class RobotSide:
 
     robot: RobotNode
     server: MotionServer
+    lease: LeaseKeeper
 
     def close(self) -> None:
-        """Stop both nodes (the bus stays open)."""
+        """Stop the nodes and the lease (the bus stays open)."""
         self.server.close()
         self.robot.close()
+        self.lease.close()
 
 
 def start_robot_side(
@@ -46,13 +49,17 @@ def start_robot_side(
     plant_options: PlantOptions | None = None,
     controller: ControllerKind | None = None,
 ) -> RobotSide:
-    """Create the robot node and the motion server on `bus` and publish the first state.
+    """Create the lease keeper, the robot node and the motion server on `bus` and publish
+    the first state.
 
     `controller` None runs the description's controller."""
-    node = RobotNode(bus, keys, robot, plant_options=plant_options, controller=controller)
-    server = MotionServer(bus, keys, robot)
+    lease = LeaseKeeper(bus, keys)
+    node = RobotNode(
+        bus, keys, robot, plant_options=plant_options, controller=controller, lease=lease
+    )
+    server = MotionServer(bus, keys, robot, lease=lease)
     node.publish_state()
-    return RobotSide(node, server)
+    return RobotSide(node, server, lease)
 
 
 class InProcessSystem:
