@@ -345,3 +345,11 @@ def test_ranges_hold_the_seed() -> None:
         assert joint_poles(joint.kp, joint.kd, joint.ki, SEED.dt).damping_ratio > (
             2 * MIN_DAMPING_RATIO
         )
+
+
+def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
+    # a 150 kg forearm: gravity at the rest pose needs 455 N m on joint 2 (limit 150 N m)
+    with pytest.raises(DescriptionError, match=r"joint\[1\]\.torque_limit: 150 N m cannot hold"):
+        parse_description(with_changes(joint2__mass=150.0), "robot.toml")
+    # the shipped arm holds itself with room to spare (see docs/robot-description.md)
+    parse_description(with_changes(), "robot.toml")

@@ -8,6 +8,7 @@ N m]; poses are (4, 4) homogeneous matrices in the base frame (z up, table top a
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -173,3 +174,37 @@ class Arm:
 def description_of(robot: Arm | RobotDescription) -> RobotDescription:
     """The description behind `robot`: every constructor that needs the robot takes either."""
     return robot.description if isinstance(robot, Arm) else robot
+
+
+def holding_problem(description: RobotDescription) -> tuple[str, str] | None:
+    """(field, why) if some joint's torque limit cannot hold the arm against gravity, with
+    the payload, at the rest pose or over a grid of the shoulder and elbow (joints 2-3)
+    positions; None if every joint can. Such an arm collapses whatever it is commanded, and
+    its fall can drive the simulation out of any physical range."""
+    arm = Arm(description)
+    arm.set_payload(description.payload_mass)
+    limit = description.column("torque_limit")  # [N m] (6,)
+    spans = [
+        np.linspace(j.lower, j.upper, 3)
+        if math.isfinite(j.lower)
+        else np.linspace(-np.pi, np.pi, 3)
+        for j in description.joints[1:3]
+    ]
+    poses = [description.rest_q.copy()]
+    for q2 in spans[0]:
+        for q3 in spans[1]:
+            q = description.rest_q.copy()
+            q[1], q[2] = q2, q3
+            poses.append(q)
+    for q in poses:
+        gravity = arm.gravity(q)  # [N m] (6,)
+        over = np.flatnonzero(np.abs(gravity) > limit)
+        if over.size:
+            i = int(over[0])
+            return (
+                f"joint[{i}].torque_limit",
+                f"{limit[i]:g} N m cannot hold the arm against gravity: at q = "
+                f"{np.round(q, 3).tolist()} rad it needs {abs(gravity[i]):.1f} N m "
+                f"(with the {description.payload_mass:g} kg payload)",
+            )
+    return None

@@ -238,7 +238,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
                 f"gains kp = {joint.kp:g}, kd = {joint.kd:g}, ki = {joint.ki:g} at "
                 f"{rate_hz:g} Hz: {problem}",
             )
-    return RobotDescription(
+    description = RobotDescription(
         name=reader.text(raw, "name", "name"),
         joints=joints,
         rate_hz=rate_hz,
@@ -261,6 +261,13 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
             else DEFAULT_MAX_GOAL_TIMEOUT
         ),
     )
+    # an arm whose motors cannot hold it up against gravity collapses whatever it is told
+    from pickplace.model.arm import holding_problem  # (the model is built from a description)
+
+    holding = holding_problem(description)
+    if holding is not None:
+        reader.fail(*holding)
+    return description
 
 
 class _Reader:
