@@ -36,7 +36,7 @@ CASES = {
             mass_scale=0.85,
             unknown_payload=0.4,
             viscous_friction=(0.5,) * 6,
-            coulomb_friction=(0.2,) * 6,
+            coulomb_friction=(0.02,) * 6,  # small: Coulomb friction multiplies the substeps
             motor_time_constant=0.01,
         ),
         ControllerKind.ROBUST,
