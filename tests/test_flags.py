@@ -238,6 +238,7 @@ def test_1000_brick_pattern_is_refused_alike_by_check_and_demo(tmp_path: Path) -
     assert not (out / "report.json").exists()  # refused before any motion
 
 
+@pytest.mark.slow  # checks up to 25 patterns of a few hundred bricks each
 def test_size_limit_is_tight_enough_for_every_accepted_pattern() -> None:
     """Just below the limit, the biggest world state the robot can send (full-precision
     positions, longest held name) decodes; just above it, the pattern is refused."""
