@@ -28,13 +28,16 @@ test: lint
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not zenoh and not slow"
 
+# each benchmark prints PASS or FAIL; the leading - runs the rest after a FAIL
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[test,bench]"
-	$(BIN)/python benchmarks/bench_simulation.py
-	$(BIN)/python benchmarks/bench_actions.py
-	$(BIN)/python benchmarks/bench_demo.py
-	$(BIN)/python benchmarks/bench_recording.py
-	$(BIN)/python benchmarks/bench_view.py
+	-$(BIN)/python benchmarks/bench_simulation.py
+	-$(BIN)/python benchmarks/bench_actions.py
+	-$(BIN)/python benchmarks/bench_demo.py
+	-$(BIN)/python benchmarks/bench_recording.py
+	-$(BIN)/python benchmarks/bench_view.py
+	-$(BIN)/python benchmarks/bench_sweep.py
+	-$(BIN)/python benchmarks/bench_divergence_check.py
 
 # the README's animation and live-view screenshot, made by the project's own commands
 # (needs Debian's chromium for the screenshot)
