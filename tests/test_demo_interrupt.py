@@ -34,3 +34,25 @@ def test_ctrl_c_once_or_twice_still_writes_the_report(spawn, tmp_path: Path, pre
     assert reasons <= {"task canceled", "interrupted"}, reasons
     if presses == 2:
         assert "interrupted again: stopping now" in demo.output()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_kill_or_hangup_stops_at_once_and_still_writes_report_and_recording(
+    spawn, tmp_path: Path, signum: int
+) -> None:
+    """`kill` (SIGTERM) or a closed terminal (SIGHUP) stops the demo as a second Ctrl-C does:
+    report.json and the --record file are complete, nothing temporary is left."""
+    out = tmp_path / "out"
+    recording = tmp_path / "run.mcap"
+    demo = spawn(
+        "demo",
+        *("demo", "--speed", "1", "--no-figures", "--out", str(out), "--record", str(recording)),
+    )
+    demo.wait_for_output("brick 1 of 4")
+    demo.popen.send_signal(signum)
+    code, report = finish(demo)
+    assert code == 1 and report["canceled"] is True
+    assert {b["reason"] for b in report["bricks"] if b["status"] != "placed"} == {"interrupted"}
+    data = recording.read_bytes()
+    assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file

@@ -213,3 +213,51 @@ def test_replay_reads_another_writers_mcap(tmp_path: Path, capsys) -> None:
     assert replay.bricks == (Brick("cube", 0.05, 0.0, (0.4, 0.1, 0.025)),)
     assert main(["replay", str(path), "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / "joints.png").stat().st_size > 10_000
+
+
+def _joint_states_file(path: Path, rows: list[tuple[list[str], list[float]]]) -> Path:
+    """An MCAP of /joint_states only, written with the mcap package and rosbags' types."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    kind = "sensor_msgs/msg/JointState"
+    with path.open("wb") as handle:
+        writer = Writer(handle)
+        writer.start(profile="ros2", library="test")
+        text = store.generate_msgdef(kind, ros_version=2)[0]
+        channel = writer.register_channel(
+            "/joint_states", "cdr", writer.register_schema(kind, "ros2msg", text.encode())
+        )
+        for k, (names, position) in enumerate(rows):
+            ns = 1_000_000_000 + k * 20_000_000
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            message = T[kind](
+                header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+                name=names,
+                position=np.array(position, dtype=np.float64),
+                velocity=np.zeros(len(names)),
+                effort=np.zeros(len(names)),
+            )
+            data = bytes(store.serialize_cdr(message, kind))
+            writer.add_message(channel, log_time=ns, data=data, publish_time=ns)
+        writer.finish()
+    return path
+
+
+@pytest.mark.parametrize("case", ["joints-change", "absurd-position"])
+def test_well_formed_files_with_odd_content_are_refused_in_one_line(
+    tmp_path: Path, capsys, case: str
+) -> None:
+    names = [j.name for j in Arm.default().description.joints]
+    rest = list(Arm.default().description.rest_q)
+    if case == "joints-change":  # the second state has three joints, the first six
+        rows = [(names, rest), (names[:3], rest[:3])]
+    else:  # finite, but no arm turns 1e308 rad (and no figure can show it)
+        rows = [(names, rest), (names, [1e308] * 6)]
+    path = _joint_states_file(tmp_path / f"{case}.mcap", rows)
+    assert main(["replay", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0], err
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())

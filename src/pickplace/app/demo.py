@@ -165,7 +165,9 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
 
 @contextmanager
 def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[None]:
-    """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual)."""
+    """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual);
+    SIGTERM and SIGHUP (a `kill`, a closed terminal) stop at once, as a second Ctrl-C does,
+    so the report and the recording are still written."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be set from the main thread
         return
@@ -179,11 +181,19 @@ def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[
         signal.signal(signal.SIGINT, signal.default_int_handler)
         runner.request_cancel()
 
-    previous = signal.signal(signal.SIGINT, on_interrupt)
+    def on_terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # handled where the task loop stops at once
+
+    previous = {
+        signal.SIGINT: signal.signal(signal.SIGINT, on_interrupt),
+        signal.SIGTERM: signal.signal(signal.SIGTERM, on_terminate),
+        signal.SIGHUP: signal.signal(signal.SIGHUP, on_terminate),
+    }
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def run_task(

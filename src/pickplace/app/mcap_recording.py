@@ -266,6 +266,9 @@ def check_record_path(path: Path) -> Path:
     """`path` if an MCAP file can be written there; ConfigError naming the problem if not."""
     if path.is_dir():
         raise ConfigError(f"--record {path}: is a folder, not a file")
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        # the finished file is renamed onto the path: never onto a device, FIFO or link
+        raise ConfigError(f"--record {path}: exists and is not a regular file")
     if not path.parent.is_dir():
         raise ConfigError(f"--record {path}: folder {path.parent} does not exist")
     try:

@@ -132,19 +132,38 @@ def _read(path: Path) -> dict[str, list[tuple[int, Any]]]:
     return wanted
 
 
+# [rad], [rad/s], [N m]: beyond these a recording is not of an arm (and cannot be plotted)
+PLAUSIBLE = {"position": 1e3, "velocity": 1e4, "effort": 1e6}
+
+
 def load_recording(path: str | Path, arm: Arm) -> Replay:
     """The run recorded in `path`, for `arm`'s description; ConfigError if unreadable."""
     path = Path(path)
+    try:
+        return _load(path, arm)
+    except ConfigError:
+        raise
+    except Exception as exc:  # well-formed MCAP, messages of unexpected shape or content
+        raise ConfigError(
+            f"{path}: not a recording pickplace can replay ({type(exc).__name__}: {exc})"
+        ) from None
+
+
+def _load(path: Path, arm: Arm) -> Replay:
     topics = _read(path)
     wanted = [j.name for j in arm.description.joints]
     states = [m for _, m in topics[JOINT_STATES]]
     order = _order(list(states[0].name), wanted)
     t = np.array([_stamp(m.header) for m in states])
     q = np.array([_vector(m.position, order) for m in states], dtype=np.float64)
-    if not np.all(np.isfinite(q)):
-        raise ConfigError(f"{path}: {JOINT_STATES} without finite positions")
     qd = np.array([_vector(m.velocity, order) for m in states], dtype=np.float64)
     tau = np.array([_vector(m.effort, order) for m in states], dtype=np.float64)
+    for field, values in (("position", q), ("velocity", qd), ("effort", tau)):
+        if not np.all(np.isfinite(values)) or np.any(np.abs(values) > PLAUSIBLE[field]):
+            raise ConfigError(
+                f"{path}: {JOINT_STATES} with a {field} that is not finite or beyond "
+                f"{PLAUSIBLE[field]:g}"
+            )
     references = {_stamp(m.header): m for _, m in topics[JOINT_REFERENCE]}
     q_ref = np.array(
         [

@@ -151,7 +151,14 @@ class LiveView:
             raise ConfigError(
                 f"--view: cannot serve on {options.host}:{options.port}: {exc}"
             ) from None
-        self.url = f"http://{options.host}:{self.server.get_port()}"
+        # never a public tunnel: viser's Share button (and its websocket message, which any
+        # page visitor can send) would open one to an outside server; hide it, and refuse it
+        self.server.gui.configure_theme(show_share_button=False)
+        self.server.request_share_url = _no_share_url  # type: ignore[method-assign]
+        host = f"[{options.host}]" if ":" in options.host else options.host  # IPv6 in a URL
+        self.url = f"http://{host}:{self.server.get_port()}"
+        if self.server.get_port() != options.port:
+            print(f"--view: port {options.port} is taken; serving on {self.server.get_port()}")
         scene, gui = self.server.scene, self.server.gui
         scene.set_up_direction("+z")
         # looking at the workspace from the front left, as the scene figure does
@@ -424,3 +431,8 @@ class LiveView:
         self._render_thread.join(2.0)
         with contextlib.redirect_stdout(io.StringIO()):  # and a "Server stopped" line
             self.server.stop()
+
+
+def _no_share_url(verbose: bool = True) -> None:
+    """In place of viser's share-URL request: this view stays on the host it serves."""
+    return None

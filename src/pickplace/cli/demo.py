@@ -64,6 +64,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "`pickplace robot --controller` was started with"
         )
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
+    if args.record is not None:
+        from pickplace.app.demo import FIGURES
+
+        own = {(out / name).resolve() for name in ("report.json", *FIGURES)}
+        if Path(args.record).resolve() in own:
+            raise ConfigError(f"--record {args.record}: is one of the demo's own output files")
     if not args.view:
         return _run(args, arm, pattern, out)
     import contextlib
