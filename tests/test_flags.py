@@ -21,6 +21,7 @@ from pickplace.comm.zenoh_bus import ZenohOptions
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.task.pattern import MAX_NAME, PatternError, parse_pattern
 
 PICKPLACE = str(Path(sys.executable).parent / "pickplace")
@@ -232,31 +233,22 @@ def test_1000_brick_pattern_is_refused_alike_by_check_and_demo(tmp_path: Path) -
     for result in refused:
         assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
         assert len(result.stderr.splitlines()) == 1
-        assert "1000 bricks need a world message of up to" in result.stderr
-        assert f"more than the {MAX_BYTES} one message carries" in result.stderr
+        assert f"1000 bricks, the robot takes at most {MAX_BRICKS}" in result.stderr
     assert refused[0].stderr == refused[1].stderr  # the same words from both commands
     assert not (out / "report.json").exists()  # refused before any motion
 
 
-@pytest.mark.slow  # checks up to 25 patterns of a few hundred bricks each
-def test_size_limit_is_tight_enough_for_every_accepted_pattern() -> None:
-    """Just below the limit, the biggest world state the robot can send (full-precision
-    positions, longest held name) decodes; just above it, the pattern is refused."""
+@pytest.mark.slow  # builds and checks patterns of a hundred bricks
+def test_the_robot_s_brick_limit_keeps_every_world_within_one_message() -> None:
+    """At the robot's limit (MAX_BRICKS bricks, the longest names), the biggest world state
+    it can send (full-precision positions, a held brick) fits one message and decodes; one
+    brick more is refused by the pattern check, as the robot would refuse it."""
     arm = Arm.default()
-    long = MAX_NAME
-    accepted, refused = None, None
-    for count in range(150, 400, 10):
-        raw = _toml(count, long)
-        try:
-            parse_pattern(raw, arm, "many")
-            accepted = count
-        except PatternError as exc:
-            assert "world message" in str(exc)
-            refused = count
-            break
-    assert accepted is not None and refused is not None
+    parse_pattern(_toml(MAX_BRICKS, MAX_NAME), arm, "many")
+    with pytest.raises(PatternError, match=f"the robot takes at most {MAX_BRICKS}"):
+        parse_pattern(_toml(MAX_BRICKS + 1, MAX_NAME), arm, "many")
     rng = random.Random(7)
-    names = [f"b{i}".rjust(long, "x") for i in range(accepted)]
+    names = [f"b{i}".rjust(MAX_NAME, "x") for i in range(MAX_BRICKS)]
     bricks = tuple(
         Brick(
             n, rng.uniform(0.01, 0.1), rng.uniform(-3, 3), tuple(rng.uniform(-1, 1) for _ in "xyz")

@@ -58,8 +58,11 @@ def test_no_progress_bar_without_a_terminal(tmp_path: Path, capsys) -> None:
         ("unknown_payload", "expected NAME=LO:HI"),
         ("unknown_payload=0-1", "expected NAME=LO:HI"),
         ("motor_lag=a:b", "must be numbers"),
-        ("motor_lag=-0.1:0.1", "must be >= 0"),
-        ("mass_scale=0:1", "mass_scale must be > 0"),
+        ("motor_lag=-0.1:0.1", "motor_lag must lie in [0, 1]"),
+        ("mass_scale=0:1", "mass_scale must lie in [0.01, 100]"),
+        ("coulomb_friction=1e9:1e9", "coulomb_friction must lie in [0, 1]"),  # would hang
+        ("mass_scale=1e300:1e301", "mass_scale must lie in [0.01, 100]"),
+        ("brick_yaw_jitter=0:100", "brick_yaw_jitter must lie in [0, 3.14159]"),
     ],
 )
 def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path, capsys) -> None:
@@ -77,10 +80,11 @@ def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path,
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--runs", "0"], "--runs must be >= 1"),
-        (["--seed", "-3"], "--seed must be >= 0"),
-        (["--chunk", "0"], "--chunk must be >= 1"),
-        (["--jobs", "0"], "--jobs must be >= 1"),
+        (["--runs", "0"], "argument --runs: must be 1 to 100000"),
+        (["--runs", "1000000000"], "argument --runs: must be 1 to 100000"),  # 4 GB, no end
+        (["--seed", "-3"], "argument --seed: must be 0 to"),
+        (["--chunk", "0"], "argument --chunk: must be 1 to 1000"),
+        (["--jobs", "0"], "argument --jobs: must be 1 to 256"),
         (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
         (["--scheduler", "127.0.0.1:8786"], "tcp://HOST:PORT"),
     ],
@@ -88,10 +92,13 @@ def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path,
 def test_bad_sweep_options_are_one_line(
     args: list[str], needle: str, tmp_path: Path, capsys
 ) -> None:
-    code = main(["sweep", *args, "--out", str(tmp_path / "o")])
+    try:
+        code = main(["sweep", *args, "--out", str(tmp_path / "o")])
+    except SystemExit as exc:  # a bound checked while parsing: argparse's own exit
+        code = exc.code
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert len(err) == 1 and needle in err[0]
+    assert len(err) == 1 and needle in err[0], err
     assert not (tmp_path / "o").exists()
 
 

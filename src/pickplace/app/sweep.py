@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from pickplace.app.direct_run import DirectRun, RunSpec
-from pickplace.app.variation import NOMINAL, Variation
+from pickplace.app.variation import BOUNDS, NOMINAL, Variation
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
@@ -67,10 +67,11 @@ def parse_vary(text: str) -> VaryRange:
         raise ConfigError(f"--vary {text!r}: LO and HI must be finite (no NaN or inf)")
     if low > high:
         raise ConfigError(f"--vary {text!r}: LO {low:g} is above HI {high:g}")
+    least, most = BOUNDS[variation]
+    if not least <= low <= high <= most:
+        raise ConfigError(f"--vary {text!r}: {variation.value} must lie in [{least:g}, {most:g}]")
     if variation is Variation.MASS_SCALE and low <= 0:
         raise ConfigError(f"--vary {text!r}: mass_scale must be > 0")
-    if variation is not Variation.MASS_SCALE and low < 0:
-        raise ConfigError(f"--vary {text!r}: {variation.value} must be >= 0")
     return VaryRange(variation, low, high)
 
 

@@ -19,3 +19,16 @@ class Variation(enum.Enum):
 
 # the value when not varied (the seed's ideal plant, the pattern as written)
 NOMINAL = {v: (1.0 if v is Variation.MASS_SCALE else 0.0) for v in Variation}
+
+
+# [low, high] each variation may take, and why: beyond them a run is not a robot any more,
+# or (friction) its stiffness multiplies the integration substeps without bound
+BOUNDS = {
+    Variation.MASS_SCALE: (0.01, 100.0),  # as `pickplace step --mass-scale`
+    Variation.UNKNOWN_PAYLOAD: (0.0, 100.0),  # [kg] as the description's payload range
+    Variation.VISCOUS_FRICTION: (0.0, 10.0),  # [N m s/rad]
+    Variation.COULOMB_FRICTION: (0.0, 1.0),  # [N m] ~1000 substeps a tick at 1 N m already
+    Variation.MOTOR_LAG: (0.0, 1.0),  # [s] as `pickplace step --motor-lag`
+    Variation.BRICK_JITTER: (0.0, 0.1),  # [m] a start moved by more leaves the workspace
+    Variation.BRICK_YAW_JITTER: (0.0, 3.141592653589793),  # [rad] half a turn covers all
+}

@@ -60,6 +60,10 @@ TOLERANCE = Bound(1e-4, 1.0, "m")  # 0.1 mm (finer than any arm repeats) to a me
 WAIT = Bound(0.0, 3600.0, "s", low_open=True)
 RECONNECT = Bound(0.0, 600.0, "s")  # [s] wall: 10 min covers a robot's reboot
 RETRIES = Bound(0, 100, "")  # each retry re-runs a phase; 100 is already hours of motion
+RUNS = Bound(1, 100_000, "")  # a sweep keeps every run's row in memory: ~100 MB at most
+JOBS = Bound(1, 256, "")  # worker processes on this machine
+CHUNK = Bound(1, 1000, "")  # runs a worker takes at once
+SEED = Bound(0, 2**63 - 1, "")  # numpy's seed range, non-negative
 REASON_CHARS = MAX_TEXT  # the longest string a message carries
 
 

@@ -8,6 +8,7 @@ import os
 import sys
 import tomllib
 
+from pickplace.cli import bounds
 from pickplace.cli.options import add_reference_option, add_robot_option, load_arm
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.controller_kind import ControllerKind
@@ -30,7 +31,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_robot_option(sweep)
     sweep.add_argument(
-        "--runs", type=int, default=DEFAULT_RUNS, metavar="N", help="number of runs (100)"
+        "--runs",
+        type=bounds.integer(bounds.RUNS),
+        default=DEFAULT_RUNS,
+        metavar="N",
+        help=f"number of runs, {bounds.RUNS.text()} (100)",
     )
     sweep.add_argument(
         "--pattern",
@@ -50,10 +55,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="joint controller of every run (default: the description's, seed)",
     )
-    sweep.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
+    sweep.add_argument(
+        "--seed", type=bounds.integer(bounds.SEED), default=0, metavar="S", help="random seed (0)"
+    )
     sweep.add_argument(
         "--jobs",
-        type=int,
+        type=bounds.integer(bounds.JOBS),
         default=None,
         metavar="J",
         help="local worker processes (default: the number of CPUs)",
@@ -64,12 +71,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="run on an existing Dask distributed cluster (pip install 'pickplace[cluster]')",
     )
     sweep.add_argument(
-        "--chunk", type=int, default=None, metavar="K", help="runs per chunk (default: auto)"
+        "--chunk",
+        type=bounds.integer(bounds.CHUNK),
+        default=None,
+        metavar="K",
+        help="runs per chunk (default: auto)",
     )
     add_reference_option(sweep)
     sweep.add_argument(
         "--retries",
-        type=int,
+        type=bounds.integer(bounds.RETRIES),
         default=2,
         metavar="N",
         help="retries of a failed PICK or PLACE before the brick fails (default: 2)",

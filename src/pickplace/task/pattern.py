@@ -35,6 +35,7 @@ from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.ik import tool_down_pose
+from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
@@ -205,6 +206,8 @@ def _check_message_size(names: list[str], source: str) -> None:
     MAX_BYTES, or the demo would fail only after its set-up. The size is the encoded size
     of those messages with every number at its longest.
     """
+    if len(names) > MAX_BRICKS:  # what the robot takes in one world: check and demo agree
+        raise PatternError(f"{source}: {len(names)} bricks, the robot takes at most {MAX_BRICKS}")
     w = _LONGEST_FLOAT
     worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
     longest = max(names, key=len)
