@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import signal
 from typing import Any
 
 from pickplace.app.sweep import Progress, SweepConfig, run_chunk
@@ -48,18 +49,24 @@ class ProcessPool:
             return serial(config, chunks, progress)
         rows: Rows = []
         context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(self.jobs, mp_context=context) as pool:
-            futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
-            try:
-                for future in concurrent.futures.as_completed(futures):
-                    rows += future.result()
-                    progress(len(futures[future]))
-            except concurrent.futures.process.BrokenProcessPool as exc:
-                raise SweepFailedError(f"a worker process died: {exc}") from None
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
+        pool = concurrent.futures.ProcessPoolExecutor(
+            self.jobs, mp_context=context, initializer=_ignore_sigint
+        )
+        futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                rows += future.result()
+                progress(len(futures[future]))
+        except concurrent.futures.process.BrokenProcessPool as exc:
+            raise SweepFailedError(f"a worker process died: {exc}") from None
+        except BaseException:  # Ctrl-C, or anything else: stop now, not after the chunks
+            # the executor has no public way to stop a running chunk: end its workers
+            workers = list((getattr(pool, "_processes", None) or {}).values())
+            for process in workers:
+                process.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown()
         return rows
 
 
@@ -100,3 +107,8 @@ class DaskCluster:
                     f"the Dask cluster at {self.address} failed: {type(exc).__name__}: {exc}"
                 ) from None
         return rows
+
+
+def _ignore_sigint() -> None:
+    """In a worker: Ctrl-C is the parent's to handle (it stops the workers itself)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
