@@ -261,3 +261,15 @@ def test_well_formed_files_with_odd_content_are_refused_in_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(path) in err[0], err
     assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
+
+
+def test_a_huge_file_is_refused_before_it_is_read(tmp_path: Path, capsys) -> None:
+    # sparse: 20 GiB of holes between the magic at both ends, nothing written to disk
+    path = tmp_path / "huge.mcap"
+    with path.open("wb") as handle:
+        handle.write(b"\x89MCAP0\r\n")
+        handle.seek(20 * 2**30)
+        handle.write(b"\x89MCAP0\r\n")
+    assert main(["replay", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "more than the 4 GiB replay reads" in err[0]

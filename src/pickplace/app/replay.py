@@ -88,6 +88,9 @@ def _vector(values: Sequence[float], order: list[int]) -> list[float]:
     return [float(values[i]) for i in order]
 
 
+MAX_RECORDING_BYTES = 4 * 2**30  # ~40 hours of a recorded robot at 50 Hz
+
+
 def _read(path: Path) -> dict[str, list[tuple[int, Any]]]:
     """{topic: [(log time [ns], decoded message)]} of the topics replay uses; ConfigError if
     the file is not a readable recording."""
@@ -105,6 +108,11 @@ def _read(path: Path) -> dict[str, list[tuple[int, Any]]]:
         raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
     if head != MAGIC:
         raise ConfigError(f"{path} is not an MCAP file (no MCAP magic at its start)")
+    if size > MAX_RECORDING_BYTES:  # a reader would walk it all: a crafted sparse file hangs
+        raise ConfigError(
+            f"{path}: {size / 2**30:.1f} GiB, more than the {MAX_RECORDING_BYTES // 2**30} GiB "
+            "replay reads"
+        )
     if tail != MAGIC or size < 2 * len(MAGIC):
         raise ConfigError(f"{path} is not a complete MCAP file (no end magic: truncated?)")
     wanted: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in EXPECTED_TYPES}
