@@ -196,7 +196,9 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
             page.get_by_label("Show arm").click()
             settle()
             assert _difference(held, no_arm) > 0.002, "no arm in the scene"
-            assert _difference(held, shot("paused-again")) < 0.0005, "paused view moved"
+            # the same moment drawn again: at most 0.1 % of the squares differ (a square or two
+            # where the re-shown arm's edges land), against > 0.2 % for the arm itself
+            assert _difference(held, shot("paused-again")) < 0.001, "paused view moved"
 
             # follow again, let the arm move on, then take the slider back to t_held
             page.get_by_label("Follow live").click()
