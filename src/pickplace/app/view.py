@@ -157,8 +157,6 @@ class LiveView:
         self.server.request_share_url = _no_share_url  # type: ignore[method-assign]
         host = f"[{options.host}]" if ":" in options.host else options.host  # IPv6 in a URL
         self.url = f"http://{host}:{self.server.get_port()}"
-        if self.server.get_port() != options.port:
-            print(f"--view: port {options.port} is taken; serving on {self.server.get_port()}")
         scene, gui = self.server.scene, self.server.gui
         scene.set_up_direction("+z")
         # looking at the workspace from the front left, as the scene figure does
