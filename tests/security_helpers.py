@@ -7,24 +7,19 @@ multicast scouting is off, and every subprocess is killed at teardown if still r
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import json
-import os
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import pytest
 import zenoh
 
 from pickplace.app.keys import Authority, certificate_pem, issue, new_authority, write_identity
 
-START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
 WAIT = 15.0  # [s] wall, any other wait
 
 
@@ -57,59 +52,6 @@ def make_key_sets(root: Path) -> KeySets:
     write_identity(expired, "operator", issue(authority, "operator", days=2, not_before=past))
     other = write_set(root / "other", new_authority(), ("robot", "operator", "observer"))
     return KeySets(good, expired, other)
-
-
-@dataclass
-class Process:
-    """A CLI subprocess with its output in files."""
-
-    popen: subprocess.Popen
-    stdout: Path
-    stderr: Path
-
-    def output(self) -> str:
-        return self.stdout.read_text()
-
-    def errors(self) -> str:
-        return self.stderr.read_text()
-
-    def wait_for_output(self, text: str, timeout: float = START_TIMEOUT) -> None:
-        """Wait until `text` is on its stdout (fail at once if the process exits)."""
-        deadline = time.monotonic() + timeout
-        while text not in self.output():
-            if self.popen.poll() is not None:
-                pytest.fail(f"exited {self.popen.returncode}: {self.output()} {self.errors()}")
-            assert time.monotonic() < deadline, f"no {text!r} within {timeout} s"
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.popen.wait(timeout=0.05)
-
-
-@contextlib.contextmanager
-def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
-    """start(name, *cli_args) runs `python -m pickplace.cli *cli_args`; all killed at exit."""
-    started: list[Process] = []
-
-    def start(name: str, *args: str) -> Process:
-        out, err = directory / f"{name}.out", directory / f"{name}.err"
-        with out.open("w") as stdout, err.open("w") as stderr:
-            popen = subprocess.Popen(
-                [sys.executable, "-m", "pickplace", *args],
-                stdout=stdout,
-                stderr=stderr,
-                stdin=subprocess.DEVNULL,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-        process = Process(popen, out, err)
-        started.append(process)
-        return process
-
-    try:
-        yield start
-    finally:
-        for process in started:
-            if process.popen.poll() is None:
-                process.popen.kill()
-            process.popen.wait(timeout=10.0)
 
 
 def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -14,7 +14,8 @@ import uuid
 import pytest
 import zenoh
 from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
-from security_helpers import START_TIMEOUT, raw_config, spawner
+from process_helpers import START_TIMEOUT, spawner
+from security_helpers import raw_config
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.codec import decode, encode

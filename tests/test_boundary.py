@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 from nodes_helpers import free_port
-from security_helpers import START_TIMEOUT, WAIT, Process, StateWatch, raw_config, spawner
+from process_helpers import START_TIMEOUT, Process, spawner
+from security_helpers import WAIT, StateWatch, raw_config
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.codec import decode, encode

@@ -14,7 +14,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import NameOID
 from nodes_helpers import free_port
-from security_helpers import START_TIMEOUT, run_cli, spawner
+from process_helpers import START_TIMEOUT, spawner
+from security_helpers import run_cli
 
 from pickplace.cli.main import main
 from pickplace.cli.security import is_loopback

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
-from security_helpers import START_TIMEOUT, WAIT, raw_config, run_cli, spawner
+from process_helpers import START_TIMEOUT, spawner
+from security_helpers import WAIT, raw_config, run_cli
 
 from pickplace.comm.bus import Bus, Keys, RequestRefusedError
 from pickplace.comm.codec import decode, encode

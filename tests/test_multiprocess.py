@@ -10,19 +10,17 @@ liveliness token and a joint state), never slept for.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 from nodes_helpers import loopback_endpoint, record_results, speed, zenoh_peer
+from process_helpers import START_TIMEOUT, Process, spawner
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.messages import (
@@ -44,64 +42,16 @@ pytestmark = [
 ]
 
 SPEED = 2.0  # the robot subprocess runs at 2x real time
-START_TIMEOUT = 30.0  # [s] wall, for a subprocess to import and open its session
 WAIT = 15.0  # [s] wall, any other wait
 FAR = (-0.4, 0.0, 0.05)  # [m] joint 1 turns by pi: ~3.9 s simulated with a smooth reference
 KEYS = Keys("crane")
 
 
-@dataclass
-class Process:
-    """A subprocess with its output in files."""
-
-    popen: subprocess.Popen
-    stdout: Path
-    stderr: Path
-
-    def output(self) -> str:
-        return self.stdout.read_text()
-
-    def errors(self) -> str:
-        return self.stderr.read_text()
-
-    def wait_for_output(self, text: str, timeout: float = START_TIMEOUT) -> None:
-        """Wait until `text` appears on its stdout (fail early if the process exits)."""
-        deadline = time.monotonic() + timeout
-        while text not in self.output():
-            if self.popen.poll() is not None:
-                pytest.fail(f"exited {self.popen.returncode}: {self.output()} {self.errors()}")
-            assert time.monotonic() < deadline, f"no {text!r} within {timeout} s"
-            # a bounded wait on the process itself between two reads of its output
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.popen.wait(timeout=0.05)
-
-
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[..., Process]]:
     """spawn(name, *cli_args) starts `python -m pickplace *cli_args`; killed at teardown."""
-    started: list[Process] = []
-
-    def start(name: str, *args: str) -> Process:
-        out, err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
-        with out.open("w") as stdout, err.open("w") as stderr:
-            popen = subprocess.Popen(
-                [sys.executable, "-m", "pickplace", *args],
-                stdout=stdout,
-                stderr=stderr,
-                stdin=subprocess.DEVNULL,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-        process = Process(popen, out, err)
-        started.append(process)
-        return process
-
-    try:
+    with spawner(tmp_path) as start:
         yield start
-    finally:
-        for process in started:
-            if process.popen.poll() is None:
-                process.popen.kill()
-            process.popen.wait(timeout=10.0)
 
 
 def start_robot(spawn: Callable[..., Process]) -> tuple[Process, str]:

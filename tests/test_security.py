@@ -18,15 +18,14 @@ import numpy as np
 import pytest
 import zenoh
 from nodes_helpers import free_port
+from process_helpers import START_TIMEOUT, spawner
 from security_helpers import (
-    START_TIMEOUT,
     WAIT,
     KeySets,
     StateWatch,
     make_key_sets,
     raw_config,
     run_cli,
-    spawner,
     wait_for_peers,
 )
 
