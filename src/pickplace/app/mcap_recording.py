@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
 import pinocchio as pin
 
 from pickplace.app.brick_tracker import BrickTracker
@@ -46,7 +45,7 @@ from pickplace.app.mcap_file import McapFile
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import EE_FRAME, Arm
-from pickplace.model.brick import Brick
+from pickplace.model.brick import Brick, cube_edges
 from pickplace.model.description import RobotDescription
 from pickplace.model.urdf import link_name, to_urdf
 from pickplace.version import __version__
@@ -101,19 +100,6 @@ GOAL_COLOUR = (0.10, 0.60, 0.20, 1.0)
 def nanoseconds(t: float) -> int:
     """[ns] of simulated time `t` [s] (never negative: MCAP log times are unsigned)."""
     return max(0, round(t * 1e9))
-
-
-def cube_edges(size: float) -> np.ndarray:
-    """[m] (24, 3) the 12 edges of a cube of edge `size` about its centre, as point pairs."""
-    h = 0.5 * size
-    corners = [np.array([x, y, z]) for x in (-h, h) for y in (-h, h) for z in (-h, h)]
-    pairs = [
-        (a, b)
-        for i, a in enumerate(corners)
-        for b in corners[i + 1 :]
-        if np.count_nonzero(a != b) == 1
-    ]
-    return np.array([p for pair in pairs for p in pair])
 
 
 MARKER_CUBE = 1  # visualization_msgs/msg/Marker type constants

@@ -33,7 +33,7 @@ from pickplace.app.replay import Replay
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
-from pickplace.model.brick import Brick
+from pickplace.model.brick import Brick, cube_edges
 from pickplace.model.description import RobotDescription
 from pickplace.model.urdf import to_urdf
 
@@ -85,18 +85,9 @@ def _wxyz(yaw: float) -> tuple[float, float, float, float]:
 
 def _edges(brick: Brick) -> np.ndarray:
     """(12, 2, 3) the edges of a brick's cube in the base frame [m]."""
-    h = 0.5 * brick.size
     c, s = math.cos(brick.yaw), math.sin(brick.yaw)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    corners = [np.array([x, y, z]) for x in (-h, h) for y in (-h, h) for z in (-h, h)]
-    pairs = [
-        (a, b)
-        for i, a in enumerate(corners)
-        for b in corners[i + 1 :]
-        if np.count_nonzero(a != b) == 1
-    ]
-    centre = np.array(brick.position)
-    return np.array([[R @ a + centre, R @ b + centre] for a, b in pairs])
+    return cube_edges(brick.size).reshape(12, 2, 3) @ R.T + np.array(brick.position)
 
 
 def _check_host(host: str) -> None:
