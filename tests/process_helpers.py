@@ -72,3 +72,14 @@ def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
                     os.kill(process.popen.pid, signal.SIGCONT)  # a stopped one cannot die
                 process.popen.kill()
             process.popen.wait(timeout=10.0)
+
+
+PICKPLACE = str(Path(sys.executable).parent / "pickplace")  # the installed command
+CLI_DEADLINE = 60.0  # [s] wall: a hang (a FIFO, /dev/zero, rate_hz = 1e300) fails the test
+
+
+def run_cli(*args: str, timeout: float = CLI_DEADLINE) -> subprocess.CompletedProcess[str]:
+    """The installed `pickplace` command run to completion, with a deadline."""
+    return subprocess.run(
+        [PICKPLACE, *args], capture_output=True, text=True, timeout=timeout, check=False
+    )

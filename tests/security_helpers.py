@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -52,18 +50,6 @@ def make_key_sets(root: Path) -> KeySets:
     write_identity(expired, "operator", issue(authority, "operator", days=2, not_before=past))
     other = write_set(root / "other", new_authority(), ("robot", "operator", "observer"))
     return KeySets(good, expired, other)
-
-
-def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    """`python -m pickplace.cli *args` to completion (the timeout fails a hang)."""
-    return subprocess.run(
-        [sys.executable, "-m", "pickplace", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
 
 
 def raw_config(

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from process_helpers import PICKPLACE
 
 from pickplace.errors import PickPlaceError, SimulationDivergedError
 from pickplace.model.description import load_description
@@ -19,7 +19,6 @@ from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.plant import DIVERGED_SPEED, Plant, PlantOptions
 
 DESC = load_description()
-PICKPLACE = str(Path(sys.executable).parent / "pickplace")
 
 
 def _holding_torque(plant: Plant) -> np.ndarray:

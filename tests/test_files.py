@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from process_helpers import run_cli
 
 from pickplace.comm.zenoh_bus import ZenohOptions, _config
 from pickplace.errors import ConfigError, DescriptionError
@@ -19,16 +19,6 @@ from pickplace.files import MAX_FILE_BYTES, check_json5_nesting, read_text
 from pickplace.model.arm import Arm
 from pickplace.model.description import default_description_path, load_description
 from pickplace.task.pattern import PatternError, load_pattern, shipped_patterns
-
-PICKPLACE = str(Path(sys.executable).parent / "pickplace")
-WALL_DEADLINE = 60.0  # [s] a hang (FIFO, /dev/zero) fails the test instead of blocking the suite
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    """The installed `pickplace` command as a subprocess, with a deadline."""
-    return subprocess.run(
-        [PICKPLACE, *args], capture_output=True, text=True, timeout=WALL_DEADLINE, check=False
-    )
 
 
 def assert_one_line_error(result: subprocess.CompletedProcess[str], *needles: str) -> None:

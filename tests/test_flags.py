@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import random
 import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import pytest
+from process_helpers import run_cli
 
 from pickplace.cli import bounds
 from pickplace.cli.main import build_parser
@@ -24,17 +24,9 @@ from pickplace.model.brick import Brick
 from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.task.pattern import MAX_NAME, PatternError, parse_pattern
 
-PICKPLACE = str(Path(sys.executable).parent / "pickplace")
-WALL_DEADLINE = 60.0  # [s]
 # an endpoint nothing listens on: a free port chosen now is enough, it is never connected to
 # by the flag tests (they fail at parse time), and stays on loopback anyway
 NOWHERE = "tcp/127.0.0.1:9"
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [PICKPLACE, *args], capture_output=True, text=True, timeout=WALL_DEADLINE, check=False
-    )
 
 
 def assert_usage_error(result: subprocess.CompletedProcess[str], *needles: str) -> None:

@@ -14,8 +14,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import NameOID
 from nodes_helpers import free_port
-from process_helpers import START_TIMEOUT, spawner
-from security_helpers import run_cli
+from process_helpers import START_TIMEOUT, run_cli, spawner
 
 from pickplace.cli.main import main
 from pickplace.cli.security import is_loopback

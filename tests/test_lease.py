@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 from nodes_helpers import BUS_KINDS, Harness, free_port, open_harness
-from process_helpers import START_TIMEOUT, spawner
-from security_helpers import WAIT, raw_config, run_cli
+from process_helpers import START_TIMEOUT, run_cli, spawner
+from security_helpers import WAIT, raw_config
 
 from pickplace.comm.bus import Bus, Keys, RequestRefusedError
 from pickplace.comm.codec import decode, encode

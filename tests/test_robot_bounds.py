@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import copy
 import math
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -17,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from process_helpers import run_cli
 
 from pickplace.cli.main import main as cli_main
 from pickplace.errors import DescriptionError, ExitCode
@@ -31,8 +30,6 @@ from pickplace.model.stability import MIN_DAMPING_RATIO, closed_loop_matrix, joi
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.controller import Gains
 
-PICKPLACE = str(Path(sys.executable).parent / "pickplace")
-WALL_DEADLINE = 60.0  # [s] `step` with rate_hz = 1e300 used to hang: fail, do not block
 SEED = load_description()
 with default_description_path().open("rb") as _f:
     SEED_RAW: dict[str, Any] = tomllib.load(_f)
@@ -70,12 +67,6 @@ def with_changes(**changes: Any) -> dict[str, Any]:
         table = raw["joint"][int(where[5:])] if where.startswith("joint") else raw[where]
         table[key] = value
     return raw
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [PICKPLACE, *args], capture_output=True, text=True, timeout=WALL_DEADLINE, check=False
-    )
 
 
 # -- the poles: closed forms and the real loop ---------------------------------------------

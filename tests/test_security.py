@@ -18,14 +18,13 @@ import numpy as np
 import pytest
 import zenoh
 from nodes_helpers import free_port
-from process_helpers import START_TIMEOUT, spawner
+from process_helpers import START_TIMEOUT, run_cli, spawner
 from security_helpers import (
     WAIT,
     KeySets,
     StateWatch,
     make_key_sets,
     raw_config,
-    run_cli,
     wait_for_peers,
 )
 
