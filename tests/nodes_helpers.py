@@ -114,7 +114,7 @@ class Harness:
         """The robot's world (replaced by `bricks` first when given, under the lease)."""
         if bricks is not None:
             self.client.acquire_lease()
-        request = WorldRequest(bricks, self.client.client_id)
+        request = WorldRequest(bricks, self.client.client_id, self.client.credential.secret)
         return self.bus.request(self.keys.world, request, WorldState, 2.0)
 
     def goal_request(self, action: ActionName, request: GoalRequest) -> GoalResponse:

@@ -178,7 +178,10 @@ def test_a_malformed_goal_packet_gets_an_error_reply(packet) -> None:
 
 
 def test_a_goal_of_the_wrong_type_for_the_action_is_invalid(harness: Harness) -> None:
-    request = GoalRequest(uuid.uuid4().hex, harness.client.client_id, GripGoal(GripAction.OPEN))
+    client = harness.client
+    request = GoalRequest(
+        uuid.uuid4().hex, client.client_id, GripGoal(GripAction.OPEN), client.credential.secret
+    )
     reply = harness.goal_request(ActionName.MOVE_TO, request)
     assert not reply.accepted
     assert reply.code is ErrorCode.INVALID_GOAL
@@ -297,7 +300,10 @@ def test_cancel_after_the_end_says_terminated(harness: Harness) -> None:
 
 
 def test_a_repeated_goal_id_is_rejected(harness: Harness) -> None:
-    request = GoalRequest(uuid.uuid4().hex, harness.client.client_id, GripGoal(GripAction.OPEN))
+    client = harness.client
+    request = GoalRequest(
+        uuid.uuid4().hex, client.client_id, GripGoal(GripAction.OPEN), client.credential.secret
+    )
     first = harness.goal_request(ActionName.GRIP, request)
     second = harness.goal_request(ActionName.GRIP, request)
     assert first.accepted and first.code is ErrorCode.NONE
@@ -362,7 +368,9 @@ def test_results_expire_after_the_retention(description) -> None:
         gone = client.fetch_result(ActionName.GRIP, handle.goal_id)
         assert not gone.known and gone.result is None
         # the id stays used: an expired result does not free it for a repeat
-        repeat = GoalRequest(handle.goal_id, client.client_id, GripGoal(GripAction.OPEN))
+        repeat = GoalRequest(
+            handle.goal_id, client.client_id, GripGoal(GripAction.OPEN), client.credential.secret
+        )
         reply = bus.request(keys.action("grip", "send_goal"), repeat, GoalResponse, 1.0)
         assert reply.code is ErrorCode.DUPLICATE_GOAL_ID
     finally:

@@ -19,6 +19,7 @@ from security_helpers import raw_config
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.codec import decode, encode
+from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
     ActionName,
     ErrorCode,
@@ -63,11 +64,12 @@ def test_a_timeout_beyond_the_cap_is_rejected_and_the_robot_stays_free(harness: 
 
 
 def test_a_goal_from_a_client_with_no_token_is_rejected(harness: Harness) -> None:
-    ghost = GoalRequest(uuid.uuid4().hex, "ghost", _move(10.0))
-    reply = harness.goal_request(ActionName.MOVE_TO, ghost)
+    ghost = ClientCredential.new("ghost")  # a proven id, but no token declared under it
+    request = GoalRequest(uuid.uuid4().hex, ghost.client_id, _move(10.0), ghost.secret)
+    reply = harness.goal_request(ActionName.MOVE_TO, request)
     assert not reply.accepted
     assert reply.code is ErrorCode.NOT_ALIVE
-    assert "client ghost holds no liveliness token" in reply.reason
+    assert f"client {ghost.client_id} holds no liveliness token" in reply.reason
     # the server is free: the real client's goal is accepted at once
     assert harness.client.send(ActionName.MOVE_TO, _move(10.0)).accepted
 
@@ -94,7 +96,10 @@ def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
         robot.wait_for_output("Ctrl-C stops")
         raw = zenoh.open(raw_config(endpoint))  # plain zenoh-python, no token declared
         try:
-            request = GoalRequest(uuid.uuid4().hex, "intruder", _move(1e300))
+            intruder = ClientCredential.new("intruder")
+            request = GoalRequest(
+                uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
+            )
             replies = [
                 r.ok.payload.to_bytes()
                 for r in raw.get(
@@ -107,8 +112,10 @@ def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
             assert not reply.accepted
             assert reply.code is ErrorCode.NOT_ALIVE
             # with a token but still the huge timeout: refused by the cap
-            token = raw.liveliness().declare_token(keys.client_alive("intruder"))
-            request = GoalRequest(uuid.uuid4().hex, "intruder", _move(1e300))
+            token = raw.liveliness().declare_token(keys.client_alive(intruder.client_id))
+            request = GoalRequest(
+                uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
+            )
             reply = decode(
                 next(
                     r.ok.payload.to_bytes()

@@ -85,7 +85,7 @@ def test_only_the_action_interface_crosses_the_boundary(description) -> None:
     with _bridged(description) as (network, side):
         states: list[JointState] = []
         network.subscribe(KEYS.joint_state, JointState, states.append)
-        with MotionClient(network, KEYS, client_id="planner") as client:
+        with MotionClient(network, KEYS) as client:
             assert client.wait_for_server(WAIT)
             client.acquire_lease()
             # what the robot's nodes exchange, put on the network side, reaches nobody
@@ -108,10 +108,10 @@ def test_only_the_action_interface_crosses_the_boundary(description) -> None:
             assert handle.feedback
             holders: list[tuple[str, bool]] = []
             network.watch_tokens(KEYS.lease_holders, lambda k, a: holders.append((k, a)))
-            assert holders == [(KEYS.lease_holder("planner"), True)]
+            assert holders == [(KEYS.lease_holder(client.client_id), True)]
         # the client's token went on the network side: the lease ends on the robot side
         assert side.lease.holder == ""
-        assert holders[-1] == (KEYS.lease_holder("planner"), False)
+        assert holders[-1] == (KEYS.lease_holder(client.client_id), False)
 
 
 @pytest.mark.zenoh

@@ -1,13 +1,16 @@
 """One planner at a time: the lease, the world only its holder may change, cancel by owner.
 
 In process over both buses, then the issue's attacks against a robot process: a raw Zenoh
-peer cancelling another client's goal with an id read from the feedback stream, replacing
-the bricks, and a second demo against a leased robot.
+peer cancelling another client's goal with the goal id read from the feedback stream and
+the client id read from the lease holder's token, replacing the bricks, releasing the
+victim's lease, keeping a lease with a liveliness token alone, and a second demo against a
+leased robot.
 """
 
 from __future__ import annotations
 
 import json
+import time
 import uuid
 from pathlib import Path
 
@@ -19,22 +22,32 @@ from security_helpers import WAIT, raw_config
 
 from pickplace.comm.bus import Bus, Keys, RequestRefusedError
 from pickplace.comm.codec import decode, encode
+from pickplace.comm.credential import ClientCredential, unproven_message
+from pickplace.comm.local_bus import LocalBus
 from pickplace.comm.messages import (
     ActionName,
     Brick,
     CancelCode,
     CancelRequest,
     CancelResponse,
+    ErrorCode,
     ErrorReply,
     Feedback,
+    GoalRequest,
+    GoalResponse,
     GoalStatus,
+    LeaseAction,
+    LeaseRequest,
+    LeaseResponse,
     MoveToGoal,
+    Result,
     WorldRequest,
     WorldState,
 )
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import RobotInUseError
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes.lease import LEASE_TERM, LeaseKeeper
 from pickplace.nodes.motion_client import MotionClient
 
 KEYS = Keys("crane")
@@ -60,13 +73,15 @@ def _world(bus: Bus, request: WorldRequest) -> WorldState | ErrorReply:
 def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
     harness.client.acquire_lease()
     harness.client.acquire_lease()  # asking again is fine
-    with MotionClient(harness.bus, harness.keys, client_id="second") as other:
+    with MotionClient(harness.bus, harness.keys) as other:
         with pytest.raises(RobotInUseError, match=f"robot in use by {harness.client.client_id}"):
             other.acquire_lease()
         handle = other.send(ActionName.MOVE_TO, MoveToGoal(0.01, 5.0, position=NEAR))
         assert not handle.accepted
         assert handle.reason == f"robot in use by {harness.client.client_id}"
-        refused = _world(harness.bus, WorldRequest((BRICK,), "second"))
+        refused = _world(
+            harness.bus, WorldRequest((BRICK,), other.client_id, other.credential.secret)
+        )
         assert isinstance(refused, ErrorReply)
         assert refused.message == f"robot in use by {harness.client.client_id}"
     # the holder is unaffected
@@ -75,9 +90,9 @@ def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
 
 
 def test_the_lease_ends_when_its_holder_goes(harness: Harness) -> None:
-    first = MotionClient(harness.bus, harness.keys, client_id="first")
+    first = MotionClient(harness.bus, harness.keys)
     first.acquire_lease()
-    with pytest.raises(RobotInUseError, match="robot in use by first"):
+    with pytest.raises(RobotInUseError, match=f"robot in use by {first.client_id}"):
         harness.client.acquire_lease()
     first.close()  # its liveliness token goes, and the lease with it
 
@@ -92,7 +107,10 @@ def test_the_lease_ends_when_its_holder_goes(harness: Harness) -> None:
 
 
 def test_the_world_cannot_change_without_the_lease(harness: Harness) -> None:
-    refused = _world(harness.bus, WorldRequest((BRICK,), harness.client.client_id))
+    client = harness.client
+    refused = _world(
+        harness.bus, WorldRequest((BRICK,), client.client_id, client.credential.secret)
+    )
     assert isinstance(refused, ErrorReply)
     assert "take the robot's lease" in refused.message
     assert harness.world().bricks == ()  # reading it needs no lease
@@ -108,7 +126,10 @@ def test_the_world_cannot_change_without_the_lease(harness: Harness) -> None:
 )
 def test_absurd_bricks_are_refused(harness: Harness, brick: Brick, message: str) -> None:
     harness.client.acquire_lease()
-    refused = _world(harness.bus, WorldRequest((brick,), harness.client.client_id))
+    client = harness.client
+    refused = _world(
+        harness.bus, WorldRequest((brick,), client.client_id, client.credential.secret)
+    )
     assert isinstance(refused, ErrorReply)
     assert message in refused.message
 
@@ -118,13 +139,117 @@ def test_only_the_client_that_sent_a_goal_may_cancel_it(harness: Harness) -> Non
     handle = harness.client.send(ActionName.MOVE_TO, goal)
     assert handle.accepted
     key = harness.keys.action("move_to", "cancel")
-    for spoofed in ("", "someone-else"):
+    # no id, another id, and the sender's own (public) id with a guessed secret
+    victim = harness.client.client_id
+    for spoofed, secret in (("", ""), ("someone-else", ""), (victim, ""), (victim, "0" * 64)):
         reply = harness.bus.request(
-            key, CancelRequest(handle.goal_id, spoofed), CancelResponse, 2.0
+            key, CancelRequest(handle.goal_id, spoofed, secret), CancelResponse, 2.0
         )
         assert reply.code is CancelCode.REJECTED
     result = harness.result(handle)
     assert result.status is GoalStatus.SUCCEEDED
+
+
+def test_nothing_is_done_under_a_public_id_without_its_secret(harness: Harness) -> None:
+    """The holder's id is public (its token, `robot in use by`); its secret is not."""
+    victim = harness.client
+    victim.acquire_lease()
+    victim_id = victim.client_id
+    forged = "f" * 64
+    goal = harness.goal_request(
+        ActionName.MOVE_TO,
+        GoalRequest(uuid.uuid4().hex, victim_id, MoveToGoal(0.01, 5.0, position=NEAR), forged),
+    )
+    assert not goal.accepted
+    assert goal.code is ErrorCode.WRONG_SECRET
+    assert goal.reason == unproven_message(victim_id)
+    refused = _world(harness.bus, WorldRequest((BRICK,), victim_id, forged))
+    assert isinstance(refused, ErrorReply) and refused.message == unproven_message(victim_id)
+    release = LeaseRequest(victim_id, LeaseAction.RELEASE, forged)
+    reply = harness.bus.request(harness.keys.lease, release, LeaseResponse, 2.0)
+    assert not reply.granted and reply.holder == victim_id
+    assert reply.reason == unproven_message(victim_id)
+    # the victim still holds the robot and drives it
+    with (
+        pytest.raises(RobotInUseError, match=victim_id),
+        MotionClient(harness.bus, harness.keys) as other,
+    ):
+        other.acquire_lease()
+    assert victim.send(ActionName.MOVE_TO, MoveToGoal(0.01, 5.0, position=NEAR)).accepted
+
+
+def _eventually(predicate, timeout: float = 5.0) -> bool:
+    """Poll `predicate` until true or `timeout` [s] wall passed (the keeper's watcher is a
+    thread of its own: nothing on the local bus to spin)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
+    """The lease ends one term after the last renewal (on the local bus, a 0.3 s term),
+    and renewing keeps it."""
+    bus = LocalBus()
+    keeper = LeaseKeeper(bus, KEYS, term=0.3)
+    ended: list[tuple[str, str]] = []
+    keeper.on_end(lambda holder, why: ended.append((holder, why)))
+    try:
+        holder = ClientCredential.new("stalled")
+        token = bus.declare_token(KEYS.client_alive(holder.client_id))
+        ask = LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret)
+        granted = bus.request(KEYS.lease, ask, LeaseResponse, 1.0)
+        assert granted.granted and granted.term == 0.3
+        start = time.monotonic()
+        assert _eventually(lambda: keeper.holder == "")
+        assert time.monotonic() - start >= 0.3 - 0.05  # a term, less the watcher's period
+        assert ended == [(holder.client_id, "not renewed for 0.3 s")]
+        # renewing keeps it: ask every 0.1 s for 1 s (three terms)
+        assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).granted
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).holder == holder.client_id
+            time.sleep(0.1)
+        assert len(ended) == 1
+        token.close()
+    finally:
+        keeper.close()
+        bus.close()
+
+
+def test_time_the_robot_itself_was_stopped_does_not_end_the_lease() -> None:
+    """A clock jump between two looks (this process was stopped) is not the holder's
+    silence: the holder gets a fresh term."""
+    now = [0.0]
+    looks = [0]
+
+    def clock() -> float:
+        looks[0] += 1
+        return now[0]
+
+    bus = LocalBus()
+    keeper = LeaseKeeper(bus, KEYS, term=0.3, clock=clock)
+    try:
+        holder = ClientCredential.new("holder")
+        token = bus.declare_token(KEYS.client_alive(holder.client_id))
+        ask = LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret)
+        assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).granted
+        now[0] = 60.0  # a minute stopped
+        seen = looks[0]
+        assert _eventually(lambda: looks[0] >= seen + 3)  # the watcher looked
+        assert keeper.holder == holder.client_id
+        now[0] += 0.25  # then the holder is silent for a normal term: it ends
+        seen = looks[0]
+        assert _eventually(lambda: looks[0] >= seen + 3)
+        assert keeper.holder == holder.client_id
+        now[0] += 0.25  # 0.5 s since the fresh term began
+        assert _eventually(lambda: keeper.holder == "")
+        token.close()
+    finally:
+        keeper.close()
+        bus.close()
 
 
 @pytest.mark.zenoh
@@ -135,7 +260,7 @@ def test_a_raw_peer_can_neither_cancel_a_victims_goal_nor_swap_its_bricks(tmp_pa
         robot.wait_for_output("Ctrl-C stops")
         with (
             ZenohBus(ZenohOptions(connect=(endpoint,))) as bus,
-            MotionClient(bus, KEYS, client_id="victim") as victim,
+            MotionClient(bus, KEYS) as victim,
         ):
             assert victim.wait_for_server(START_TIMEOUT)
             victim.acquire_lease()
@@ -152,15 +277,25 @@ def test_a_raw_peer_can_neither_cancel_a_victims_goal_nor_swap_its_bricks(tmp_pa
                 assert bus.wait_until(lambda: bool(seen), WAIT), "no feedback reached the peer"
                 stolen_id = decode(seen[0], Feedback).goal_id
                 assert stolen_id == handle.goal_id
-                cancel = encode(CancelRequest(stolen_id))
-                replies = list(raw.get(KEYS.action("move_to", "cancel"), payload=cancel, timeout=5))
-                codes = [decode(r.ok.payload.to_bytes(), CancelResponse).code for r in replies]
-                assert codes == [CancelCode.REJECTED]
+                # the victim's client id, read from the lease holder's token
+                holders = list(raw.liveliness().get(KEYS.lease_holders, timeout=5))
+                victim_id = str(holders[0].ok.key_expr).rsplit("/", 1)[1]
+                assert victim_id == victim.client_id
+                for cancel in (CancelRequest(stolen_id), CancelRequest(stolen_id, victim_id)):
+                    replies = list(
+                        raw.get(KEYS.action("move_to", "cancel"), payload=encode(cancel), timeout=5)
+                    )
+                    codes = [decode(r.ok.payload.to_bytes(), CancelResponse).code for r in replies]
+                    assert codes == [CancelCode.REJECTED]
+                release = encode(LeaseRequest(victim_id, LeaseAction.RELEASE))
+                replies = list(raw.get(KEYS.lease, payload=release, timeout=5))
+                reply = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+                assert reply.holder == victim_id and "does not prove" in reply.reason
                 swap = json.dumps(
                     {
                         "v": 1,
                         "type": "WorldRequest",
-                        "client_id": uuid.uuid4().hex,
+                        "client_id": victim_id,
                         "bricks": [
                             {"name": "b1", "size": 1e300, "yaw": 0.0, "position": [0.4, 0, 0.5]}
                         ],
@@ -169,10 +304,72 @@ def test_a_raw_peer_can_neither_cancel_a_victims_goal_nor_swap_its_bricks(tmp_pa
                 replies = list(raw.get(KEYS.world, payload=swap, timeout=5))
                 assert len(replies) == 1
                 assert decode(replies[0].ok.payload.to_bytes(), ErrorReply).message
+                swap = encode(WorldRequest((BRICK,), victim_id))  # sane bricks, no secret
+                replies = list(raw.get(KEYS.world, payload=swap, timeout=5))
+                refusal = decode(replies[0].ok.payload.to_bytes(), ErrorReply).message
+                assert refusal == unproven_message(victim_id)
             finally:
                 raw.close()
             result = victim.wait(handle, WAIT)
             assert result is not None and result.status is GoalStatus.SUCCEEDED, result
+
+
+@pytest.mark.zenoh
+def test_a_token_alone_keeps_no_lease_and_the_holders_goal_is_aborted(tmp_path) -> None:
+    """A raw peer takes the lease once with its secret, keeps its liveliness token up and
+    never renews (a vanished holder whose id someone else declares a token under looks
+    the same): one term later the lease is free and the holder's running goal aborted."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with spawner(tmp_path) as spawn:
+        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "1")
+        robot.wait_for_output("Ctrl-C stops")
+        raw = zenoh.open(raw_config(endpoint))
+        try:
+            holder = ClientCredential.new("raw")
+            token = raw.liveliness().declare_token(KEYS.client_alive(holder.client_id))
+            results: list[bytes] = []
+            raw.declare_subscriber(
+                KEYS.action("move_to", "result"), lambda s: results.append(s.payload.to_bytes())
+            )
+            ask = encode(LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret))
+            replies = list(raw.get(KEYS.lease, payload=ask, timeout=5))
+            granted = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+            assert granted.granted and granted.term == LEASE_TERM, granted
+            # a ~4 s move at real time: still running when the term is over
+            goal = MoveToGoal(0.01, 60.0, ReferenceKind.SMOOTH, position=FAR)
+            request = GoalRequest(uuid.uuid4().hex, holder.client_id, goal, holder.secret)
+            replies = list(
+                raw.get(KEYS.action("move_to", "send_goal"), payload=encode(request), timeout=5)
+            )
+            accepted = decode(replies[0].ok.payload.to_bytes(), GoalResponse)
+            assert accepted.accepted, accepted.reason
+            taken = time.monotonic()
+
+            def lease_free() -> bool:
+                return not list(raw.liveliness().get(KEYS.lease_holders, timeout=2))
+
+            deadline = taken + LEASE_TERM + WAIT
+            while not lease_free():
+                assert time.monotonic() < deadline, "the lease outlived its term"
+                time.sleep(0.1)
+            assert time.monotonic() - taken >= LEASE_TERM - 0.2
+            ended = [decode(r, Result) for r in results]
+            assert [r.goal_id for r in ended] == [request.goal_id]
+            assert ended[0].status is GoalStatus.ABORTED
+            assert ended[0].code is ErrorCode.CLIENT_LOST
+            assert ended[0].message == (
+                f"lease of client {holder.client_id} ended: not renewed for {LEASE_TERM:g} s"
+            )
+            # the robot is free for the next planner
+            with (
+                ZenohBus(ZenohOptions(connect=(endpoint,))) as bus,
+                MotionClient(bus, KEYS) as next_,
+            ):
+                assert next_.wait_for_server(START_TIMEOUT)
+                next_.acquire_lease()
+            token.undeclare()
+        finally:
+            raw.close()
 
 
 @pytest.mark.zenoh

@@ -28,6 +28,7 @@ from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
+from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
     JointState,
     MessageError,
@@ -42,7 +43,7 @@ from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.motion_client import MotionClient, planner_id, unreached_message
+from pickplace.nodes.motion_client import MotionClient, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
@@ -212,11 +213,12 @@ def run_task(
     recorder = Recorder()
     wall_start = time.perf_counter()
     say = options.progress
-    with MotionClient(bus, keys, client_id=planner_id("demo")) as client:
+    with MotionClient(bus, keys, credential=ClientCredential.new("demo")) as client:
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(unreached_message(keys.robot, SERVER_WAIT, bus))
         client.acquire_lease()  # one planner at a time; RobotInUseError names the holder
-        _world(bus, keys, WorldRequest(pattern.start_bricks(), client.client_id))
+        setup = WorldRequest(pattern.start_bricks(), client.client_id, client.credential.secret)
+        _world(bus, keys, setup)
         goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
         t_now = client.last_state.t if client.last_state is not None else 0.0
         for observer in observers:

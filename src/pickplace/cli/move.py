@@ -28,8 +28,9 @@ def cmd_move(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from pickplace.comm.bus import Keys
+    from pickplace.comm.credential import ClientCredential
     from pickplace.comm.messages import ActionName, ErrorCode, GoalStatus, MoveToGoal, as_vector
-    from pickplace.nodes.motion_client import MotionClient, planner_id
+    from pickplace.nodes.motion_client import MotionClient
     from pickplace.nodes.system import InProcessSystem
 
     arm = load_arm(args.robot)
@@ -59,7 +60,7 @@ def cmd_move(args: argparse.Namespace) -> int:
                 )
 
         client = stack.enter_context(
-            MotionClient(bus, keys, on_feedback=show, client_id=planner_id("move"))
+            MotionClient(bus, keys, on_feedback=show, credential=ClientCredential.new("move"))
         )
         if not client.wait_for_server(args.wait):
             raise ConfigError(unreached_message(keys.robot, args.wait, bus))

@@ -93,6 +93,7 @@ class ErrorCode(enum.Enum):
     BAD_REQUEST = "bad_request"
     SIMULATION_DIVERGED = "simulation_diverged"  # the robot's simulation blew up; it holds
     NOT_ALIVE = "not_alive"  # the client holds no liveliness token
+    WRONG_SECRET = "wrong_secret"  # the request's secret does not prove its client id
 
 
 class CancelCode(enum.Enum):
@@ -161,6 +162,7 @@ class WorldRequest:
 
     bricks: tuple[Brick, ...] | None = None
     client_id: str = ""  # who asks: replacing the bricks takes the robot's lease
+    secret: str = ""  # proves `client_id` (see `pickplace.comm.credential`)
 
 
 # -- action goals, feedback, results ------------------------------------------------------
@@ -204,6 +206,7 @@ class GoalRequest:
     goal_id: str
     client_id: str
     goal: Goal
+    secret: str = ""  # proves `client_id` (see `pickplace.comm.credential`)
 
 
 @dataclass(frozen=True)
@@ -244,6 +247,7 @@ class CancelRequest:
 
     goal_id: str
     client_id: str = ""
+    secret: str = ""  # proves `client_id`
 
 
 @dataclass(frozen=True)
@@ -287,10 +291,11 @@ class TaskCancelResponse:
 
 @dataclass(frozen=True)
 class LeaseRequest:
-    """Planner to robot: take or give back the lease (one planner at a time)."""
+    """Planner to robot: take, renew (take again) or give back the lease."""
 
     client_id: str
     action: LeaseAction = LeaseAction.ACQUIRE
+    secret: str = ""  # proves `client_id`
 
 
 @dataclass(frozen=True)
@@ -299,6 +304,8 @@ class LeaseResponse:
 
     granted: bool
     holder: str
+    term: float = 0.0  # [s] wall: the lease ends unless renewed within this
+    reason: str = ""  # why not granted, when it is not someone else's
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from pickplace.comm.security import (
     check_tls_endpoints,
     tls_settings,
 )
+from pickplace.comm.tls_probe import TlsVerdict, probe
 from pickplace.errors import ConfigError
 from pickplace.files import check_json5_nesting, read_text
 
@@ -81,12 +82,18 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
         config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
-        if options.listen or not _has_listen(config):
+        if options.listen or not _has_own(config, "listen/endpoints"):
             # a peer without listen endpoints would listen on every interface by default;
             # a config file that names none listens nowhere
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        if not _has_own(config, "transport/unicast/open_timeout"):
+            # a TLS handshake a plain TCP robot never answers would hold the session's close
+            # for Zenoh's 10 s default, whatever the command's --wait
+            config.insert_json5(
+                "transport/unicast/open_timeout", json.dumps(int(LINK_OPEN_TIMEOUT * 1000))
+            )
         if options.tls is not None:
             _secure(config, options.tls, Keys(options.robot_name))
     except zenoh.ZError as exc:
@@ -96,22 +103,51 @@ def _config(options: ZenohOptions) -> zenoh.Config:
 
 
 PROBE_TIMEOUT = 1.0  # [s] TCP connect probe of a diagnosis (nothing is sent)
+LINK_OPEN_TIMEOUT = 2.0  # [s] wall one attempt to open a link may take (Zenoh's is 10 s)
+
+
+def _host_port(endpoint: str) -> tuple[str, int] | None:
+    """(host, port) of a tcp/ or tls/ endpoint, None for any other."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls"):
+        return None
+    host, _, port = address.split("#", 1)[0].rpartition(":")
+    return (host.strip("[]"), int(port)) if port.isdigit() else None
 
 
 def _tcp_open(endpoint: str) -> bool:
     """Whether something accepts TCP connections at a tcp/ or tls/ endpoint."""
-    proto, _, address = endpoint.partition("/")
-    if proto not in ("tcp", "tls"):
-        return False
-    address = address.split("#", 1)[0]
-    host, _, port = address.rpartition(":")
-    if not port.isdigit():
+    address = _host_port(endpoint)
+    if address is None:
         return False
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_TIMEOUT):
+        with socket.create_connection(address, timeout=PROBE_TIMEOUT):
             return True
     except OSError:
         return False
+
+
+def _tls_diagnosis(endpoint: str, tls: TlsOptions) -> str:
+    """Why the TLS link to `endpoint` failed, in one phrase ("" if nothing listens)."""
+    address = _host_port(endpoint)
+    if address is None:
+        return ""
+    found = probe(*address, tls)
+    detail = f" ({found.detail})" if found.detail else ""
+    match found.verdict:
+        case TlsVerdict.NO_LISTENER:
+            return ""
+        case TlsVerdict.NOT_TLS:
+            return (
+                f"{endpoint} does not answer a TLS handshake{detail}: is the robot running "
+                "without --tls? (there is no fallback to plain TCP)"
+            )
+        case TlsVerdict.ROBOT_UNTRUSTED:
+            return f"the robot at {endpoint} has a certificate {tls.ca} does not trust{detail}"
+        case TlsVerdict.US_UNTRUSTED:
+            return f"the robot at {endpoint} does not trust {tls.certificate}{detail}"
+        case TlsVerdict.TRUSTED:
+            return f"TLS with {endpoint} works both ways, yet no Zenoh session came up"
 
 
 def listen_endpoints(options: ZenohOptions) -> tuple[str, ...]:
@@ -122,10 +158,10 @@ def listen_endpoints(options: ZenohOptions) -> tuple[str, ...]:
     return tuple(str(e) for e in value)
 
 
-def _has_listen(config: zenoh.Config) -> bool:
-    """Whether the config names its own listen endpoints (not Zenoh's listen-everywhere
-    default, which `get_json` reports when the file has no listen section)."""
-    return config.get_json("listen/endpoints") != zenoh.Config().get_json("listen/endpoints")
+def _has_own(config: zenoh.Config, key: str) -> bool:
+    """Whether the config sets `key` itself (not to Zenoh's default, which `get_json`
+    reports when the file has no such entry)."""
+    return config.get_json(key) != zenoh.Config().get_json(key)
 
 
 def _secure(config: zenoh.Config, tls: TlsOptions, keys: Keys) -> None:
@@ -162,24 +198,21 @@ class ZenohBus(Bus):
         return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
 
     def link_diagnosis(self) -> str:
-        """ "" when a link with a peer is up; else what the connect endpoints tell: with TLS,
-        a port that accepts TCP but gave no session means the handshake failed (Zenoh opens
-        the session anyway and retries silently, so this is the only sign)."""
+        """ "" when a link with a peer is up; else what the connect endpoints tell. With TLS
+        a handshake of our own says why (Zenoh opens the session anyway and retries
+        silently, so it tells nothing)."""
         if self.peer_count() > 0:
             return ""
         endpoints = list(self._options.connect)
-        where = ", ".join(endpoints) or "no connect endpoint"
-        listening = [e for e in endpoints if _tcp_open(e)]
         tls = self._options.tls
-        if tls is not None and listening:
-            return (
-                f"the TLS handshake with {', '.join(listening)} failed: the robot's "
-                f"certificate is not trusted by {tls.ca} or the robot does not trust "
-                f"{tls.certificate} (another authority, expired, or not yet valid)"
-            )
+        if tls is not None:
+            found = [why for why in (_tls_diagnosis(e, tls) for e in endpoints) if why]
+            if found:
+                return "; ".join(found)
+        listening = [e for e in endpoints if _tcp_open(e)]
         if listening:
             return f"something listens at {', '.join(listening)} but no Zenoh session came up"
-        return f"nothing listens at {where}"
+        return f"nothing listens at {', '.join(endpoints) or 'no connect endpoint'}"
 
     def peer_count(self) -> int:
         """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS

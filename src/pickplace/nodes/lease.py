@@ -1,22 +1,34 @@
-"""One planner at a time: the robot's lease, tied to its holder's liveliness.
+"""One planner at a time: the robot's lease, held by renewing it.
 
 A planner (a demo, `pickplace move`) asks for the lease on `pickplace/<robot>/lease` with its
-client id. It is granted when nobody holds it (or the asker already does) and the asker's
-liveliness token is up; it ends when the holder gives it back or its token vanishes (the
-process ended or lost the network). While it is held, only the holder may replace the world
-or send goals; anyone else is told `robot in use by <holder>`. The robot side declares the
-token `pickplace/<robot>/alive/lease/<holder>`, so anyone who may watch liveliness (an
-observer too) sees who holds it.
+client id and the secret that proves it (`pickplace.comm.credential`). It is granted when
+nobody holds it (or the asker already does) and the asker's liveliness token is up. The
+holder keeps it by asking again within the lease's term (the reply says how long; the
+client renews at a third of it). It ends when the holder gives it back, its token vanishes
+(the process ended or lost the network), or a term passes without a renewal: a liveliness
+token anyone could declare under a public id cannot keep a vanished holder's lease, only
+its secret can. While it is held, only the holder may replace the world or send goals;
+anyone else is told `robot in use by <holder>`. The robot side declares the token
+`pickplace/<robot>/alive/lease/<holder>`, so anyone who may watch liveliness (an observer
+too) sees who holds it.
 """
 
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 
 from pickplace.comm.bus import Bus, Closeable, Keys
+from pickplace.comm.credential import proves, unproven_message
 from pickplace.comm.messages import LeaseAction, LeaseRequest, LeaseResponse
 
 TOKEN_GRACE = 0.5  # [s] wall a request waits for its client's liveliness token
+LEASE_TERM = 3.0  # [s] wall: a lease not renewed for this long ends
+CHECK_PERIOD = 0.1  # [s] wall between two looks at the term
+# [s] wall: a look this much later than planned means this process itself was stopped
+# (SIGSTOP, a suspended VM); that time does not count against the holder
+STALL = 1.0
 
 
 def in_use_message(holder: str) -> str:
@@ -25,26 +37,47 @@ def in_use_message(holder: str) -> str:
 
 
 class LeaseKeeper:
-    """The robot side of the lease; `holder` is the client id holding it ("" for none)."""
+    """The robot side of the lease; `holder` is the client id holding it ("" for none).
 
-    def __init__(self, bus: Bus, keys: Keys) -> None:
+    `on_end(holder, why)` listeners hear of every lease that ends (given back, holder
+    vanished, term passed), called without the keeper's lock held.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        keys: Keys,
+        term: float = LEASE_TERM,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.bus = bus
         self.keys = keys
+        self.term = term
+        self._clock = clock
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._alive: set[str] = set()
         self._holder = ""
+        self._renewed = 0.0  # [s] clock: when the holder last asked
         self._holder_token: Closeable | None = None
+        self._listeners: list[Callable[[str, str], None]] = []
+        self._stop = threading.Event()
         self._handles: list[Closeable] = [
             bus.watch_tokens(keys.clients_alive, self._on_client_token),
             bus.serve(keys.lease, LeaseRequest, self._on_request),
         ]
+        self._watcher = threading.Thread(target=self._watch_term, name="lease-term", daemon=True)
+        self._watcher.start()
 
     @property
     def holder(self) -> str:
         """Client id of the lease holder, "" when free."""
         with self._lock:
             return self._holder
+
+    def on_end(self, listener: Callable[[str, str], None]) -> None:
+        """Call `listener(holder, why)` whenever a lease ends."""
+        self._listeners.append(listener)
 
     def refusal(self, client_id: str) -> str:
         """Why `client_id` may not act now ("" if it may: it holds the lease, or nobody does)."""
@@ -53,42 +86,64 @@ class LeaseKeeper:
                 return in_use_message(self._holder)
             return ""
 
-    def may_change_world(self, client_id: str) -> str:
-        """Why `client_id` may not replace the world ("" if it holds the lease)."""
+    def may_change_world(self, client_id: str, secret: str) -> str:
+        """Why `client_id` may not replace the world ("" if it holds the lease and `secret`
+        proves the id)."""
         with self._lock:
-            if self._holder == client_id and client_id:
-                return ""
-            if self._holder:
+            if self._holder and self._holder != client_id:
                 return in_use_message(self._holder)
-            return "take the robot's lease before changing its world"
+            if not proves(client_id, secret):
+                return unproven_message(client_id)
+            if not self._holder:
+                return "take the robot's lease before changing its world"
+            return ""
 
     def _on_request(self, request: LeaseRequest) -> LeaseResponse:
         client = request.client_id
+        ended = ""
         with self._lock:
-            if request.action is LeaseAction.RELEASE:
+            if not proves(client, request.secret):
+                reply = LeaseResponse(False, self._holder, reason=unproven_message(client))
+            elif request.action is LeaseAction.RELEASE:
                 if self._holder == client:
-                    self._end()
-                return LeaseResponse(False, self._holder)
-            # the asker's token and this request travel separately: give it a moment
-            self._changed.wait_for(lambda: client in self._alive, TOKEN_GRACE)
-            if not client or client not in self._alive:
-                return LeaseResponse(False, self._holder)
-            if self._holder and self._holder != client:
-                return LeaseResponse(False, self._holder)
-            if not self._holder:
-                self._holder = client
-                self._holder_token = self.bus.declare_token(self.keys.lease_holder(client))
-            return LeaseResponse(True, self._holder)
+                    ended = self._end()
+                reply = LeaseResponse(False, self._holder)
+            else:
+                reply = self._acquire(client)
+        if ended:
+            self._tell(ended, "given back")
+        return reply
 
-    def _end(self) -> None:
-        """Free the lease (lock held)."""
-        self._holder = ""
+    def _acquire(self, client: str) -> LeaseResponse:
+        """Grant, renew or refuse (lock held)."""
+        # the asker's token and this request travel separately: give it a moment
+        self._changed.wait_for(lambda: client in self._alive, TOKEN_GRACE)
+        if client not in self._alive:
+            why = f"client {client} holds no liveliness token ({self.keys.client_alive(client)})"
+            return LeaseResponse(False, self._holder, reason=why)
+        if self._holder and self._holder != client:
+            return LeaseResponse(False, self._holder)
+        if not self._holder:
+            self._holder = client
+            self._holder_token = self.bus.declare_token(self.keys.lease_holder(client))
+        self._renewed = self._clock()
+        return LeaseResponse(True, self._holder, self.term)
+
+    def _end(self) -> str:
+        """Free the lease (lock held); the holder it had, "" if none."""
+        holder, self._holder = self._holder, ""
         if self._holder_token is not None:
             self._holder_token.close()
             self._holder_token = None
+        return holder
+
+    def _tell(self, holder: str, why: str) -> None:
+        for listener in self._listeners:
+            listener(holder, why)
 
     def _on_client_token(self, key: str, alive: bool) -> None:
         client = key.rsplit("/", 1)[-1]
+        ended = ""
         with self._lock:
             if alive:
                 self._alive.add(client)
@@ -96,10 +151,28 @@ class LeaseKeeper:
                 return
             self._alive.discard(client)
             if self._holder == client:
-                self._end()
+                ended = self._end()
+        if ended:
+            self._tell(ended, "its liveliness token vanished")
+
+    def _watch_term(self) -> None:
+        last = self._clock()
+        while not self._stop.wait(CHECK_PERIOD):
+            now = self._clock()
+            ended = ""
+            with self._lock:
+                if now - last > STALL:
+                    self._renewed = now  # this process was stopped, not the holder
+                elif self._holder and now - self._renewed > self.term:
+                    ended = self._end()
+            last = now
+            if ended:
+                self._tell(ended, f"not renewed for {self.term:g} s")
 
     def close(self) -> None:
         """Stop serving; the holder's token goes too."""
+        self._stop.set()
+        self._watcher.join()
         for handle in reversed(self._handles):
             handle.close()
         self._handles.clear()

@@ -2,15 +2,14 @@
 
 Every wait has a deadline. The client holds a liveliness token (so the server can abort its
 goal if it vanishes) and watches the server's: when the server's token goes, or no joint
-state has arrived for `server_timeout` seconds, every unfinished goal ends LOST.
+state has arrived for `server_timeout` seconds, every unfinished goal ends LOST. Every
+request it makes under its id carries the secret that proves the id; once it has the
+robot's lease, a thread renews it at a third of its term until the client closes.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import re
-import socket
 import threading
 import time
 import uuid
@@ -18,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pickplace.comm.bus import Bus, BusError, Closeable, Keys, RequestRefusedError
+from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
     ActionName,
     CancelCode,
@@ -44,6 +44,7 @@ from pickplace.nodes.lease import in_use_message
 REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
 SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
 MAX_HANDLES = 1000  # goals remembered at most; the oldest finished ones go first
+MIN_RENEW_PERIOD = 0.05  # [s] wall: however short a term the robot names
 
 
 @dataclass
@@ -71,12 +72,6 @@ def unreached_message(robot: str, wait: float, bus: Bus) -> str:
     return f"no robot {robot!r} answered within {wait:g} s" + (f": {why}" if why else "")
 
 
-def planner_id(role: str) -> str:
-    """A client id people can read in `robot in use by <id>`: role, host, process, nonce."""
-    host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:40] or "host"
-    return f"{role}-{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-
-
 class MotionClient:
     """Client of one robot's motion server; use as a context manager."""
 
@@ -86,11 +81,12 @@ class MotionClient:
         keys: Keys,
         server_timeout: float = SERVER_TIMEOUT,
         on_feedback: Callable[[GoalHandle, Feedback], None] | None = None,
-        client_id: str | None = None,
+        credential: ClientCredential | None = None,
     ) -> None:
         self.bus = bus
         self.keys = keys
-        self.client_id = uuid.uuid4().hex if client_id is None else client_id
+        self.credential = ClientCredential.new() if credential is None else credential
+        self.client_id = self.credential.client_id
         self.server_timeout = server_timeout
         self.on_feedback = on_feedback
         self._last_state: JointState | None = None
@@ -100,6 +96,9 @@ class MotionClient:
         self._lock = threading.Lock()
         self._handles: dict[str, GoalHandle] = {}
         self._state_listeners: list[Callable[[JointState], None]] = []
+        self._closing = threading.Event()
+        self._renewer: threading.Thread | None = None
+        self.lease_lost = ""  # why a renewal was refused ("" while held or never taken)
         self._subscriptions: list[Closeable] = [
             bus.subscribe(keys.joint_state, JointState, self._on_state)
         ]
@@ -120,7 +119,11 @@ class MotionClient:
         self.close()
 
     def close(self) -> None:
-        """Drop the subscriptions and the liveliness token."""
+        """Stop renewing the lease; drop the subscriptions and the liveliness token."""
+        self._closing.set()
+        if self._renewer is not None:
+            self._renewer.join()
+            self._renewer = None
         for handle in reversed(self._subscriptions):
             handle.close()
         self._subscriptions.clear()
@@ -191,7 +194,7 @@ class MotionClient:
                 if not oldest.done:
                     break
                 del self._handles[oldest.goal_id]
-        request = GoalRequest(handle.goal_id, self.client_id, goal)
+        request = GoalRequest(handle.goal_id, self.client_id, goal, self.credential.secret)
         key = self.keys.action(action.value, "send_goal")
         try:
             reply = self.bus.request(key, request, GoalResponse, timeout)
@@ -228,7 +231,10 @@ class MotionClient:
         key = self.keys.action(handle.action.value, "cancel")
         try:
             return self.bus.request(
-                key, CancelRequest(handle.goal_id, self.client_id), CancelResponse, timeout
+                key,
+                CancelRequest(handle.goal_id, self.client_id, self.credential.secret),
+                CancelResponse,
+                timeout,
             ).code
         except (BusError, MessageError):
             return None
@@ -244,20 +250,46 @@ class MotionClient:
             return None
 
     def acquire_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
-        """Take the robot's lease for as long as this client lives (its liveliness token).
+        """Take the robot's lease and keep renewing it until this client closes.
 
         Raises RobotInUseError naming the holder if another planner has it, BusError if the
-        robot does not answer.
+        robot does not answer or does not grant it (the reason is in the message).
         """
-        request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE)
+        term = self._ask_lease(timeout)
+        self.lease_lost = ""
+        if self._renewer is None or not self._renewer.is_alive():
+            self._renewer = threading.Thread(
+                target=self._renew, args=(term,), name="lease-renewal", daemon=True
+            )
+            self._renewer.start()
+
+    def _ask_lease(self, timeout: float) -> float:
+        """One ACQUIRE; the lease's term [s] if granted, else raises as `acquire_lease`."""
+        request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE, self.credential.secret)
         try:
             reply = self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
         except MessageError as exc:
             raise BusError(f"bad lease reply from the robot: {exc}") from None
         if not reply.granted:
-            if reply.holder:
+            if reply.holder and reply.holder != self.client_id:
                 raise RobotInUseError(in_use_message(reply.holder))
-            raise BusError(f"the robot did not grant its lease to {self.client_id}")
+            why = f": {reply.reason}" if reply.reason else ""
+            raise BusError(f"the robot did not grant its lease to {self.client_id}{why}")
+        return reply.term
+
+    def _renew(self, term: float) -> None:
+        """Ask again at a third of the term. A robot that is away is asked again at the
+        next period; a lease someone else took meanwhile is given up (`lease_lost` says to
+        whom) until `acquire_lease` is called again."""
+        while not self._closing.wait(max(term / 3.0, MIN_RENEW_PERIOD)):
+            try:
+                term = self._ask_lease(min(term / 3.0, REQUEST_TIMEOUT)) or term
+                self.lease_lost = ""
+            except RobotInUseError as exc:
+                self.lease_lost = str(exc)
+                return
+            except BusError:
+                pass  # away, or our token is not back at the robot yet: next period
 
     def wait_for_robot_since(self, since: float, timeout: float) -> bool:
         """Wait up to `timeout` [s] until the server's token is up and a joint state arrived

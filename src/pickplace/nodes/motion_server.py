@@ -11,7 +11,10 @@ Protocol, per action `pickplace/<robot>/action/<name>/...`:
   is), UNKNOWN_GOAL_ID, or GOAL_TERMINATED.
 - `get_result` (request): results are kept `retention` seconds (wall) for a late fetch.
 - Liveness: the server holds a liveliness token; it watches the clients' tokens and, when the
-  client of the running goal vanishes, aborts that goal (CLIENT_LOST) and holds the arm.
+  client of the running goal vanishes or its lease ends, aborts that goal (CLIENT_LOST) and
+  holds the arm.
+- Identity: a goal or cancel must carry the secret that proves its client id
+  (`pickplace.comm.credential`); only the client that sent a goal may cancel it.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pickplace.comm.bus import Bus, Closeable, Keys, Message
+from pickplace.comm.credential import proves, unproven_message
 from pickplace.comm.messages import (
     ActionName,
     CancelCode,
@@ -303,6 +307,8 @@ class MotionServer:
             ]
         self._handles.append(bus.watch_tokens(keys.clients_alive, self._on_client_token))
         self._handles.append(bus.declare_token(keys.server_alive))
+        if lease is not None:
+            lease.on_end(self._on_lease_end)
 
     # -- goals -----------------------------------------------------------------------------
 
@@ -336,6 +342,8 @@ class MotionServer:
             )
         self._remember(request.goal_id)
         check_goal_type(action, request)
+        if not proves(request.client_id, request.secret):
+            raise GoalRejectedError(ErrorCode.WRONG_SECRET, unproven_message(request.client_id))
         if request.client_id not in self._alive_clients:
             raise GoalRejectedError(
                 ErrorCode.NOT_ALIVE,
@@ -425,7 +433,11 @@ class MotionServer:
     def _on_cancel(self, request: CancelRequest) -> CancelResponse:
         outbox: Outbox = []
         with self._lock:
-            mine = self._active is not None and self._active.client_id == request.client_id
+            mine = (
+                self._active is not None
+                and self._active.client_id == request.client_id
+                and proves(request.client_id, request.secret)
+            )
             if self._active is not None and self._active.goal_id == request.goal_id and not mine:
                 code = CancelCode.REJECTED  # only the client that sent a goal may cancel it
             elif self._active is not None and self._active.goal_id == request.goal_id:
@@ -459,14 +471,18 @@ class MotionServer:
                 self._tokens_changed.notify_all()
                 return
             self._alive_clients.discard(client_id)
-        outbox: Outbox = []
+        self._abort_goal_of(client_id, f"client {client_id} vanished")
+
+    def _on_lease_end(self, holder: str, why: str) -> None:
+        self._abort_goal_of(holder, f"lease of client {holder} ended: {why}")
+
+    def _abort_goal_of(self, client_id: str, why: str) -> None:
+        """Abort the running goal if `client_id` sent it; the arm holds."""
         with self._lock:
+            outbox: Outbox = []
             if self._active is not None and self._active.client_id == client_id:
                 outbox = self._finish(
-                    GoalStatus.ABORTED,
-                    ErrorCode.CLIENT_LOST,
-                    f"client {client_id} vanished",
-                    self._active_error(),
+                    GoalStatus.ABORTED, ErrorCode.CLIENT_LOST, why, self._active_error()
                 )
             self._send(outbox)
 

@@ -89,7 +89,7 @@ class RobotNode:
             # what is wrong with the bricks first, then whether the asker may set them
             problem = bricks_problem(request.bricks)
             if not problem and self.lease is not None:
-                problem = self.lease.may_change_world(request.client_id)
+                problem = self.lease.may_change_world(request.client_id, request.secret)
             if problem:
                 return ErrorReply(problem)
         with self._lock:
