@@ -198,7 +198,10 @@ def test_a_client_with_a_wrong_certificate_exits_2_saying_the_handshake_failed(
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
-    assert "TLS handshake" in lines[0]
+    if wrong == "another authority":  # our trust store refuses the robot's certificate first
+        assert f"has a certificate {folder / 'ca.crt'} does not trust" in lines[0]
+    else:  # the robot refuses our expired one
+        assert f"the robot at {robot.endpoint} does not trust {folder / 'operator.crt'}" in lines[0]
     assert "Traceback" not in done.stderr
     _assert_held_still(watch, before)
 
@@ -220,8 +223,27 @@ def test_a_client_that_does_not_trust_the_robot_exits_2(
         timeout=30.0,
     )
     assert done.returncode == 2
-    assert "TLS handshake" in done.stderr
+    assert f"has a certificate {mixed / 'ca.crt'} does not trust" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_tls_client_aimed_at_a_plain_tcp_robot_says_so_and_exits_2(
+    robot: Robot, tmp_path: Path
+) -> None:
+    port = free_port()
+    with spawner(tmp_path) as spawn:
+        plain = spawn("plain", "robot", "--listen", f"tcp/127.0.0.1:{port}", "--name", "plain")
+        plain.wait_for_output("Ctrl-C stops")
+        done = run_cli(
+            *("status", "--name", "plain", "--connect", f"tls/127.0.0.1:{port}"),
+            *("--tls", str(robot.keys.good), "--wait", "2"),
+            timeout=30.0,
+        )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert f"tls/127.0.0.1:{port} does not answer a TLS handshake" in lines[0]
+    assert "running without --tls" in lines[0]
 
 
 def test_the_observer_identity_may_not_command(robot: Robot, watch: StateWatch) -> None:
@@ -310,5 +332,5 @@ def test_demo_and_status_with_a_wrong_certificate_exit_2_naming_the_handshake(
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
-    assert "TLS handshake" in lines[0]
+    assert f"has a certificate {robot.keys.other / 'ca.crt'} does not trust" in lines[0]
     assert not (tmp_path / "out" / "report.json").exists()
