@@ -1,13 +1,17 @@
 """Action round trips and joint-state throughput, over Zenoh on loopback and in process.
 
-Run it with `.venv/bin/python benchmarks/bench_actions.py` (about 20-30 s); the exit status
+Run it with `.venv/bin/python benchmarks/bench_actions.py` (about 30-40 s); the exit status
 is 1 when the target below fails. It measures:
 
 1. Round trips of the motion server's MoveTo action, p50 / p99 / max in milliseconds:
    - goal -> accepted: `MotionClient.send` until the GoalResponse is back;
    - cancel -> answered: `MotionClient.cancel` on a running goal;
    - goal -> result of a zero-length move (a MoveTo to where the ee already is, which
-     succeeds on the next joint state).
+     succeeds on the next joint state);
+   - get_result -> answered for a goal id the server never saw, taken in turns with
+     zero-length goals: the request floor (the same path through Zenoh, the robot's network
+     boundary and the server's lock, without admission or planning): what any request
+     costs on this machine at its present load, beside which the goal's figures can be read.
    Over Zenoh the robot side runs in its own process (`pickplace robot --listen
    tcp/127.0.0.1:PORT --speed 10`, PORT free at run time); in process it is a `LocalBus`
    (`InProcessSystem`), where the robot ticks whenever the client waits.
@@ -36,6 +40,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib.metadata import version
@@ -71,6 +76,8 @@ CANCEL_OFFSET = 0.05  # [m] the goals to cancel aim this far above / below the s
 TARGET_P99_MS = 2.0  # goal acceptance p99 over Zenoh on loopback
 TARGET_TLS_RATIO = 1.5  # goal acceptance p99 over TLS / over plain TCP
 RCLCPP_ACCEPT_MS = 0.6  # rclcpp's own benchmark, acceptance alone (for reference)
+TURNS = "goal -> accepted, in turns"  # with the floor below
+FLOOR = "get_result -> answered"  # unknown goal id: the request floor
 
 
 @dataclass(frozen=True)
@@ -186,6 +193,24 @@ def cancel_round_trips(client: MotionClient, pose: Pose, count: int) -> list[flo
     return times
 
 
+def floor_round_trips(
+    client: MotionClient, pose: Pose, count: int
+) -> tuple[list[float], list[float]]:
+    """(goal -> accepted, get_result -> answered) [s] of `count` turns: a zero-length goal to
+    its result, then a get_result for an id the server never saw (the request floor)."""
+    accepted, floor = [], []
+    for _ in range(count):
+        accepted += zero_length_round_trips(client, pose, 1)[0]
+        unknown = uuid.uuid4().hex
+        t0 = time.perf_counter()
+        response = client.fetch_result(ActionName.MOVE_TO, unknown)
+        t1 = time.perf_counter()
+        if response is None or response.known:
+            raise RuntimeError(f"get_result of an unknown goal answered {response}")
+        floor.append(t1 - t0)
+    return accepted, floor
+
+
 def measure_actions(bus: Bus, client: MotionClient, arm: Arm) -> dict[str, Stats]:
     """The three round trips on an open bus whose server is up; warm-up first."""
     pose = Pose(client, arm)
@@ -195,10 +220,14 @@ def measure_actions(bus: Bus, client: MotionClient, arm: Arm) -> dict[str, Stats
     settle(bus, client, 10.0)
     accepted, finished = zero_length_round_trips(client, pose, SAMPLES)
     canceled = cancel_round_trips(client, pose, SAMPLES)
+    settle(bus, client, 10.0)
+    turns, floor = floor_round_trips(client, pose, SAMPLES)
     return {
         "goal -> accepted": Stats.of(accepted),
         "cancel -> answered": Stats.of(canceled),
         "goal -> result (zero-length)": Stats.of(finished),
+        TURNS: Stats.of(turns),
+        FLOOR: Stats.of(floor),
     }
 
 
@@ -381,6 +410,13 @@ def main() -> int:
         f"(rclcpp reports ~{RCLCPP_ACCEPT_MS:g} ms): {verdict} "
         f"(p99 {accept.p99:.3f} ms, p50 {accept.p50:.3f} ms, max {accept.max:.3f} ms, "
         f"n = {accept.n})"
+    )
+    turns, floor = zenoh_stats[TURNS], zenoh_stats[FLOOR]
+    print(
+        f"Request floor over Zenoh (get_result of an unknown id, in turns with zero-length "
+        f"goals): p50 {floor.p50:.3f} ms, p99 {floor.p99:.3f} ms; goal acceptance in the same "
+        f"turns p50 {turns.p50:.3f} ms, p99 {turns.p99:.3f} ms (load average now "
+        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}: the floor's tail is the machine's)"
     )
     print()
     print("Mutual TLS against plain TCP (robots side by side, goals in turns; TLS / plain)")
