@@ -290,6 +290,7 @@ def robot_session(
                         f"robot process on {endpoint} not ready within {READY_TIMEOUT:g} s "
                         f"(exit code {robot.poll()}):\n{log.read()}"
                     )
+                client.acquire_lease()  # the robot takes goals from its lease holder only
                 yield bus, client
         finally:
             robot.terminate()
@@ -345,6 +346,7 @@ def run_in_process(arm: Arm, keys: Keys) -> dict[str, Stats]:
     ):
         if not client.wait_for_server(5.0):
             raise RuntimeError("in-process server not ready")
+        client.acquire_lease()
         return measure_actions(system.bus, client, arm)
 
 

@@ -48,6 +48,7 @@ try:
         with MotionClient(bus, Keys("crane"), on_feedback=show) as client:
             if not client.wait_for_server(timeout=30.0):  # the robot imports, then listens
                 sys.exit("the robot did not come up within 30 s")
+            client.acquire_lease()  # the robot takes goals from its lease holder only
             goal = MoveToGoal(tolerance=0.01, timeout=10.0, position=(0.4, 0.1, 0.1), yaw=0.0)
             handle = client.send(ActionName.MOVE_TO, goal)
             print(f"goal accepted: {handle.accepted} ({handle.reason})")

@@ -112,8 +112,6 @@ class Harness:
 
     def world(self, bricks: tuple[Brick, ...] | None = None) -> WorldState:
         """The robot's world (replaced by `bricks` first when given, under the lease)."""
-        if bricks is not None:
-            self.client.acquire_lease()
         request = WorldRequest(bricks, self.client.client_id, self.client.credential.secret)
         return self.bus.request(self.keys.world, request, WorldState, 2.0)
 
@@ -220,7 +218,9 @@ def zenoh_harness(description: RobotDescription) -> Iterator[Harness]:
 
 @contextlib.contextmanager
 def open_harness(kind: str, description: RobotDescription) -> Iterator[Harness]:
-    """`local_harness` or `zenoh_harness` by name."""
+    """`local_harness` or `zenoh_harness` by name; its client holds the robot's lease (the
+    robot takes goals from the holder only)."""
     opener = local_harness if kind == "local" else zenoh_harness
     with opener(description) as harness:
+        harness.client.acquire_lease()
         yield harness

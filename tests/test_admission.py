@@ -25,6 +25,9 @@ from pickplace.comm.messages import (
     ErrorCode,
     GoalRequest,
     GoalResponse,
+    LeaseAction,
+    LeaseRequest,
+    LeaseResponse,
     MoveToGoal,
     RestGoal,
 )
@@ -100,33 +103,32 @@ def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
             request = GoalRequest(
                 uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
             )
-            replies = [
-                r.ok.payload.to_bytes()
-                for r in raw.get(
-                    keys.action("move_to", "send_goal"), payload=encode(request), timeout=5
-                )
-                if r.ok is not None
-            ]
-            assert len(replies) == 1
-            reply = decode(replies[0], GoalResponse)
+
+            def ask(key: str, message: object, kind: type):
+                replies = [
+                    r.ok.payload.to_bytes()
+                    for r in raw.get(key, payload=encode(message), timeout=5)
+                    if r.ok is not None
+                ]
+                assert len(replies) == 1
+                return decode(replies[0], kind)
+
+            send_goal = keys.action("move_to", "send_goal")
+            reply = ask(send_goal, request, GoalResponse)
             assert not reply.accepted
             assert reply.code is ErrorCode.NOT_ALIVE
-            # with a token but still the huge timeout: refused by the cap
+            # with a token, the lease, but still the huge timeout: refused by the cap
             token = raw.liveliness().declare_token(keys.client_alive(intruder.client_id))
             request = GoalRequest(
                 uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
             )
-            reply = decode(
-                next(
-                    r.ok.payload.to_bytes()
-                    for r in raw.get(
-                        keys.action("move_to", "send_goal"), payload=encode(request), timeout=5
-                    )
-                    if r.ok is not None
-                ),
-                GoalResponse,
+            assert ask(send_goal, request, GoalResponse).code is ErrorCode.NO_LEASE
+            lease = LeaseRequest(intruder.client_id, LeaseAction.ACQUIRE, intruder.secret)
+            assert ask(keys.lease, lease, LeaseResponse).granted
+            request = GoalRequest(
+                uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
             )
-            assert reply.code is ErrorCode.INVALID_GOAL
+            assert ask(send_goal, request, GoalResponse).code is ErrorCode.INVALID_GOAL
             token.undeclare()
         finally:
             raw.close()
@@ -135,6 +137,7 @@ def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
             MotionClient(bus, keys) as client,
         ):
             assert client.wait_for_server(START_TIMEOUT)
+            client.acquire_lease()  # the intruder's went with its token
             handle = client.send(ActionName.MOVE_TO, _move(10.0))
             assert handle.accepted, handle.reason  # available, not BUSY
         assert robot.popen.poll() is None

@@ -147,6 +147,7 @@ def test_a_forged_joint_state_does_not_abort_a_victims_goal(tmp_path) -> None:
             MotionClient(bus, KEYS) as victim,
         ):
             assert victim.wait_for_server(START_TIMEOUT)
+            victim.acquire_lease()
             raw = zenoh.open(raw_config(endpoint))
             try:
                 goal = MoveToGoal(0.01, 20.0, ReferenceKind.SMOOTH, position=FAR)

@@ -554,6 +554,7 @@ def test_speed_paces_the_in_process_robot() -> None:
         MotionClient(system.bus, system.keys) as client,
     ):
         assert client.wait_for_server(5.0)
+        client.acquire_lease()
         t0, wall0 = client.last_state.t, time.monotonic()
         handle = client.send(
             ActionName.MOVE_TO,

@@ -90,6 +90,7 @@ def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
 
 
 def test_the_lease_ends_when_its_holder_goes(harness: Harness) -> None:
+    harness.client.release_lease()
     first = MotionClient(harness.bus, harness.keys)
     first.acquire_lease()
     with pytest.raises(RobotInUseError, match=f"robot in use by {first.client_id}"):
@@ -106,8 +107,12 @@ def test_the_lease_ends_when_its_holder_goes(harness: Harness) -> None:
     assert harness.bus.wait_until(free, WAIT)
 
 
-def test_the_world_cannot_change_without_the_lease(harness: Harness) -> None:
+def test_neither_goals_nor_the_world_without_the_lease(harness: Harness) -> None:
     client = harness.client
+    client.release_lease()
+    handle = client.send(ActionName.MOVE_TO, MoveToGoal(0.01, 5.0, position=NEAR))
+    assert not handle.accepted and handle.code is ErrorCode.NO_LEASE
+    assert handle.reason == "take the robot's lease before sending goals"
     refused = _world(
         harness.bus, WorldRequest((BRICK,), client.client_id, client.credential.secret)
     )

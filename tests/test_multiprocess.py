@@ -137,6 +137,7 @@ def test_sigkill_of_the_robot_mid_goal_is_reported_lost_within_2_s(spawn) -> Non
     robot, endpoint = start_robot(spawn)
     with Observer(endpoint) as observer:
         observer.wait_for_robot()
+        observer.client.acquire_lease()
         goal = MoveToGoal(0.01, 60.0, ReferenceKind.SMOOTH, position=FAR)
         handle = observer.client.send(ActionName.MOVE_TO, goal)
         assert handle.accepted, handle.reason
@@ -207,6 +208,7 @@ def test_sigkill_of_the_client_mid_goal_aborts_it_and_the_robot_holds(spawn) -> 
         )
         assert drift < 0.01
         # and it still serves: the goal slot is free again
+        observer.client.acquire_lease()  # the vanished planner's lease went with it
         follow = observer.client.send(ActionName.REST, RestGoal())
         assert follow.accepted, follow.reason
 

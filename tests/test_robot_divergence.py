@@ -36,6 +36,7 @@ def test_diverging_robot_aborts_the_goal_with_the_reason_and_keeps_serving() -> 
     ):
         client.add_state_listener(states.append)
         assert client.wait_for_server(5.0)
+        client.acquire_lease()
         handle = client.send(
             ActionName.MOVE_TO, MoveToGoal(tolerance=0.01, timeout=10.0, position=(0.4, 0.1, 0.1))
         )
@@ -70,6 +71,7 @@ def test_healthy_robot_publishes_no_fault() -> None:
     with InProcessSystem(DESC) as system, MotionClient(system.bus, system.keys) as client:
         client.add_state_listener(states.append)
         assert client.wait_for_server(5.0)
+        client.acquire_lease()
         handle = client.send(
             ActionName.MOVE_TO, MoveToGoal(tolerance=0.01, timeout=10.0, position=(0.4, 0.1, 0.1))
         )

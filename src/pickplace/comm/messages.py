@@ -94,6 +94,7 @@ class ErrorCode(enum.Enum):
     SIMULATION_DIVERGED = "simulation_diverged"  # the robot's simulation blew up; it holds
     NOT_ALIVE = "not_alive"  # the client holds no liveliness token
     WRONG_SECRET = "wrong_secret"  # the request's secret does not prove its client id
+    NO_LEASE = "no_lease"  # the client does not hold the robot's lease
 
 
 class CancelCode(enum.Enum):

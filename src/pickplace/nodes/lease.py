@@ -7,8 +7,8 @@ holder keeps it by asking again within the lease's term (the reply says how long
 client renews at a third of it). It ends when the holder gives it back, its token vanishes
 (the process ended or lost the network), or a term passes without a renewal: a liveliness
 token anyone could declare under a public id cannot keep a vanished holder's lease, only
-its secret can. While it is held, only the holder may replace the world or send goals;
-anyone else is told `robot in use by <holder>`. The robot side declares the token
+its secret can. Only the holder may replace the world or send goals; anyone else is told
+`robot in use by <holder>`, or to take the lease first. The robot side declares the token
 `pickplace/<robot>/alive/lease/<holder>`, so anyone who may watch liveliness (an observer
 too) sees who holds it.
 """
@@ -23,12 +23,14 @@ from pickplace.comm.bus import Bus, Closeable, Keys
 from pickplace.comm.credential import proves, unproven_message
 from pickplace.comm.messages import LeaseAction, LeaseRequest, LeaseResponse
 
-TOKEN_GRACE = 0.5  # [s] wall a request waits for its client's liveliness token
 LEASE_TERM = 3.0  # [s] wall: a lease not renewed for this long ends
 CHECK_PERIOD = 0.1  # [s] wall between two looks at the term
 # [s] wall: a look this much later than planned means this process itself was stopped
 # (SIGSTOP, a suspended VM); that time does not count against the holder
 STALL = 1.0
+
+
+NO_LEASE_MESSAGE = "take the robot's lease before sending goals"
 
 
 def in_use_message(holder: str) -> str:
@@ -55,7 +57,6 @@ class LeaseKeeper:
         self.term = term
         self._clock = clock
         self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
         self._alive: set[str] = set()
         self._holder = ""
         self._renewed = 0.0  # [s] clock: when the holder last asked
@@ -79,11 +80,13 @@ class LeaseKeeper:
         """Call `listener(holder, why)` whenever a lease ends."""
         self._listeners.append(listener)
 
-    def refusal(self, client_id: str) -> str:
-        """Why `client_id` may not act now ("" if it may: it holds the lease, or nobody does)."""
+    def goal_refusal(self, client_id: str) -> str:
+        """Why `client_id` may not send goals ("" if it holds the lease)."""
         with self._lock:
             if self._holder and self._holder != client_id:
                 return in_use_message(self._holder)
+            if not self._holder:
+                return NO_LEASE_MESSAGE
             return ""
 
     def may_change_world(self, client_id: str, secret: str) -> str:
@@ -115,9 +118,9 @@ class LeaseKeeper:
         return reply
 
     def _acquire(self, client: str) -> LeaseResponse:
-        """Grant, renew or refuse (lock held)."""
-        # the asker's token and this request travel separately: give it a moment
-        self._changed.wait_for(lambda: client in self._alive, TOKEN_GRACE)
+        """Grant, renew or refuse (lock held). Never waits: Zenoh answers requests one at a
+        time, so a wait here would be everyone's (the client asks again if its token has
+        not reached the robot yet)."""
         if client not in self._alive:
             why = f"client {client} holds no liveliness token ({self.keys.client_alive(client)})"
             return LeaseResponse(False, self._holder, reason=why)
@@ -147,7 +150,6 @@ class LeaseKeeper:
         with self._lock:
             if alive:
                 self._alive.add(client)
-                self._changed.notify_all()
                 return
             self._alive.discard(client)
             if self._holder == client:

@@ -42,6 +42,10 @@ from pickplace.errors import RobotInUseError
 from pickplace.nodes.lease import in_use_message
 
 REQUEST_TIMEOUT = 2.0  # [s] wall: deadline of a goal, cancel or result request
+# [s] wall: how long a request refused because the robot has not seen this client's
+# liveliness token yet (it travels apart from the request) is asked again, every TOKEN_RETRY
+TOKEN_GRACE = 0.5
+TOKEN_RETRY = 0.02
 SERVER_TIMEOUT = 2.0  # [s] wall: silence from the robot after which goals are LOST
 MAX_HANDLES = 1000  # goals remembered at most; the oldest finished ones go first
 MIN_RENEW_PERIOD = 0.05  # [s] wall: however short a term the robot names
@@ -196,14 +200,19 @@ class MotionClient:
                 del self._handles[oldest.goal_id]
         request = GoalRequest(handle.goal_id, self.client_id, goal, self.credential.secret)
         key = self.keys.action(action.value, "send_goal")
-        try:
-            reply = self.bus.request(key, request, GoalResponse, timeout)
-        except RequestRefusedError as exc:
-            handle.code, handle.reason = ErrorCode.BAD_REQUEST, str(exc)
-            return handle
-        except (BusError, MessageError) as exc:
-            handle.code, handle.reason = ErrorCode.SERVER_LOST, f"no answer to the goal: {exc}"
-            return handle
+        grace = time.monotonic() + TOKEN_GRACE
+        while True:
+            try:
+                reply = self.bus.request(key, request, GoalResponse, timeout)
+            except RequestRefusedError as exc:
+                handle.code, handle.reason = ErrorCode.BAD_REQUEST, str(exc)
+                return handle
+            except (BusError, MessageError) as exc:
+                handle.code, handle.reason = ErrorCode.SERVER_LOST, f"no answer to the goal: {exc}"
+                return handle
+            if reply.code is not ErrorCode.NOT_ALIVE or time.monotonic() > grace:
+                break
+            time.sleep(TOKEN_RETRY)
         handle.accepted, handle.code, handle.reason = reply.accepted, reply.code, reply.reason
         self._last_state_wall = time.monotonic()
         return handle
@@ -266,16 +275,36 @@ class MotionClient:
     def _ask_lease(self, timeout: float) -> float:
         """One ACQUIRE; the lease's term [s] if granted, else raises as `acquire_lease`."""
         request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE, self.credential.secret)
-        try:
-            reply = self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
-        except MessageError as exc:
-            raise BusError(f"bad lease reply from the robot: {exc}") from None
+        grace = time.monotonic() + TOKEN_GRACE
+        while True:
+            try:
+                reply = self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
+            except MessageError as exc:
+                raise BusError(f"bad lease reply from the robot: {exc}") from None
+            # refused with nobody holding it: our token may not have reached the robot yet
+            if reply.granted or reply.holder or time.monotonic() > grace:
+                break
+            time.sleep(TOKEN_RETRY)
         if not reply.granted:
             if reply.holder and reply.holder != self.client_id:
                 raise RobotInUseError(in_use_message(reply.holder))
             why = f": {reply.reason}" if reply.reason else ""
             raise BusError(f"the robot did not grant its lease to {self.client_id}{why}")
         return reply.term
+
+    def release_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
+        """Give the lease back (it also ends when this client closes); BusError if the
+        robot does not answer."""
+        self._closing.set()
+        if self._renewer is not None:
+            self._renewer.join()
+            self._renewer = None
+        self._closing.clear()
+        request = LeaseRequest(self.client_id, LeaseAction.RELEASE, self.credential.secret)
+        try:
+            self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
+        except MessageError as exc:
+            raise BusError(f"bad lease reply from the robot: {exc}") from None
 
     def _renew(self, term: float) -> None:
         """Ask again at a third of the term. A robot that is away is asked again at the

@@ -14,7 +14,9 @@ Protocol, per action `pickplace/<robot>/action/<name>/...`:
   client of the running goal vanishes or its lease ends, aborts that goal (CLIENT_LOST) and
   holds the arm.
 - Identity: a goal or cancel must carry the secret that proves its client id
-  (`pickplace.comm.credential`); only the client that sent a goal may cancel it.
+  (`pickplace.comm.credential`); only the client that sent a goal may cancel it. With a
+  lease keeper, only the lease holder's goals are accepted (NO_LEASE, or BUSY naming the
+  holder).
 """
 
 from __future__ import annotations
@@ -59,12 +61,11 @@ from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose, validate_pose
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.command_guard import CommandGuard
-from pickplace.nodes.lease import LeaseKeeper
+from pickplace.nodes.lease import NO_LEASE_MESSAGE, LeaseKeeper
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
 MAX_RESULTS = 1000  # results kept at most, oldest dropped first
 MAX_SEEN_IDS = 100_000  # goal ids remembered to refuse a repeat
-TOKEN_GRACE = 0.5  # [s] wall a goal waits for its client's liveliness token to arrive
 GOAL_TYPES = {ActionName.MOVE_TO: MoveToGoal, ActionName.GRIP: GripGoal, ActionName.REST: RestGoal}
 
 Outbox = list[tuple[str, Message]]  # what a handler publishes, in order, before unlocking
@@ -276,7 +277,7 @@ class MotionServer:
         lease: LeaseKeeper | None = None,
     ) -> None:
         self.bus = bus
-        self.lease = lease  # when given and held, only its holder's goals are accepted
+        self.lease = lease  # when given, only its holder's goals are accepted
         self.keys = keys
         self._planner = GoalPlanner(robot)
         self.description = self._planner.description
@@ -291,7 +292,6 @@ class MotionServer:
         self._results: OrderedDict[str, tuple[Result, float]] = OrderedDict()
         self._seen: OrderedDict[str, None] = OrderedDict()
         self._alive_clients: set[str] = set()  # ids whose liveliness token is up
-        self._tokens_changed = threading.Condition(self._lock)
         self._handles: list[Closeable] = [
             bus.subscribe(keys.joint_state, JointState, self._on_state)
         ]
@@ -315,11 +315,9 @@ class MotionServer:
     def _goal_handler(self, action: ActionName) -> Callable[[GoalRequest], GoalResponse]:
         def handle(request: GoalRequest) -> GoalResponse:
             outbox: Outbox = []
+            # never waits: Zenoh answers requests one at a time, so a wait here would be
+            # everyone's (a client whose token has not reached us yet asks again)
             with self._lock:
-                # a client's token and its first goal travel separately: give it a moment
-                self._tokens_changed.wait_for(
-                    lambda: request.client_id in self._alive_clients, TOKEN_GRACE
-                )
                 try:
                     outbox = self._accept(action, request)
                     reply = GoalResponse(request.goal_id, True, ErrorCode.NONE, "accepted")
@@ -336,12 +334,7 @@ class MotionServer:
             raise GoalRejectedError(
                 ErrorCode.INVALID_GOAL, "goal_id and client_id must be non-empty"
             )
-        if request.goal_id in self._seen:
-            raise GoalRejectedError(
-                ErrorCode.DUPLICATE_GOAL_ID, f"goal id {request.goal_id} was used"
-            )
-        self._remember(request.goal_id)
-        check_goal_type(action, request)
+        # who asks first (nothing else is said to a stranger), then what
         if not proves(request.client_id, request.secret):
             raise GoalRejectedError(ErrorCode.WRONG_SECRET, unproven_message(request.client_id))
         if request.client_id not in self._alive_clients:
@@ -350,9 +343,17 @@ class MotionServer:
                 f"client {request.client_id} holds no liveliness token "
                 f"({self.keys.client_alive(request.client_id)})",
             )
-        in_use = self.lease.refusal(request.client_id) if self.lease is not None else ""
-        if in_use:
-            raise GoalRejectedError(ErrorCode.BUSY, in_use)
+        refusal = self.lease.goal_refusal(request.client_id) if self.lease is not None else ""
+        if refusal == NO_LEASE_MESSAGE:
+            raise GoalRejectedError(ErrorCode.NO_LEASE, refusal)
+        if refusal:
+            raise GoalRejectedError(ErrorCode.BUSY, refusal)
+        if request.goal_id in self._seen:
+            raise GoalRejectedError(
+                ErrorCode.DUPLICATE_GOAL_ID, f"goal id {request.goal_id} was used"
+            )
+        self._remember(request.goal_id)
+        check_goal_type(action, request)
         state = self._state
         if state is None:
             raise GoalRejectedError(ErrorCode.NOT_READY, "no joint state from the robot yet")
@@ -468,7 +469,6 @@ class MotionServer:
         with self._lock:
             if alive:
                 self._alive_clients.add(client_id)
-                self._tokens_changed.notify_all()
                 return
             self._alive_clients.discard(client_id)
         self._abort_goal_of(client_id, f"client {client_id} vanished")
