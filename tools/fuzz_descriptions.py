@@ -89,27 +89,42 @@ def _draw_inertia(rng: np.random.Generator) -> list[float]:
 
 
 def _draw_gains(rng: np.random.Generator, rate_hz: float) -> dict[str, float]:
-    """kp, kd (and sometimes ki) near the pole limits at `rate_hz`: Kd dt near 2 (the
-    radius-1 edge of a real pole at -1) or Kp dt^2 near 4 (the other edge)."""
+    """kp, kd (and sometimes ki) near the pole limits at `rate_hz`. With a = Kp dt^2 and
+    b = Kd dt the PD loop is stable for 0 < a/2 < b < 2 (stability.py): draws near b = 2,
+    near a/2 = b, with sqrt(a) (the natural frequency per tick) around 0.3-0.8, or anywhere."""
     dt = 1.0 / rate_hz
-    edge = rng.integers(3)
-    if edge == 0:  # fast derivative: 1 - Kd dt near -1
-        kd = rng.uniform(0.5, 2.2) / dt
-        kp = _log_uniform(rng, 1e-3, 1e6)
-    elif edge == 1:  # fast proportional
-        kp = rng.uniform(0.5, 5.0) / dt**2
-        kd = rng.uniform(0.0, 2.5) / dt
+    edge = rng.integers(4)
+    if edge == 0:  # fast derivative: a real pole near -1
+        b = rng.uniform(1.5, 2.05)
+        a = 2 * b * rng.uniform(0.05, 1.0)
+    elif edge == 1:  # det A near 1: the complex pair near the unit circle
+        b = rng.uniform(0.05, 2.0)
+        a = 2 * b * rng.uniform(0.8, 1.02)
+    elif edge == 2:  # natural frequency near the control rate
+        a = rng.uniform(0.3, 0.8) ** 2
+        b = rng.uniform(a / 2, 2.0)
     else:  # anywhere in range
-        kp = _log_uniform(rng, 1e-3, 1e6)
-        kd = _log_uniform(rng, 1e-3, 1e5)
-    ki = 0.0 if rng.random() < 0.6 else _log_uniform(rng, 1e-3, 1e6)
-    return {"kp": float(min(kp, 1e6)), "kd": float(min(kd, 1e5)), "ki": float(ki)}
+        a = _log_uniform(rng, 1e-3, 1e6) * dt * dt
+        b = _log_uniform(rng, 1e-3, 1e5) * dt
+    ki = 0.0 if rng.random() < 0.6 else _log_uniform(rng, 1e-3, 1e3) * float(np.sqrt(a)) / dt
+    return {"kp": float(min(a / dt**2, 1e6)), "kd": float(min(b / dt, 1e5)), "ki": float(ki)}
 
 
 def draw(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
     """(kind of change, changes as {"joint2.kd": value, ...})."""
     kind = str(
-        rng.choice(["field", "inertia", "gains", "joint", "many", "mass-inertia", "rate-gains"])
+        rng.choice(
+            [
+                "field",
+                "inertia",
+                "gains",
+                "joint",
+                "many",
+                "mass-inertia",
+                "rate-gains",
+                "strong-motors",
+            ]
+        )
     )
     changes: dict[str, Any] = {}
     if kind == "field":
@@ -137,6 +152,17 @@ def draw(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
         for i in rng.choice(6, size=rng.integers(1, 4), replace=False):
             changes[f"joint{i}.mass"] = _draw_value(rng, "mass")
             changes[f"joint{i}.inertia"] = _draw_inertia(rng)
+    elif kind == "strong-motors":  # heavy links, with motors strong enough to move them
+        for i in rng.choice(6, size=rng.integers(1, 4), replace=False):
+            changes[f"joint{i}.mass"] = _draw_value(rng, "mass")
+            changes[f"joint{i}.inertia"] = _draw_inertia(rng)
+        limit = PHYSICAL_RANGES["torque_limit"].high
+        for i in range(6):
+            changes[f"joint{i}.torque_limit"] = _log_uniform(rng, limit / 1e3, limit)
+        if rng.random() < 0.5:
+            i = rng.integers(6)
+            for key, value in _draw_gains(rng, 50.0).items():
+                changes[f"joint{i}.{key}"] = value
     elif kind == "joint":
         i = rng.integers(6)
         for key in SCALAR_JOINT_KEYS:

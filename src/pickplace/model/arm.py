@@ -8,6 +8,7 @@ N m]; poses are (4, 4) homogeneous matrices in the base frame (z up, table top a
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -208,3 +209,65 @@ def holding_problem(description: RobotDescription) -> tuple[str, str] | None:
                 f"(with the {description.payload_mass:g} kg payload)",
             )
     return None
+
+
+# [rad] the step each joint's own loop must be able to take unclipped: the shipped file's torque
+# limits are chosen so that "a step of about 1 rad per joint runs unclipped" (crane.toml)
+AUTHORITY_STEP = 1.0
+_WRIST_ANGLES = (0.0, math.pi / 3, 2 * math.pi / 3)  # [rad] 2q evenly round the circle
+
+
+def _grid(description: RobotDescription) -> list[np.ndarray]:
+    """The rest pose and a grid of joints 2-6 (q1 changes no inertia): 3 positions of the
+    shoulder and elbow across their ranges, 3 of each wrist joint; (6,) each."""
+    spans = []
+    for joint in description.joints[1:]:
+        if math.isfinite(joint.lower) and math.isfinite(joint.upper):
+            spans.append(tuple(np.linspace(joint.lower, joint.upper, 3)))
+        elif len(spans) < 2:
+            spans.append(tuple(np.linspace(-np.pi, np.pi, 3)))
+        else:
+            spans.append(_WRIST_ANGLES)
+    poses = [description.rest_q.copy()]
+    for tail in itertools.product(*spans):
+        q = description.rest_q.copy()
+        q[1:] = tail
+        poses.append(q)
+    return poses
+
+
+def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
+    """(field, why) if some joint's motor cannot take a 1 rad step of every joint at once
+    unclipped: sum_j |M_ij(q)| Kp_j (1 rad) > torque_limit_i at a pose of the grid (with the
+    payload; gravity is `holding_problem`'s); None if every joint can.
+
+    Computed torque asks joint i for (M(q) Phi)_i; its pole analysis (`stability`) holds only
+    while the motors deliver that. If a moderate step already asks more, the loop runs
+    saturated: the torques computed for the other joints to go with a clipped joint's
+    acceleration, which does not come, act on them uncompensated, light links (the wrist)
+    are thrown around, and the arm tumbles until its speeds exceed what the simulation
+    integrates. The property test found this with heavy wrist links, with a tool link far
+    heavier than the link before it (near q5 = 0 joints 4 and 6 then share one axis and
+    their counter-rotation has only link 5's inertia), and with kp near the pole limits.
+    """
+    arm = Arm(description)
+    arm.set_payload(description.payload_mass)
+    kp = description.column("kp")  # [1/s^2] (6,)
+    limit = description.column("torque_limit")  # [N m] (6,)
+    worst = np.zeros(6)  # [N m] (6,) largest torque asked over the grid
+    worst_q = [description.rest_q] * 6
+    for q in _grid(description):
+        asked = np.abs(arm.mass_matrix(q)) @ kp * AUTHORITY_STEP  # [N m] (6,)
+        for j in np.flatnonzero(asked > worst):
+            worst[j], worst_q[j] = asked[j], q
+    over = np.flatnonzero(worst > limit)
+    if over.size == 0:
+        return None
+    i = int(over[np.argmax(worst[over] / limit[over])])
+    return (
+        f"joint[{i}].torque_limit",
+        f"{limit[i]:g} N m cannot follow a {AUTHORITY_STEP:g} rad step of every joint "
+        f"unclipped: at q = {np.round(worst_q[i], 3).tolist()} rad (with the "
+        f"{description.payload_mass:g} kg payload) the inertia it moves times the gains "
+        f"asks sum_j |M_ij| kp_j = {worst[i]:.4g} N m (lower kp or raise the limit)",
+    )

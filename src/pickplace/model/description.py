@@ -84,6 +84,10 @@ PHYSICAL_RANGES: dict[str, PhysicalRange] = {
     # 1 g to 1 t per link; principal moments from a 1 g bead to a 1 t, 2 m beam.
     "mass": PhysicalRange(1e-3, 1e3, "kg", "a link of 1 g to 1 t"),
     "inertia": PhysicalRange(1e-7, 1e3, "kg m^2", "a link of 1 g to 1 t"),
+    # sqrt(I / m) for the largest principal moment: a body whose mass lies within r of its
+    # centre has every moment <= m r^2, so a link of at most 5 m has a radius of gyration of
+    # at most 5 m (the seed's largest is 0.10 m; a 0.3 kg wrist with 70 kg m^2 has 15 m).
+    "radius_of_gyration": PhysicalRange(0.0, 5.0, "m", "a link of at most 5 m"),
     # Gains: wide on purpose; whether they work at the control rate is judged by the poles.
     "kp": PhysicalRange(1e-3, 1e6, "1/s^2", "a proportional gain"),
     "kd": PhysicalRange(0.0, 1e5, "1/s", "a derivative gain"),
@@ -193,9 +197,12 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
     Every problem raises `DescriptionError` with one message naming the file and the field
     (missing or unknown key, wrong length, NaN or inf, non-positive mass, inertia not positive
     definite, lower limit above upper, ...). Only a regular file of at most 1 MiB is read
-    (`pickplace.files`); every value must lie in its `PHYSICAL_RANGES` entry; and each
-    joint's gains must give a stable, well-damped discrete closed loop at the control rate
-    (`pickplace.model.stability`: the message names the pole radius).
+    (`pickplace.files`); every value must lie in its `PHYSICAL_RANGES` entry (each link's
+    radius of gyration too); each joint's gains must give a stable, well-damped discrete
+    closed loop sampled often enough at the control rate (`pickplace.model.stability`: the
+    message names the pole radius); and the motors must hold the arm up against gravity and
+    follow a 1 rad step of each joint unclipped (`pickplace.model.arm.holding_problem`,
+    `authority_problem`).
     """
     path = default_description_path() if path is None else Path(path)
     raw = load_toml(path, "robot description", DescriptionError)
@@ -262,11 +269,13 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         ),
     )
     # an arm whose motors cannot hold it up against gravity collapses whatever it is told
-    from pickplace.model.arm import holding_problem  # (the model is built from a description)
+    # (the model is built from a description, hence the late import)
+    from pickplace.model.arm import authority_problem, holding_problem
 
-    holding = holding_problem(description)
-    if holding is not None:
-        reader.fail(*holding)
+    for problem_of in (holding_problem, authority_problem):
+        found = problem_of(description)
+        if found is not None:
+            reader.fail(*found)
     return description
 
 
@@ -397,6 +406,17 @@ class _Reader:
         upper = num("upper") if "upper" in raw else math.inf
         if lower >= upper:
             self.fail(prefix + "lower", f"lower limit {lower} is not below upper limit {upper}")
+        mass = num("mass", positive=True)
+        inertia = self.inertia(raw, prefix + "inertia")
+        largest = float(np.linalg.eigvalsh(inertia)[2])  # [kg m^2]
+        gyration = math.sqrt(largest / mass)  # [m]
+        r = PHYSICAL_RANGES["radius_of_gyration"]
+        if gyration > r.high:
+            self.fail(
+                prefix + "inertia",
+                f"largest principal moment {largest:g} kg m^2 on {mass:g} kg is a radius of "
+                f"gyration of {gyration:.3g} {r.unit}, beyond {r.high:g} {r.unit} ({r.why})",
+            )
         return JointDescription(
             name=self.text(raw, "name", prefix + "name"),
             d=num("d"),
@@ -404,9 +424,9 @@ class _Reader:
             alpha=num("alpha"),
             lower=lower,
             upper=upper,
-            mass=num("mass", positive=True),
+            mass=mass,
             com=_readonly(self.vector(raw, "com", prefix + "com", 3, bounds="com"), (3,)),
-            inertia=self.inertia(raw, prefix + "inertia"),
+            inertia=inertia,
             kp=num("kp", positive=True),
             kd=num("kd", non_negative=True),
             ki=num("ki", non_negative=True),

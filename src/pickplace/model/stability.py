@@ -25,6 +25,13 @@ stable when every pole lies inside the unit circle. Each pole z maps to the equi
 continuous pole s = ln(z) / dt, whose damping ratio -Re(s) / |s| says how it rings (a
 negative real z rings at the Nyquist frequency, and its damping ratio says how fast that
 dies out).
+
+The poles are those of the linear loop; they say nothing once the loop runs far from it. A
+natural frequency sqrt(Kp) close to the control rate is such a case: the hold then lasts a
+large part of a period, and the loop asks accelerations that the motors, and the computed
+torque's decoupling of the joints, cannot deliver within a tick. The loop must sample each
+natural period many times (digital control's usual rule of thumb is 10-30 samples per period
+of the closed loop); the bound below asks ~13.
 """
 
 from __future__ import annotations
@@ -40,6 +47,11 @@ import numpy as np
 MAX_POLE_RADIUS = 1.0  # a pole on or outside the unit circle: the error grows (unstable)
 MIN_DAMPING_RATIO = 0.3  # below: a step overshoots by more than ~37 % and rings (badly damped)
 MAX_TIME_CONSTANT = 60.0  # [s] slower: the error would outlast any goal timeout (10 s default)
+# [rad per tick] sqrt(Kp) dt: the PD loop's natural frequency times the control period, at most
+# 2 pi / 0.5 ~ 13 ticks per natural period. Measured (tools/fuzz_descriptions.py, one joint's
+# gains at 10 and 50 Hz, 8 step targets each): steps diverge from 0.55-0.6 on; the seed is at
+# 0.077 (50 Hz) and 0.39 at the slowest rate allowed (10 Hz).
+MAX_NATURAL_FREQUENCY_TICK = 0.5
 
 
 @dataclass(frozen=True)
@@ -48,6 +60,7 @@ class JointPoles:
 
     poles: tuple[complex, ...]  # (2,) without integral term, (3,) with it
     dt: float  # [s] control period
+    natural_frequency: float = 0.0  # [rad/s] sqrt(Kp) of the PD part
 
     @property
     def radius(self) -> float:
@@ -74,6 +87,14 @@ class JointPoles:
         r = self.radius
         if not r < MAX_POLE_RADIUS:
             return f"unstable closed loop: pole radius {r:.6g} >= {MAX_POLE_RADIUS:g}"
+        tick = self.natural_frequency * self.dt
+        if tick > MAX_NATURAL_FREQUENCY_TICK:
+            return (
+                f"closed loop too fast for the control rate: pole radius {r:.6g}, natural "
+                f"frequency sqrt(kp) = {self.natural_frequency:.4g} rad/s is {tick:.3g} rad a "
+                f"tick > {MAX_NATURAL_FREQUENCY_TICK:g} (fewer than "
+                f"{2 * math.pi / MAX_NATURAL_FREQUENCY_TICK:.0f} ticks per period)"
+            )
         zeta = self.damping_ratio
         if zeta < MIN_DAMPING_RATIO:
             return (
@@ -115,4 +136,4 @@ def joint_poles(kp: float, kd: float, ki: float, dt: float) -> JointPoles:
     """Poles of one joint's discrete closed loop for gains Kp [1/s^2], Kd [1/s], Ki [1/s^3]
     at control period dt [s] (all finite; see the module docstring for the model)."""
     eigenvalues = np.linalg.eigvals(closed_loop_matrix(kp, kd, ki, dt))
-    return JointPoles(tuple(complex(z) for z in eigenvalues), dt)
+    return JointPoles(tuple(complex(z) for z in eigenvalues), dt, math.sqrt(max(kp, 0.0)))
