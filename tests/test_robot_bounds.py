@@ -6,7 +6,9 @@ finite; refused => exit 2 and one line)."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ from hypothesis import strategies as st
 from process_helpers import run_cli
 
 from pickplace.cli.main import main as cli_main
-from pickplace.errors import DescriptionError, ExitCode
+from pickplace.errors import DescriptionError, ExitCode, SimulationDivergedError
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
     PHYSICAL_RANGES,
@@ -344,3 +346,332 @@ def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
         parse_description(with_changes(joint2__mass=150.0), "robot.toml")
     # the shipped arm holds itself with room to spare (see docs/robot-description.md)
     parse_description(with_changes(), "robot.toml")
+
+
+# -- accepted descriptions near the bounds: the dynamics of the loop, not only its poles ------
+#
+# The ranges and the poles alone let through arms whose 2 s step diverged (found by
+# tools/fuzz_descriptions.py on the loader before these rules: 134 of 1455 accepted
+# descriptions diverged, seed 1, 4000 drawn). Three rules close that: a radius of gyration of at
+# most 5 m, a natural frequency of at most 0.5 rad a tick, and motors that take a 1 rad step of
+# every joint unclipped. The cases below are the ones the fuzz found, then a property test
+# over values drawn near every bound.
+
+DIVERGING_TARGET = np.array([-np.pi, np.pi / 6, -np.pi / 8, -np.pi, -np.pi, -np.pi])  # [rad]
+
+
+def _diverges(desc: Any, gains: Gains | None = None, target: np.ndarray = DIVERGING_TARGET) -> bool:
+    """True if a 2 s step from the rest pose to `target` diverges (as `pickplace step`)."""
+    loop = ClosedLoop(desc, desc.rest_q.copy(), gains=gains)
+    try:
+        log = simulate(loop, [target], hold=math.inf, timeout=2.0)
+    except SimulationDivergedError:
+        return True
+    return not all(np.all(np.isfinite(getattr(log, n))) for n in ("q", "qd", "tau", "ee"))
+
+
+def _refusal(changes: dict[str, Any]) -> str:
+    with pytest.raises(DescriptionError) as info:
+        parse_description(with_changes(**changes), "robot.toml")
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+def test_gains_near_the_pole_limit_are_refused_as_too_fast() -> None:
+    """kp = 1125.5, kd = 44.7 on j1 at 50 Hz: stable, well-damped poles (radius 0.575), but
+    sqrt(kp) dt = 0.67 rad a tick. With these gains the real loop diverges within 0.2 s of a
+    step of j1 by pi (the wrist is thrown around by the torques that go with j1's 3.5e3 rad/s^2
+    command, which its 60 N m motor cannot follow); the loader refuses them, naming the
+    natural frequency."""
+    poles = joint_poles(1125.5, 44.7, 0.0, SEED.dt)
+    assert poles.radius == pytest.approx(0.5754, abs=1e-3)
+    assert poles.damping_ratio > MIN_DAMPING_RATIO  # the pole rules alone accept them
+    kp = SEED.column("kp").copy()
+    kd = SEED.column("kd").copy()
+    kp[0], kd[0] = 1125.5, 44.7
+    gains = Gains(kp=kp, kd=kd, ki=SEED.column("ki"), torque_limit=SEED.column("torque_limit"))
+    assert _diverges(SEED, gains)
+    message = _refusal({"joint0__kp": 1125.5, "joint0__kd": 44.7})
+    assert message.startswith("robot.toml: joint[0].kp/kd/ki: ")
+    assert "too fast for the control rate" in message
+    assert f"sqrt(kp) = {math.sqrt(1125.5):.4g} rad/s is 0.671 rad a tick > 0.5" in message
+
+
+@pytest.mark.parametrize(
+    ("rate", "kp", "kd", "ki"),
+    [(50.0, 3390.65, 82.09, 0.0), (902.74, 1e6, 1198.3, 577484.6)],
+    ids=["wrist-50Hz", "fast-1kHz"],
+)
+def test_other_gains_the_fuzz_found_are_refused(rate: float, kp: float, kd: float, ki: float):
+    """j4 gains at 50 Hz and 1 kHz that passed the pole rules and diverged within 0.6 s."""
+    assert joint_poles(kp, kd, ki, 1.0 / rate).problem() is not None
+    poles = joint_poles(kp, kd, ki, 1.0 / rate)
+    assert poles.radius < 1 and poles.damping_ratio >= MIN_DAMPING_RATIO
+    message = _refusal(
+        {"control__rate_hz": rate, "joint3__kp": kp, "joint3__kd": kd, "joint3__ki": ki}
+    )
+    assert message.startswith("robot.toml: joint[3].kp/kd/ki: ")
+    assert "too fast" in message
+
+
+def test_seed_gains_stay_accepted_at_every_rate_in_range() -> None:
+    """sqrt(15) dt = 0.39 rad a tick at 10 Hz, the slowest rate: inside the 0.5 bound."""
+    for rate in (10.0, 50.0, 1000.0):
+        assert parse_description(with_changes(control__rate_hz=rate), "r.toml").rate_hz == rate
+    assert joint_poles(15.0, 7.5, 0.0, 0.1).natural_frequency * 0.1 == pytest.approx(
+        0.387, abs=1e-3
+    )
+
+
+def test_a_wrist_link_with_an_absurd_radius_of_gyration_is_refused() -> None:
+    """0.3 kg with 71.5 kg m^2: a radius of gyration of 15 m, on a link of length zero. Accepted
+    before, its step diverged at 0.34 s."""
+    inertia = [1.77, 71.5, 70.0]
+    raw = with_changes(joint5__inertia=inertia)
+    message = _refusal({"joint5__inertia": inertia})
+    assert message.startswith("robot.toml: joint[5].inertia: largest principal moment 71.5")
+    assert f"radius of gyration of {math.sqrt(71.5 / 0.3):.3g} m, beyond 5 m" in message
+    # the same body simulated anyway (the loader bypassed, via the unchecked parts) diverges
+    desc = dataclasses.replace(
+        SEED,
+        joints=(*SEED.joints[:5], dataclasses.replace(SEED.joints[5], inertia=np.diag(inertia))),
+    )
+    assert raw["joint"][5]["inertia"] == inertia
+    assert _diverges(desc)
+
+
+def test_motors_that_cannot_follow_a_unit_step_are_refused() -> None:
+    """A 0.3 kg tool link with moments 0.7-1.4 kg m^2 (radius of gyration 2.2 m, inside the
+    range): the 5 N m wrist motors would need 47 N m for a 1 rad step of every joint. Accepted
+    before, the step diverged at 0.96 s (the saturated wrist tumbles, a chaotic motion: the
+    exact values matter); now the message names the joint and the torque."""
+    inertia = [0.8946534707673515, 1.393196345193954, 0.7086855727086274]  # as the fuzz drew it
+    message = _refusal({"joint5__inertia": inertia})
+    assert message.startswith("robot.toml: joint[3].torque_limit: 5 N m cannot follow a 1 rad ")
+    asked = float(message.split("kp_j = ")[1].split()[0])
+    # j4 moves at least link 6's largest moment when the wrist turns it onto j4's axis
+    assert asked >= 1.39 * 10.0
+    desc = dataclasses.replace(
+        SEED,
+        joints=(*SEED.joints[:5], dataclasses.replace(SEED.joints[5], inertia=np.diag(inertia))),
+    )
+    assert _diverges(desc)
+
+
+HEAVY_TOOL = {  # as the fuzz drew it (seed 1, draw 2416)
+    "joint5__mass": 130.89029052950235,
+    "joint5__inertia": [15.054668037355407, 5.166058901745512, 19.201580060384117],
+    "joint0__mass": 56.84592863689969,
+    "joint0__inertia": [1.7717519557485057e-07, 1.1907792002104389e-07, 2.0082329859120985e-07],
+    "joint1__mass": 218.75259036106232,
+    "joint1__inertia": [685.5160246646863, 740.0821358335409, 69.93457309434658],
+    "joint0__torque_limit": 15708.677457718622,
+    "joint1__torque_limit": 79365.04182627736,
+    "joint2__torque_limit": 2523.9097355181084,
+    "joint3__torque_limit": 1730.8049546433872,
+    "joint4__torque_limit": 129.18265226636805,
+    "joint5__torque_limit": 510.76539090347796,
+}
+
+
+def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match() -> None:
+    """A 131 kg tool on a 0.3 kg link 5 (inertia 1e-3): near q5 = 0 joints 4 and 6 share an
+    axis and their counter-rotation has only link 5's inertia, while each of them moves
+    19 kg m^2. The 129 N m of j5 and 511 N m of j6 cannot take a step of every joint at once
+    (j5: 440 N m asked); the clipped torques then go into the light counter-rotation and the
+    step diverged in its first tick. With 100 kN m motors the same arm is accepted and its
+    step stays finite: the saturation was the cause."""
+    message = _refusal(HEAVY_TOOL)
+    assert message.startswith("robot.toml: joint[4].torque_limit: 129.183 N m cannot follow")
+    assert "kp_j = 439.6 N m" in message
+    unchecked = parse_description(
+        with_changes(**{**HEAVY_TOOL, "joint4__torque_limit": 1e5, "joint5__torque_limit": 1e5})
+    )  # every motor strong enough but j5's and j6's: rebuild those two limits unchecked
+    weak = dataclasses.replace(
+        unchecked,
+        joints=(
+            *unchecked.joints[:4],
+            dataclasses.replace(
+                unchecked.joints[4], torque_limit=HEAVY_TOOL["joint4__torque_limit"]
+            ),
+            dataclasses.replace(
+                unchecked.joints[5], torque_limit=HEAVY_TOOL["joint5__torque_limit"]
+            ),
+        ),
+    )
+    assert _diverges(weak)
+    strong = {**HEAVY_TOOL, **{f"joint{i}__torque_limit": 1e5 for i in range(6)}}
+    desc = parse_description(with_changes(**strong), "robot.toml")
+    assert not _diverges(desc)
+    assert not _diverges(desc, target=np.clip(desc.rest_q + 0.5, desc.lower, desc.upper))
+
+
+def test_inertias_down_to_the_range_floor_are_accepted_and_simulate() -> None:
+    """1e-7 kg m^2 on every link (the range's floor): M(q) is then ill-conditioned (condition
+    number ~1e7) but the joints stay decoupled and nothing saturates more than for the seed,
+    so each step stays finite. (Tiny inertias diverged only next to heavy links that the rules
+    above refuse.)"""
+    tiny = [1e-7, 1e-7, 1e-7]
+    for links in ((5,), (3, 4, 5), tuple(range(6))):
+        desc = parse_description(
+            with_changes(**{f"joint{i}__inertia": tiny for i in links}), "robot.toml"
+        )
+        mass_matrix = Arm(desc).mass_matrix(desc.rest_q)
+        assert np.linalg.cond(mass_matrix) > 1e4
+        for target in (DIVERGING_TARGET, np.clip(desc.rest_q + 0.5, desc.lower, desc.upper)):
+            assert not _diverges(desc, target=target)
+
+
+def test_the_robust_controller_and_the_seed_stay_accepted() -> None:
+    for controller in ("seed", "robust"):
+        desc = parse_description(with_changes(control__controller=controller), "robot.toml")
+        assert desc.controller.value == controller
+    # the margins of the shipped arm to the new rules (see docs/robot-description.md)
+    arm = Arm(SEED)
+    arm.set_payload(SEED.payload_mass)
+    assert max(math.sqrt(np.linalg.eigvalsh(j.inertia)[2] / j.mass) for j in SEED.joints) < 0.11
+    assert max(math.sqrt(j.kp) * SEED.dt for j in SEED.joints) < 0.08
+    # a 1 rad step of every joint at the rest pose asks at most ~3/4 of each limit
+    asked = np.abs(arm.mass_matrix(SEED.rest_q)) @ SEED.column("kp")
+    assert np.all(asked < 0.75 * SEED.column("torque_limit"))
+
+
+# Values drawn near the bounds of what the loader accepts: one field, a link's mass and
+# inertia, a joint's gains near the pole limits (a = kp dt^2, b = kd dt; the PD loop is stable
+# for 0 < a/2 < b < 2), heavy links with strong motors, or many fields at once.
+
+_SCALARS = (
+    "d",
+    "a",
+    "mass",
+    "kp",
+    "kd",
+    "ki",
+    "torque_limit",
+    "velocity_limit",
+    "acceleration_limit",
+    "stop_acceleration",
+)
+
+
+def _near_bounds(draw: st.DrawFn, key: str) -> float:
+    """A value of PHYSICAL_RANGES[key], log-uniform, half the draws within 2x of an end."""
+    r = PHYSICAL_RANGES[key]
+    low = r.low if r.low > 0 else 1e-4  # signed or from zero: a magnitude from 1e-4
+    where = draw(st.sampled_from(["low", "high", "inside", "inside"]))
+    if where == "low":
+        value = low * 2.0 ** draw(st.floats(0.0, 1.0))
+    elif where == "high":
+        value = r.high / 2.0 ** draw(st.floats(0.0, 1.0))
+    else:
+        value = low * 10.0 ** draw(st.floats(0.0, math.log10(r.high / low)))
+    return -value if r.low < 0 and draw(st.booleans()) else value
+
+
+def _inertia_near_bounds(draw: st.DrawFn) -> list[float]:
+    """Principal moments in range that obey the triangle inequality."""
+    r = PHYSICAL_RANGES["inertia"]
+    big = 2 * r.low * 10.0 ** draw(st.floats(0.0, math.log10(r.high / (2 * r.low))))
+    a = big * draw(st.floats(0.5, 1.0))
+    b = min(max(big - a, r.low) * draw(st.floats(1.0, 1.5)), big)
+    return draw(st.permutations([a, b, big]))
+
+
+def _gains_near_limits(draw: st.DrawFn, rate_hz: float) -> dict[str, float]:
+    dt = 1.0 / rate_hz
+    edge = draw(st.sampled_from(["real-pole", "unit-circle", "fast"]))
+    if edge == "real-pole":  # a real pole near -1
+        b = draw(st.floats(1.5, 2.05))
+        a = 2 * b * draw(st.floats(0.05, 1.0))
+    elif edge == "unit-circle":  # det A near 1
+        b = draw(st.floats(0.05, 2.0))
+        a = 2 * b * draw(st.floats(0.8, 1.02))
+    else:  # the natural frequency near the control rate
+        a = draw(st.floats(0.3, 0.8)) ** 2
+        b = draw(st.floats(a / 2, 2.0))
+    ki = draw(st.sampled_from([0.0, 0.0, 1.0])) * 10.0 ** draw(st.floats(-3, 3)) * math.sqrt(a) / dt
+    return {"kp": min(a / dt**2, 1e6), "kd": min(b / dt, 1e5), "ki": ki}
+
+
+@st.composite
+def descriptions_near_bounds(draw: st.DrawFn) -> dict[str, Any]:
+    changes: dict[str, Any] = {}
+    kind = draw(st.sampled_from(["field", "inertia", "gains", "rate-gains", "strong", "many"]))
+    joint = draw(st.integers(0, 5))
+    if kind == "field":
+        key = draw(st.sampled_from([*_SCALARS, "rate_hz", "payload"]))
+        name = {"rate_hz": "control__rate_hz", "payload": "payload__mass"}.get(
+            key, f"joint{joint}__{key}"
+        )
+        changes[name] = _near_bounds(draw, key)
+    elif kind == "inertia":
+        changes[f"joint{joint}__inertia"] = _inertia_near_bounds(draw)
+        if draw(st.booleans()):
+            changes[f"joint{joint}__mass"] = _near_bounds(draw, "mass")
+    elif kind in ("gains", "rate-gains"):
+        rate = _near_bounds(draw, "rate_hz") if kind == "rate-gains" else SEED.rate_hz
+        changes["control__rate_hz"] = rate
+        for key, value in _gains_near_limits(draw, rate).items():
+            changes[f"joint{joint}__{key}"] = value
+    elif kind == "strong":  # heavy links, motors strong enough to move them
+        for i in draw(st.lists(st.integers(0, 5), min_size=1, max_size=3, unique=True)):
+            changes[f"joint{i}__mass"] = _near_bounds(draw, "mass")
+            changes[f"joint{i}__inertia"] = _inertia_near_bounds(draw)
+        for i in range(6):
+            changes[f"joint{i}__torque_limit"] = 10.0 ** draw(st.floats(2.0, 5.0))
+    else:
+        for _ in range(draw(st.integers(2, 8))):
+            i = draw(st.integers(0, 5))
+            key = draw(st.sampled_from([*_SCALARS, "inertia"]))
+            changes[f"joint{i}__{key}"] = (
+                _inertia_near_bounds(draw) if key == "inertia" else _near_bounds(draw, key)
+            )
+    if draw(st.integers(0, 3)) == 0:
+        changes["control__controller"] = "robust"
+    return with_changes(**changes)
+
+
+# a field and its problem; or the DH values the closed-form IK needs (the model is built, with
+# its IK, when the loader checks what the motors can do)
+_FIELD = re.compile(
+    r"^robot\.toml: ((control\.\w+|payload\.mass|rest\.q\[\d\]|joint\[\d\]\.[\w/]+(\[\d\])?): \S"
+    r"|closed-form IK needs a crane-like arm with (alpha|a|d)\d)"
+)
+
+
+def _accepted_steps_finite_refused_named(raw: dict[str, Any], data: st.DataObject) -> None:
+    try:
+        desc = parse_description(raw, "robot.toml")
+        Arm(desc)  # what every command builds next
+    except DescriptionError as error:
+        message = str(error)
+        assert "\n" not in message and _FIELD.match(message), message
+        return
+    lower = np.where(desc.limited, desc.lower, -np.pi)
+    upper = np.where(desc.limited, desc.upper, np.pi)
+    far = np.where(upper - desc.rest_q > desc.rest_q - lower, upper, lower)  # the longest step
+    fractions = np.array(data.draw(st.lists(st.floats(0, 1), min_size=6, max_size=6)))
+    for target in (
+        np.clip(desc.rest_q + 0.5, lower, upper),
+        far,
+        lower + fractions * (upper - lower),
+    ):
+        loop = ClosedLoop(desc, desc.rest_q.copy())
+        log = simulate(loop, [target], hold=math.inf, timeout=2.0)  # raises if it diverges
+        assert log.t[-1] >= 2.0 - 2 * desc.dt
+        for name in ("q", "qd", "tau", "ee"):
+            assert np.all(np.isfinite(getattr(log, name))), name
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(raw=descriptions_near_bounds(), data=st.data())
+def test_descriptions_near_the_bounds_accepted_step_finite_refused_one_line(raw, data) -> None:
+    _accepted_steps_finite_refused_named(raw, data)
+
+
+@pytest.mark.slow
+@settings(max_examples=1000, deadline=None, derandomize=True)
+@given(raw=descriptions_near_bounds(), data=st.data())
+def test_many_descriptions_near_the_bounds(raw, data) -> None:
+    _accepted_steps_finite_refused_named(raw, data)
