@@ -351,8 +351,8 @@ def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
 # -- accepted descriptions near the bounds: the dynamics of the loop, not only its poles ------
 #
 # The ranges and the poles alone let through arms whose 2 s step diverged (found by
-# tools/fuzz_descriptions.py on the loader before these rules: 134 of 1455 accepted
-# descriptions diverged, seed 1, 4000 drawn). Three rules close that: a radius of gyration of at
+# tools/fuzz_descriptions.py on the loader before these rules: 207-231 of the ~2150 accepted
+# out of 6000 drawn diverged, seeds 1-3). Three rules close that: a radius of gyration of at
 # most 5 m, a natural frequency of at most 0.5 rad a tick, and motors that take a 1 rad step of
 # every joint unclipped. The cases below are the ones the fuzz found, then a property test
 # over values drawn near every bound.
