@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import re
 import tomllib
@@ -484,19 +485,25 @@ def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match()
     step stays finite: the saturation was the cause."""
     message = _refusal(HEAVY_TOOL)
     assert message.startswith("robot.toml: joint[4].torque_limit: 129.183 N m cannot follow")
-    assert "kp_j = 439.6 N m" in message
-    unchecked = parse_description(
-        with_changes(**{**HEAVY_TOOL, "joint4__torque_limit": 1e5, "joint5__torque_limit": 1e5})
-    )  # every motor strong enough but j5's and j6's: rebuild those two limits unchecked
+    # the torque named: sum_j |M_ij| kp_j at the worst pose, recomputed from the symmetric M(q)
+    strong_wrist = {**HEAVY_TOOL, "joint4__torque_limit": 1e5, "joint5__torque_limit": 1e5}
+    accepted = parse_description(with_changes(**strong_wrist), "robot.toml")
+    arm = Arm(accepted)
+    arm.set_payload(accepted.payload_mass)
+    q = np.array(json.loads(message.split("at q = ")[1].split(" rad")[0]))
+    asked = float(message.split("kp_j = ")[1].split()[0])
+    assert asked == pytest.approx(np.abs(arm.mass_matrix(q))[4] @ accepted.column("kp"), rel=1e-3)
+    assert asked > 3 * HEAVY_TOOL["joint4__torque_limit"]
+    # the file as drawn: its weak j5 and j6 motors put back past the loader
     weak = dataclasses.replace(
-        unchecked,
+        accepted,
         joints=(
-            *unchecked.joints[:4],
-            dataclasses.replace(
-                unchecked.joints[4], torque_limit=HEAVY_TOOL["joint4__torque_limit"]
-            ),
-            dataclasses.replace(
-                unchecked.joints[5], torque_limit=HEAVY_TOOL["joint5__torque_limit"]
+            *accepted.joints[:4],
+            *(
+                dataclasses.replace(
+                    accepted.joints[i], torque_limit=HEAVY_TOOL[f"joint{i}__torque_limit"]
+                )
+                for i in (4, 5)
             ),
         ),
     )

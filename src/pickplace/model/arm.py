@@ -254,20 +254,21 @@ def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
     arm.set_payload(description.payload_mass)
     kp = description.column("kp")  # [1/s^2] (6,)
     limit = description.column("torque_limit")  # [N m] (6,)
-    worst = np.zeros(6)  # [N m] (6,) largest torque asked over the grid
-    worst_q = [description.rest_q] * 6
-    for q in _grid(description):
-        asked = np.abs(arm.mass_matrix(q)) @ kp * AUTHORITY_STEP  # [N m] (6,)
-        for j in np.flatnonzero(asked > worst):
-            worst[j], worst_q[j] = asked[j], q
+    poses = _grid(description)
+    # |M(q)| from CRBA's upper triangles, all poses at once: (N, 6, 6) [kg m^2]
+    upper = np.abs(np.triu([pin.crba(arm.model, arm.data, q).copy() for q in poses]))
+    diagonal = np.diagonal(upper, axis1=1, axis2=2)  # (N, 6)
+    asked = (upper @ kp + np.swapaxes(upper, 1, 2) @ kp - diagonal * kp) * AUTHORITY_STEP
+    worst = asked.max(axis=0)  # [N m] (6,) largest torque asked over the grid
     over = np.flatnonzero(worst > limit)
     if over.size == 0:
         return None
     i = int(over[np.argmax(worst[over] / limit[over])])
+    q = poses[int(asked[:, i].argmax())]
     return (
         f"joint[{i}].torque_limit",
         f"{limit[i]:g} N m cannot follow a {AUTHORITY_STEP:g} rad step of every joint "
-        f"unclipped: at q = {np.round(worst_q[i], 3).tolist()} rad (with the "
+        f"unclipped: at q = {np.round(q, 3).tolist()} rad (with the "
         f"{description.payload_mass:g} kg payload) the inertia it moves times the gains "
         f"asks sum_j |M_ij| kp_j = {worst[i]:.4g} N m (lower kp or raise the limit)",
     )
