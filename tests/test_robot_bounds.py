@@ -486,32 +486,73 @@ def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match()
     message = _refusal(HEAVY_TOOL)
     assert message.startswith("robot.toml: joint[4].torque_limit: 129.183 N m cannot follow")
     # the torque named: sum_j |M_ij| kp_j at the worst pose, recomputed from the symmetric M(q)
-    strong_wrist = {**HEAVY_TOOL, "joint4__torque_limit": 1e5, "joint5__torque_limit": 1e5}
-    accepted = parse_description(with_changes(**strong_wrist), "robot.toml")
+    strong = {**HEAVY_TOOL, **{f"joint{i}__torque_limit": 1e5 for i in range(6)}}
+    accepted = parse_description(with_changes(**strong), "robot.toml")  # the same inertias
     arm = Arm(accepted)
     arm.set_payload(accepted.payload_mass)
     q = np.array(json.loads(message.split("at q = ")[1].split(" rad")[0]))
     asked = float(message.split("kp_j = ")[1].split()[0])
     assert asked == pytest.approx(np.abs(arm.mass_matrix(q))[4] @ accepted.column("kp"), rel=1e-3)
     assert asked > 3 * HEAVY_TOOL["joint4__torque_limit"]
-    # the file as drawn: its weak j5 and j6 motors put back past the loader
+    # the file as drawn: its motors put back past the loader
     weak = dataclasses.replace(
         accepted,
-        joints=(
-            *accepted.joints[:4],
-            *(
-                dataclasses.replace(
-                    accepted.joints[i], torque_limit=HEAVY_TOOL[f"joint{i}__torque_limit"]
-                )
-                for i in (4, 5)
-            ),
+        joints=tuple(
+            dataclasses.replace(j, torque_limit=HEAVY_TOOL[f"joint{i}__torque_limit"])
+            for i, j in enumerate(accepted.joints)
         ),
     )
     assert _diverges(weak)
-    strong = {**HEAVY_TOOL, **{f"joint{i}__torque_limit": 1e5 for i in range(6)}}
-    desc = parse_description(with_changes(**strong), "robot.toml")
-    assert not _diverges(desc)
-    assert not _diverges(desc, target=np.clip(desc.rest_q + 0.5, desc.lower, desc.upper))
+    assert not _diverges(accepted)
+    assert not _diverges(
+        accepted, target=np.clip(accepted.rest_q + 0.5, accepted.lower, accepted.upper)
+    )
+
+
+LIGHT_LINK_5 = {  # as the fuzz drew it (seed 4, draw 3100): a 3.3 kg tool on link 6
+    "joint5__mass": 3.2580617794443456,
+    "joint5__inertia": [0.15360552006298853, 0.12983428609031272, 0.23323698707126087],
+    "joint0__torque_limit": 190.41103703671894,
+    "joint1__torque_limit": 256.373258719339,
+    "joint2__torque_limit": 20096.10211682928,
+    "joint3__torque_limit": 22275.10559444077,
+    "joint4__torque_limit": 94711.71869619997,
+    "joint5__torque_limit": 159.67537742413742,
+    "joint5__kp": 428.1669779333449,
+    "joint5__kd": 29.495211328330416,
+    "joint5__ki": 0.0,
+}
+
+
+def test_a_first_tick_whose_clipped_torque_throws_a_light_link_is_refused() -> None:
+    """Each motor takes a 1 rad step of every joint (the rule above), but a pi step of j6
+    with kp = 428 asks ~310 N m of its 160 N m: the ~150 N m cut goes, at q5 = 0, into the
+    counter-rotation of joints 4 and 6 that only the 0.3 kg link 5 resists. The real first
+    tick of that step spins the wrist past 1000 rad/s; the loader's estimate of the kick,
+    M^-1 times the cut torque times dt, names the clipped joint. With j6's motor strong enough
+    the same arm is accepted and its steps stay finite."""
+    message = _refusal(LIGHT_LINK_5)
+    assert message.startswith("robot.toml: joint[5].torque_limit: 159.675 N m clips the first")
+    kick = float(message.split("would gain ")[1].split()[0])
+    assert kick > 10 * 100.0  # [rad/s] in one tick, the bound being 100
+    strong = parse_description(
+        with_changes(**{**LIGHT_LINK_5, "joint5__torque_limit": 1e4}), "robot.toml"
+    )
+    assert not _diverges(strong)
+    assert not _diverges(strong, target=np.clip(strong.rest_q + 0.5, strong.lower, strong.upper))
+    weak = dataclasses.replace(
+        strong,
+        joints=(
+            *strong.joints[:5],
+            dataclasses.replace(
+                strong.joints[5], torque_limit=LIGHT_LINK_5["joint5__torque_limit"]
+            ),
+        ),
+    )
+    loop = ClosedLoop(weak, weak.rest_q.copy())
+    loop.set_target(DIVERGING_TARGET)
+    with pytest.raises(SimulationDivergedError, match=r"at t = 0\.02 s"):
+        loop.tick()  # diverged within its first tick, as the kick said
 
 
 def test_inertias_down_to_the_range_floor_are_accepted_and_simulate() -> None:

@@ -272,3 +272,52 @@ def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
         f"{description.payload_mass:g} kg payload) the inertia it moves times the gains "
         f"asks sum_j |M_ij| kp_j = {worst[i]:.4g} N m (lower kp or raise the limit)",
     )
+
+
+# [rad/s] the most one tick of clipped torque may change a joint's speed: the highest
+# velocity_limit a description may state (the seed: 1.4 rad/s; the fuzz's arms that diverged
+# in their first tick, 1.7e3 rad/s)
+MAX_KICK = 100.0
+_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))  # (64, 6) step directions
+
+
+def kick_problem(description: RobotDescription) -> tuple[str, str] | None:
+    """(field, why) if the first tick of some step within the limits has its torques clipped
+    so that a joint's speed changes by more than MAX_KICK in that tick; None otherwise.
+
+    At the start of a step from rest the controller asks tau = M(q) Phi + G(q) with
+    Phi = kp * step; each joint's torque is clipped to its limit, and the cut torque d gives
+    the accelerations M^-1 d instead of none. Where a clipped joint drives a motion of little
+    inertia (a light link 5 between joints 4 and 6 that move a heavy tool, near q5 = 0), one
+    tick of it throws the arm past any speed it could control. Checked at every pose of the
+    grid, for the largest step of each joint (its range, or pi the short way round for an
+    unlimited one) in all 64 sign combinations, with the payload.
+    """
+    arm = Arm(description)
+    arm.set_payload(description.payload_mass)
+    model, data = arm.model, arm.data
+    poses = _grid(description)
+    upper = np.array([pin.crba(model, data, q).copy() for q in poses])  # (N, 6, 6)
+    mass = np.triu(upper) + np.swapaxes(np.triu(upper, 1), 1, 2)  # [kg m^2] symmetric M(q)
+    gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in poses])
+    limit = description.column("torque_limit")  # [N m] (6,)
+    span = np.where(description.limited, description.upper - description.lower, np.pi)
+    phi = _SIGNS * (description.column("kp") * span)  # [rad/s^2] (64, 6)
+    tau = np.einsum("pij,sj->psi", mass, phi) + gravity[:, None, :]  # [N m] (N, 64, 6)
+    cut = tau - np.clip(tau, -limit, limit)  # [N m] (N, 64, 6)
+    if not np.any(cut):
+        return None
+    inverse = np.linalg.inv(mass)  # (N, 6, 6)
+    kick = np.abs(np.einsum("pij,psj->psi", inverse, cut)) * description.dt  # [rad/s]
+    if kick.max() <= MAX_KICK:
+        return None
+    p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
+    k = int(np.argmax(np.abs(inverse[p, i] * cut[p, s])))  # the clipped joint that does it
+    return (
+        f"joint[{k}].torque_limit",
+        f"{limit[k]:g} N m clips the first tick of a step within the limits (kp = "
+        f"{description.column('kp')[k]:g} 1/s^2) so that joint {i + 1} would gain "
+        f"{kick[p, s, i]:.3g} rad/s in that tick, beyond {MAX_KICK:g} rad/s: at q = "
+        f"{np.round(poses[p], 3).tolist()} rad the clipped torque drives a motion of little "
+        "inertia (raise the limit, lower kp, or make the light link heavier)",
+    )

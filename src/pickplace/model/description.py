@@ -270,9 +270,9 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     )
     # an arm whose motors cannot hold it up against gravity collapses whatever it is told
     # (the model is built from a description, hence the late import)
-    from pickplace.model.arm import authority_problem, holding_problem
+    from pickplace.model.arm import authority_problem, holding_problem, kick_problem
 
-    for problem_of in (holding_problem, authority_problem):
+    for problem_of in (holding_problem, authority_problem, kick_problem):
         found = problem_of(description)
         if found is not None:
             reader.fail(*found)
