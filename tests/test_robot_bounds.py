@@ -353,10 +353,11 @@ def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
 #
 # The ranges and the poles alone let through arms whose 2 s step diverged (found by
 # tools/fuzz_descriptions.py on the loader before these rules: 207-231 of the ~2150 accepted
-# out of 6000 drawn diverged, seeds 1-3). Three rules close that: a radius of gyration of at
-# most 5 m, a natural frequency of at most 0.5 rad a tick, and motors that take a 1 rad step of
-# every joint unclipped. The cases below are the ones the fuzz found, then a property test
-# over values drawn near every bound.
+# out of 6000 drawn diverged, seeds 1-3). Four rules close that: a radius of gyration of at
+# most 5 m, a natural frequency of at most 0.5 rad a tick, motors that take a 1 rad step of
+# every joint unclipped, and no first tick of a step whose clipped torques change a joint's
+# speed by more than 100 rad/s. The cases below are the ones the fuzz found, then a property
+# test over values drawn near every bound.
 
 DIVERGING_TARGET = np.array([-np.pi, np.pi / 6, -np.pi / 8, -np.pi, -np.pi, -np.pi])  # [rad]
 

@@ -303,12 +303,12 @@ def kick_problem(description: RobotDescription) -> tuple[str, str] | None:
     limit = description.column("torque_limit")  # [N m] (6,)
     span = np.where(description.limited, description.upper - description.lower, np.pi)
     phi = _SIGNS * (description.column("kp") * span)  # [rad/s^2] (64, 6)
-    tau = np.einsum("pij,sj->psi", mass, phi) + gravity[:, None, :]  # [N m] (N, 64, 6)
+    tau = phi @ np.swapaxes(mass, 1, 2) + gravity[:, None, :]  # [N m] (N, 64, 6): M Phi + G
     cut = tau - np.clip(tau, -limit, limit)  # [N m] (N, 64, 6)
     if not np.any(cut):
         return None
     inverse = np.linalg.inv(mass)  # (N, 6, 6)
-    kick = np.abs(np.einsum("pij,psj->psi", inverse, cut)) * description.dt  # [rad/s]
+    kick = np.abs(cut @ np.swapaxes(inverse, 1, 2)) * description.dt  # [rad/s] M^-1 cut dt
     if kick.max() <= MAX_KICK:
         return None
     p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
