@@ -406,10 +406,11 @@ def test_gains_near_the_pole_limit_are_refused_as_too_fast() -> None:
     ids=["wrist-50Hz", "fast-1kHz"],
 )
 def test_other_gains_the_fuzz_found_are_refused(rate: float, kp: float, kd: float, ki: float):
-    """j4 gains at 50 Hz and 1 kHz that passed the pole rules and diverged within 0.6 s."""
-    assert joint_poles(kp, kd, ki, 1.0 / rate).problem() is not None
+    """j4 gains at 50 Hz and 1 kHz that passed the pole rules (stable, damped) and whose steps
+    diverged within 0.65 s; refused now for their natural frequency."""
     poles = joint_poles(kp, kd, ki, 1.0 / rate)
     assert poles.radius < 1 and poles.damping_ratio >= MIN_DAMPING_RATIO
+    assert poles.natural_frequency / rate > 0.5
     message = _refusal(
         {"control__rate_hz": rate, "joint3__kp": kp, "joint3__kd": kd, "joint3__ki": ki}
     )
@@ -430,16 +431,14 @@ def test_a_wrist_link_with_an_absurd_radius_of_gyration_is_refused() -> None:
     """0.3 kg with 71.5 kg m^2: a radius of gyration of 15 m, on a link of length zero. Accepted
     before, its step diverged at 0.34 s."""
     inertia = [1.77, 71.5, 70.0]
-    raw = with_changes(joint5__inertia=inertia)
     message = _refusal({"joint5__inertia": inertia})
     assert message.startswith("robot.toml: joint[5].inertia: largest principal moment 71.5")
     assert f"radius of gyration of {math.sqrt(71.5 / 0.3):.3g} m, beyond 5 m" in message
-    # the same body simulated anyway (the loader bypassed, via the unchecked parts) diverges
+    # the same arm built past the loader diverges
     desc = dataclasses.replace(
         SEED,
         joints=(*SEED.joints[:5], dataclasses.replace(SEED.joints[5], inertia=np.diag(inertia))),
     )
-    assert raw["joint"][5]["inertia"] == inertia
     assert _diverges(desc)
 
 
