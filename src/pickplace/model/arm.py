@@ -8,6 +8,7 @@ N m]; poses are (4, 4) homogeneous matrices in the base frame (z up, table top a
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -208,3 +209,115 @@ def holding_problem(description: RobotDescription) -> tuple[str, str] | None:
                 f"(with the {description.payload_mass:g} kg payload)",
             )
     return None
+
+
+# [rad] the step each joint's own loop must be able to take unclipped: the shipped file's torque
+# limits are chosen so that "a step of about 1 rad per joint runs unclipped" (crane.toml)
+AUTHORITY_STEP = 1.0
+_WRIST_ANGLES = (0.0, math.pi / 3, 2 * math.pi / 3)  # [rad] 2q evenly round the circle
+
+
+def _grid(description: RobotDescription) -> list[np.ndarray]:
+    """The rest pose and a grid of joints 2-6 (q1 changes no inertia): 3 positions of the
+    shoulder and elbow across their ranges, 3 of each wrist joint; (6,) each."""
+    spans = []
+    for joint in description.joints[1:]:
+        if math.isfinite(joint.lower) and math.isfinite(joint.upper):
+            spans.append(tuple(np.linspace(joint.lower, joint.upper, 3)))
+        elif len(spans) < 2:
+            spans.append(tuple(np.linspace(-np.pi, np.pi, 3)))
+        else:
+            spans.append(_WRIST_ANGLES)
+    poses = [description.rest_q.copy()]
+    for tail in itertools.product(*spans):
+        q = description.rest_q.copy()
+        q[1:] = tail
+        poses.append(q)
+    return poses
+
+
+def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
+    """(field, why) if some joint's motor cannot take a 1 rad step of every joint at once
+    unclipped: sum_j |M_ij(q)| Kp_j (1 rad) > torque_limit_i at a pose of the grid (with the
+    payload; gravity is `holding_problem`'s); None if every joint can.
+
+    Computed torque asks joint i for (M(q) Phi)_i; its pole analysis (`stability`) holds only
+    while the motors deliver that. If a moderate step already asks more, the loop runs
+    saturated: the torques computed for the other joints to go with a clipped joint's
+    acceleration, which does not come, act on them uncompensated, light links (the wrist)
+    are thrown around, and the arm tumbles until its speeds exceed what the simulation
+    integrates. The property test found this with heavy wrist links, with a tool link far
+    heavier than the link before it (near q5 = 0 joints 4 and 6 then share one axis and
+    their counter-rotation has only link 5's inertia), and with kp near the pole limits.
+    """
+    arm = Arm(description)
+    arm.set_payload(description.payload_mass)
+    kp = description.column("kp")  # [1/s^2] (6,)
+    limit = description.column("torque_limit")  # [N m] (6,)
+    poses = _grid(description)
+    # |M(q)| from CRBA's upper triangles, all poses at once: (N, 6, 6) [kg m^2]
+    upper = np.abs(np.triu([pin.crba(arm.model, arm.data, q).copy() for q in poses]))
+    diagonal = np.diagonal(upper, axis1=1, axis2=2)  # (N, 6)
+    asked = (upper @ kp + np.swapaxes(upper, 1, 2) @ kp - diagonal * kp) * AUTHORITY_STEP
+    worst = asked.max(axis=0)  # [N m] (6,) largest torque asked over the grid
+    over = np.flatnonzero(worst > limit)
+    if over.size == 0:
+        return None
+    i = int(over[np.argmax(worst[over] / limit[over])])
+    q = poses[int(asked[:, i].argmax())]
+    return (
+        f"joint[{i}].torque_limit",
+        f"{limit[i]:g} N m cannot follow a {AUTHORITY_STEP:g} rad step of every joint "
+        f"unclipped: at q = {np.round(q, 3).tolist()} rad (with the "
+        f"{description.payload_mass:g} kg payload) the inertia it moves times the gains "
+        f"asks sum_j |M_ij| kp_j = {worst[i]:.4g} N m (lower kp or raise the limit)",
+    )
+
+
+# [rad/s] the most one tick of clipped torque may change a joint's speed: the highest
+# velocity_limit a description may state (the seed: 1.4 rad/s; the fuzz's arms that diverged
+# in their first tick, 1.7e3 rad/s)
+MAX_KICK = 100.0
+_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))  # (64, 6) step directions
+
+
+def kick_problem(description: RobotDescription) -> tuple[str, str] | None:
+    """(field, why) if the first tick of some step within the limits has its torques clipped
+    so that a joint's speed changes by more than MAX_KICK in that tick; None otherwise.
+
+    At the start of a step from rest the controller asks tau = M(q) Phi + G(q) with
+    Phi = kp * step; each joint's torque is clipped to its limit, and the cut torque d gives
+    the accelerations M^-1 d instead of none. Where a clipped joint drives a motion of little
+    inertia (a light link 5 between joints 4 and 6 that move a heavy tool, near q5 = 0), one
+    tick of it throws the arm past any speed it could control. Checked at every pose of the
+    grid, for the largest step of each joint (its range, or pi the short way round for an
+    unlimited one) in all 64 sign combinations, with the payload.
+    """
+    arm = Arm(description)
+    arm.set_payload(description.payload_mass)
+    model, data = arm.model, arm.data
+    poses = _grid(description)
+    upper = np.array([pin.crba(model, data, q).copy() for q in poses])  # (N, 6, 6)
+    mass = np.triu(upper) + np.swapaxes(np.triu(upper, 1), 1, 2)  # [kg m^2] symmetric M(q)
+    gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in poses])
+    limit = description.column("torque_limit")  # [N m] (6,)
+    span = np.where(description.limited, description.upper - description.lower, np.pi)
+    phi = _SIGNS * (description.column("kp") * span)  # [rad/s^2] (64, 6)
+    tau = phi @ np.swapaxes(mass, 1, 2) + gravity[:, None, :]  # [N m] (N, 64, 6): M Phi + G
+    cut = tau - np.clip(tau, -limit, limit)  # [N m] (N, 64, 6)
+    if not np.any(cut):
+        return None
+    inverse = np.linalg.inv(mass)  # (N, 6, 6)
+    kick = np.abs(cut @ np.swapaxes(inverse, 1, 2)) * description.dt  # [rad/s] M^-1 cut dt
+    if kick.max() <= MAX_KICK:
+        return None
+    p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
+    k = int(np.argmax(np.abs(inverse[p, i] * cut[p, s])))  # the clipped joint that does it
+    return (
+        f"joint[{k}].torque_limit",
+        f"{limit[k]:g} N m clips the first tick of a step within the limits (kp = "
+        f"{description.column('kp')[k]:g} 1/s^2) so that joint {i + 1} would gain "
+        f"{kick[p, s, i]:.3g} rad/s in that tick, beyond {MAX_KICK:g} rad/s: at q = "
+        f"{np.round(poses[p], 3).tolist()} rad the clipped torque drives a motion of little "
+        "inertia (raise the limit, lower kp, or make the light link heavier)",
+    )
