@@ -246,6 +246,24 @@ def test_a_tls_client_aimed_at_a_plain_tcp_robot_says_so_and_exits_2(
     assert "running without --tls" in lines[0]
 
 
+def test_a_plain_client_aimed_at_a_tls_robot_is_told_to_use_tls(robot: Robot) -> None:
+    plain = robot.endpoint.replace("tls/", "tcp/", 1)
+    done = run_cli("status", "--connect", plain, "--wait", "1", timeout=30.0)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert f"{plain} speaks TLS: connect with tls/HOST:PORT and --tls DIR" in lines[0]
+
+
+def test_a_tls_endpoint_without_tls_is_bad_input() -> None:
+    done = run_cli("move", "0.3", "0", "0.2", "--connect", "tls/127.0.0.1:7447")
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        "pickplace: error: tls/127.0.0.1:7447 needs --tls DIR (a key set made by pickplace "
+        "keys init)"
+    )
+
+
 def test_the_observer_identity_may_not_command(robot: Robot, watch: StateWatch) -> None:
     before = _latest(watch)
     good = robot.keys.good

@@ -15,6 +15,7 @@ from typing import NoReturn
 import numpy as np
 
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
+from pickplace.cli.text import one_line
 from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError, SimulationDivergedError
 from pickplace.version import __version__
 
@@ -67,13 +68,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.run(args)
     except SimulationDivergedError as exc:  # a fault of the run, not bad input
-        print(f"pickplace: error: {exc}", file=sys.stderr)
+        print(f"pickplace: error: {one_line(str(exc))}", file=sys.stderr)
         return ExitCode.FAILED
     except RobotInUseError as exc:  # not bad input: the robot is busy with another planner
-        print(f"pickplace: {exc}", file=sys.stderr)
+        print(f"pickplace: {one_line(str(exc))}", file=sys.stderr)
         return ExitCode.FAILED
     except PickPlaceError as exc:
-        print(f"pickplace: error: {exc}", file=sys.stderr)
+        print(f"pickplace: error: {one_line(str(exc))}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
         print("pickplace: interrupted", file=sys.stderr)

@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import threading
 
-from pickplace.cli.options import add_bus_options, networked, open_zenoh, positive
+from pickplace.cli import bounds
+from pickplace.cli.options import add_bus_options, networked, open_zenoh
+from pickplace.cli.text import one_line
 from pickplace.errors import ConfigError, ExitCode
 
 LEASE_QUERY_TIMEOUT = 1.0  # [s] wall: the robot's answer to "who holds the lease?"
@@ -41,7 +43,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     print(f"  t = {state.t:.2f} s simulated")
     print("  q [rad] = " + ", ".join(f"{v:+.4f}" for v in state.q))
     print(f"  holding brick: {state.held or 'none'}")
-    holder = ", ".join(key.rsplit("/", 1)[-1] for key in holders)
+    holder = one_line(", ".join(key.rsplit("/", 1)[-1] for key in holders))
     print(f"  lease: {'held by ' + holder if holder else 'free'}")
     return ExitCode.OK
 
@@ -54,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_bus_options(status, "network (Zenoh; required: where the robot can be reached)")
     status.add_argument(
         "--wait",
-        type=positive,
+        type=bounds.number(bounds.WAIT),
         default=5.0,
         metavar="S",
         help="wall seconds to wait for the robot to appear (default: 5)",

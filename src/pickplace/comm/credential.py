@@ -24,6 +24,10 @@ from dataclasses import dataclass, field
 
 DIGEST_HEX = 32  # [hex digits] of SHA-256 ending a client id: 128 bits
 SECRET_BYTES = 32  # [bytes] of randomness in a secret (64 hex digits)
+MAX_PREFIX = 80  # [characters] of the readable part of an id: role, host, process
+MAX_ID_LENGTH = MAX_PREFIX + 1 + DIGEST_HEX
+# a readable prefix of safe characters, then the digest
+ID_PATTERN = re.compile(rf"[A-Za-z0-9_.-]{{1,{MAX_PREFIX}}}-[0-9a-f]{{{DIGEST_HEX}}}")
 
 
 def digest(secret: str) -> str:
@@ -32,10 +36,12 @@ def digest(secret: str) -> str:
 
 
 def proves(client_id: str, secret: str) -> bool:
-    """True when `client_id` was made from `secret` (constant-time comparison)."""
-    if not secret:
+    """True when `client_id` is well formed and was made from `secret` (the digest is
+    compared in constant time). Only such ids are ever granted anything, so an id the robot
+    echoes (`robot in use by <id>`) is printable ASCII without a path or wildcard."""
+    if not secret or ID_PATTERN.fullmatch(client_id) is None:
         return False
-    claimed = client_id.rsplit("-", 1)[-1].encode("utf-8", "replace")
+    claimed = client_id.rsplit("-", 1)[-1].encode()
     return hmac.compare_digest(claimed, digest(secret).encode())
 
 
@@ -56,5 +62,6 @@ class ClientCredential:
         """A fresh credential whose id people can read in `robot in use by <id>`:
         role, host and process, then the secret's digest."""
         host = re.sub(r"[^A-Za-z0-9_.-]", "_", socket.gethostname())[:40] or "host"
+        role = re.sub(r"[^A-Za-z0-9_.-]", "_", role)[:20] or "client"
         secret = secrets.token_hex(SECRET_BYTES)
         return cls(f"{role}-{host}-{os.getpid()}-{digest(secret)}", secret)

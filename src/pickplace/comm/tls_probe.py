@@ -75,3 +75,23 @@ def probe(host: str, port: int, tls: TlsOptions) -> TlsProbe:
             return TlsProbe(TlsVerdict.NOT_TLS, f"no TLS answer within {PROBE_TIMEOUT:g} s")
         except OSError as exc:
             return TlsProbe(TlsVerdict.NOT_TLS, f"closed the link during the handshake: {exc}")
+
+
+def speaks_tls(host: str, port: int) -> bool:
+    """Whether `host:port` answers a TLS handshake (checking no certificate): tells a TLS
+    robot from a plain one for a client that connected with tcp/."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    context.check_hostname = False
+    context.verify_mode = ssl.CERT_NONE
+    try:
+        raw = socket.create_connection((host, port), timeout=PROBE_TIMEOUT)
+    except OSError:
+        return False
+    with raw:
+        try:
+            with context.wrap_socket(raw, server_hostname=host):
+                return True
+        except ssl.SSLError as exc:  # an alert is a TLS answer too (e.g. "certificate required")
+            return "ALERT" in (exc.reason or str(exc)).upper()
+        except OSError:  # timed out or closed: no TLS there
+            return False

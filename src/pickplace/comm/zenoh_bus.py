@@ -40,7 +40,7 @@ from pickplace.comm.security import (
     check_tls_endpoints,
     tls_settings,
 )
-from pickplace.comm.tls_probe import TlsVerdict, probe
+from pickplace.comm.tls_probe import TlsVerdict, probe, speaks_tls
 from pickplace.errors import ConfigError
 from pickplace.files import check_json5_nesting, read_text
 
@@ -63,6 +63,11 @@ class ZenohOptions:
             check_endpoint(endpoint, EndpointRole.LISTEN)
         for endpoint in self.connect:
             check_endpoint(endpoint, EndpointRole.CONNECT)
+        secure = [e for e in (*self.listen, *self.connect) if e.startswith("tls/")]
+        if secure and self.tls is None and self.config_file is None:
+            raise ConfigError(
+                f"{secure[0]} needs --tls DIR (a key set made by pickplace keys init)"
+            )
 
 
 def _one_line(error: Exception) -> str:
@@ -125,6 +130,11 @@ def _tcp_open(endpoint: str) -> bool:
             return True
     except OSError:
         return False
+
+
+def _speaks_tls(endpoint: str) -> bool:
+    address = _host_port(endpoint)
+    return address is not None and speaks_tls(*address)
 
 
 def _tls_diagnosis(endpoint: str, tls: TlsOptions) -> str:
@@ -210,6 +220,12 @@ class ZenohBus(Bus):
             if found:
                 return "; ".join(found)
         listening = [e for e in endpoints if _tcp_open(e)]
+        secured = [e for e in listening if e.startswith("tcp/") and _speaks_tls(e)]
+        if secured:
+            return (
+                f"{', '.join(secured)} speaks TLS: connect with tls/HOST:PORT and --tls DIR "
+                "(the robot runs with --tls)"
+            )
         if listening:
             return f"something listens at {', '.join(listening)} but no Zenoh session came up"
         return f"nothing listens at {', '.join(endpoints) or 'no connect endpoint'}"

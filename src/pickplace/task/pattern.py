@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from pickplace.comm.codec import MAX_BYTES, encode
-from pickplace.comm.credential import DIGEST_HEX, SECRET_BYTES
+from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
 from pickplace.comm.messages import WorldRequest, WorldState
 from pickplace.errors import ConfigError, UnreachableError
 from pickplace.files import load_toml
@@ -212,8 +212,8 @@ def _check_message_size(names: list[str], source: str) -> None:
     w = _LONGEST_FLOAT
     worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
     longest = max(names, key=len)
-    # a planner's id: role, host (at most 40), process id, digest; then its secret
-    request = WorldRequest(worst, "x" * (8 + 40 + 10 + DIGEST_HEX + 3), "0" * 2 * SECRET_BYTES)
+    # the longest client id a robot accepts, then its secret
+    request = WorldRequest(worst, "x" * MAX_ID_LENGTH, "0" * 2 * SECRET_BYTES)
     size = max(len(encode(request)), len(encode(WorldState(worst, held=longest))))
     if size > MAX_BYTES:
         fit = int(len(names) * MAX_BYTES / size)
