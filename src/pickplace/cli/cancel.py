@@ -11,6 +11,7 @@ from pickplace.cli.options import (
     networked,
     open_zenoh,
 )
+from pickplace.cli.security import require_operator
 from pickplace.errors import ConfigError, ExitCode
 
 
@@ -21,6 +22,7 @@ def cmd_cancel(args: argparse.Namespace) -> int:
 
     if not networked(args):
         raise ConfigError("pickplace cancel needs --connect (or --listen) to reach the planner")
+    require_operator(args, "pickplace cancel")
     keys = Keys(args.name)
     with open_zenoh(args) as bus:
         try:
@@ -34,7 +36,11 @@ def cmd_cancel(args: argparse.Namespace) -> int:
             print(f"pickplace: bad answer from the planner: {exc}", file=sys.stderr)
             return ExitCode.FAILED
         except BusError as exc:
-            why = bus.link_diagnosis()
+            why = bus.link_diagnosis() if args.connect else ""
+            if why and not why.startswith("nothing listens"):
+                # something is there but no link came up: the endpoint or key set is wrong
+                raise ConfigError(f"no planner of robot {keys.robot!r} answered: {why}") from None
+            # nobody there (yet): no planner is running, an outcome rather than bad input
             print(
                 f"pickplace: no planner of robot {keys.robot!r} answered: {exc}"
                 + (f" ({why})" if why else ""),

@@ -19,7 +19,8 @@ from pickplace.cli.options import (
     networked,
     open_zenoh,
 )
-from pickplace.errors import ConfigError, ExitCode
+from pickplace.cli.security import require_operator
+from pickplace.errors import ConfigError, ExitCode, PickPlaceError
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -51,6 +52,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from pickplace.app.output import prepare_dir
     from pickplace.task.pattern import load_pattern
 
+    require_operator(args, "pickplace demo")
     arm = load_arm(args.robot)
     pattern = load_pattern(args.pattern, arm)
     if networked(args) and args.speed is not None:
@@ -63,7 +65,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--controller applies in process; a remote robot runs the controller "
             "`pickplace robot --controller` was started with"
         )
+    fresh = not Path(args.out).exists()
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
+    try:
+        return _run_with_view(args, arm, pattern, out)
+    except PickPlaceError:
+        if fresh and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before anything was written: leave no empty folder
+        raise
+
+
+def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Path) -> int:
     if args.record is not None:
         from pickplace.app.demo import FIGURES
 

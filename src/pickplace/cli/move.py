@@ -99,10 +99,12 @@ def cmd_move(args: argparse.Namespace) -> int:
         if result is None:
             print("pickplace: no result before the deadline", file=sys.stderr)
             return ExitCode.FAILED
-        print(
-            f"result: {result.status.value} ({result.code.value}) {result.message}; "
-            f"final error {result.final_error:.4f} m after {result.duration:.2f} s"
+        measured = (
+            f"; final error {result.final_error:.4f} m after {result.duration:.2f} s"
+            if math.isfinite(result.final_error) and math.isfinite(result.duration)
+            else ""  # a goal LOST with the robot has no final state to tell
         )
+        print(f"result: {result.status.value} ({result.code.value}) {result.message}{measured}")
         return ExitCode.OK if result.status is GoalStatus.SUCCEEDED else ExitCode.FAILED
 
 

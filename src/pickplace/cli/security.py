@@ -36,6 +36,14 @@ def tls_from_args(args: argparse.Namespace) -> TlsOptions | None:
     return tls_options(args.tls, identity)
 
 
+def require_operator(args: argparse.Namespace, command: str) -> None:
+    """Refuse up front what the access control would refuse the observer in silence."""
+    if getattr(args, "tls", None) is not None and args.identity == Identity.OBSERVER.value:
+        raise ConfigError(
+            f"identity 'observer' may only watch the robot: {command} needs --identity operator"
+        )
+
+
 def _host(endpoint: str) -> str | None:
     """The host of `proto/host:port[#...]`, or None for an endpoint without one."""
     proto, _, address = endpoint.partition("/")

@@ -312,10 +312,14 @@ class ZenohBus(Bus):
 
     def request_bytes(self, key: str, data: bytes, timeout: float) -> bytes:
         """The raw reply to raw request bytes; `BusError` if none within `timeout` [s]."""
+        start = time.monotonic()
         replies = self._session.get(key, payload=data, timeout=timeout, express=True)
         for reply in replies:
             if reply.ok is not None:
                 return bytes(reply.ok.payload.to_bytes())
+        waited = time.monotonic() - start
+        if waited < 0.9 * timeout:  # Zenoh knew of nobody to ask: it did not wait
+            raise BusError(f"no reply on {key}: no peer serves it (after {waited:.2g} s)")
         raise BusError(f"no reply on {key} within {timeout:g} s")
 
     def declare_token(self, key: str) -> Closeable:
