@@ -152,6 +152,7 @@ def test_each_shipped_pattern_completes_in_process(name: str, demo, demo_report,
     assert report["joint_limit_violations"] == 0
     assert report["clearance_violations"] == 0
     assert report["canceled"] is False and report["rest_error"] == ""
+    assert report["interruptions"] == []  # undisturbed
     hops = [(t["from"], t["to"]) for t in report["transitions"]]
     assert hops[-2:] == [("select", "rest"), ("rest", "finished")]
     assert hops.count(("place", "select")) == len(pattern.bricks)

@@ -28,6 +28,9 @@ from process_helpers import Process, spawner
 
 from pickplace.comm.bus import Keys
 from pickplace.comm.messages import ErrorCode, JointState
+from pickplace.errors import RobotInUseError
+from pickplace.nodes.lease import LEASE_TERM
+from pickplace.nodes.motion_client import MotionClient
 
 pytestmark = [
     pytest.mark.zenoh,
@@ -137,6 +140,8 @@ def test_robot_stopped_and_continued_within_the_window_finishes(spawn, tmp_path:
     output = demo.output()
     assert "robot gone: waiting up to 20 s" in output
     assert "as the same instance: resuming" in output
+    # and the report says so too
+    assert any("as the same instance: resuming" in line for line in report["interruptions"])
 
 
 def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers(
@@ -190,5 +195,39 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     assert len(placed) >= 1, report["bricks"]
     if code == 0:  # it recovered: every brick placed
         assert len(placed) == 1
+        assert report["interruptions"]  # and the report says it was interrupted
     else:  # or it reports why, per brick
         assert all(b["reason"] for b in report["bricks"] if b["status"] != "placed")
+
+
+def test_a_planner_stopped_while_another_takes_the_robot_reports_the_lease_lost(
+    spawn, tmp_path: Path
+) -> None:
+    """SIGSTOP of the demo past the lease's term (its Zenoh session survives): the robot ends
+    its lease and aborts its goal; another planner takes the robot meanwhile; after SIGCONT
+    the demo reports every unplaced brick `lease lost: robot in use by <the other>`, exit 1."""
+    endpoint = loopback_endpoint()
+    start_robot(spawn, endpoint)
+    demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=5.0)
+    demo.wait_for_output("brick 2 of 4")
+    demo.popen.send_signal(signal.SIGSTOP)
+    keys = Keys("crane")
+    with zenoh_peer(loopback_endpoint(), (endpoint,)) as bus, MotionClient(bus, keys) as other:
+        assert other.wait_for_server(30.0)
+        deadline = time.monotonic() + LEASE_TERM + 30.0
+        while True:  # the stopped demo's lease ends one term after its last renewal
+            try:
+                other.acquire_lease()
+                break
+            except RobotInUseError:
+                assert time.monotonic() < deadline, "the stopped planner kept its lease"
+                time.sleep(0.2)
+        demo.popen.send_signal(signal.SIGCONT)
+        code, report = finish(demo)
+        assert code == 1
+        unplaced = [b for b in report["bricks"] if b["status"] != "placed"]
+        assert unplaced
+        for brick in unplaced:
+            assert brick["reason"].startswith(f"lease lost: robot in use by {other.client_id}")
+        assert report["canceled"] is False  # nobody canceled it
+        assert f"task ended early: lease lost: robot in use by {other.client_id}" in demo.output()

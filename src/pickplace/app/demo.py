@@ -257,9 +257,15 @@ def run_task(
                 for observer in observers:
                     observer.task_state(transition.t, transition.target.value, handled, statuses)
 
+        interruptions: list[str] = []
+
+        def on_port_event(line: str) -> None:
+            interruptions.append(line)
+            say(f"  {line}")
+
         runner = TaskRunner(
             pattern,
-            ClientPort(client, options.reconnect, lambda line: say(f"  {line}")),
+            ClientPort(client, options.reconnect, on_port_event),
             MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
@@ -315,6 +321,7 @@ def run_task(
         final.bricks if final is not None else None,
         t_end - t_start,
         wall,
+        tuple(interruptions),
     )
 
 
@@ -327,6 +334,7 @@ def build_report(
     final: tuple[Brick, ...] | None,  # where the robot says they ended; None: no world
     task_time: float,
     wall: float,
+    interruptions: tuple[str, ...] = (),
 ) -> Report:
     """The report of a finished task from its runner and recording; `final` is where the
     bricks ended (the bus path and the direct port both build it here)."""
@@ -361,6 +369,7 @@ def build_report(
         canceled=runner.canceled,
         rest_error=runner.rest_failed,
         transitions=tuple(runner.transitions),
+        interruptions=interruptions,
         reach_threshold_m=description.reach_threshold,
         log=log,
         final_bricks=tuple(final) if final is not None else (),

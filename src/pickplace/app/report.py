@@ -65,6 +65,9 @@ class Report:
     canceled: bool
     rest_error: str  # why the final REST failed; "" when it succeeded
     transitions: tuple[Transition, ...]
+    # what the planner went through, as it printed it: the robot lost and back, the lease
+    # lost and taken again (empty for an undisturbed run)
+    interruptions: tuple[str, ...]
     reach_threshold_m: float = field(
         metadata=MEMORY_ONLY, repr=False, compare=False
     )  # [m] a brick counts as placed within this
@@ -108,6 +111,7 @@ class Report:
         document["reference"] = self.reference.value
         document["bricks"] = [b.to_json() for b in self.bricks]
         document["peak_torque_nm"] = list(self.peak_torque_nm)
+        document["interruptions"] = list(self.interruptions)
         document["transitions"] = [
             {"t": tr.t, "from": tr.source.value, "to": tr.target.value} for tr in self.transitions
         ]

@@ -38,6 +38,11 @@ def in_use_message(holder: str) -> str:
     return f"robot in use by {holder}"
 
 
+def is_in_use(reason: str) -> bool:
+    """Whether a refusal's reason is `in_use_message`'s."""
+    return reason.startswith("robot in use by ")
+
+
 class LeaseKeeper:
     """The robot side of the lease; `holder` is the client id holding it ("" for none).
 

@@ -224,11 +224,18 @@ class MotionClient:
         """
         if not handle.accepted:
             return None
+        last_look = [time.monotonic()]
 
         def finished() -> bool:
             if handle.result is not None:
                 return True
-            if time.monotonic() - self._last_state_wall > self.server_timeout:
+            now = time.monotonic()
+            if now - last_look[0] > self.server_timeout:
+                # this process did not run (SIGSTOP, a suspended machine): that silence was
+                # ours, not the robot's; give it a fresh window
+                self._last_state_wall = max(self._last_state_wall, now)
+            last_look[0] = now
+            if now - self._last_state_wall > self.server_timeout:
                 self._lose_all(f"no joint state for {self.server_timeout:g} s")
             return handle.result is not None
 

@@ -9,6 +9,10 @@ retries in one millisecond):
 - back as a new instance (a restart: the world it simulated is gone), or not back in time:
   the outcome is ROBOT_GONE with `robot restarted` or `robot lost`, and the runner ends the
   task with that reason for every brick not yet placed.
+The lease is handled the same way: a goal refused because this planner's lease ended (it
+was stopped past the lease's term) takes the lease again and is sent again; if another
+planner took the robot meanwhile, the outcome is ROBOT_GONE with `lease lost: robot in use
+by <id>`.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from dataclasses import dataclass
 from pickplace.comm.bus import BusError
 from pickplace.comm.messages import ErrorCode, GoalStatus
 from pickplace.errors import RobotInUseError
+from pickplace.nodes.lease import is_in_use
 from pickplace.nodes.motion_client import GoalHandle, MotionClient
 from pickplace.task.runner import Motion, Outcome, OutcomeStatus
 
@@ -73,6 +78,7 @@ class ClientPort:
         self.instance = state.instance if state is not None else ""  # the robot we set up
         self._t = state.t if state is not None else 0.0  # [s] its last simulated time
         self.reconnects = 0  # times the robot came back as the same instance
+        self.leases_retaken = 0  # times the lease ended while away and was taken again
 
     def start(self, motion: Motion) -> PortGoal:
         """Send the motion's goal; returns its token."""
@@ -134,6 +140,19 @@ class ClientPort:
     def poll(self, token: PortGoal, timeout: float) -> Outcome | None:
         """The outcome if the goal ended within `timeout` [s] wall, else None."""
         handle = token.handle
+        if not handle.accepted and handle.code is ErrorCode.NO_LEASE:
+            # our lease ended while this planner could not renew it (it was stopped, or the
+            # robot did not hear from it for a term): take it again if nobody else did
+            self._say("the lease ended while this planner was away: taking it again")
+            why = self._retake_lease()
+            if why:
+                return self._gone(why, handle)
+            self.leases_retaken += 1
+            token.handle = self.client.send(token.motion.action, token.motion.goal)
+            return None
+        if not handle.accepted and handle.code is ErrorCode.BUSY and is_in_use(handle.reason):
+            # another planner holds the robot now: no motion of ours can run any more
+            return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.BUSY, f"lease lost: {handle.reason}")
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
             # no answer to the goal: the robot is gone, or going; wait for it, then re-send
             why = self._await_robot(time.monotonic())

@@ -393,7 +393,7 @@ class TaskRunner:
             self._send(Event.RESTED)
         elif state is TaskState.SETDOWN:
             # the brick could not be put back: stop the task rather than carry it around
-            self.canceled = True
+            # (the report says why per brick; `canceled` stays for a cancel someone asked for)
             self._skip_rest(f"task stopped: could not set down ({why})")
             self._send(Event.SET_DOWN_THEN_REST)
         else:
