@@ -8,12 +8,15 @@ the arm's kinematics and `pickplace urdf`.
 
 from __future__ import annotations
 
+import io
 import itertools
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,6 +25,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Chunk, DataEnd
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
@@ -260,6 +265,26 @@ def test_counts_and_types_per_topic(recorded_row) -> None:
     assert stats.chunk_count == len(summary.chunk_indexes) >= 1
     assert stats.message_start_time == min(t for v in messages.values() for t, _ in v)
     assert stats.message_end_time == max(t for v in messages.values() for t, _ in v)
+
+
+def test_every_crc_is_computed_and_checks_out(recorded_row) -> None:
+    path, _, _ = recorded_row
+    data = path.read_bytes()
+    with path.open("rb") as handle:  # checks each chunk's CRC and the data section's
+        records = list(StreamReader(handle, validate_crcs=True).records)
+    with path.open("rb") as handle:
+        chunks = [r for r in StreamReader(handle, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.uncompressed_crc == zlib.crc32(c.data) for c in chunks)
+    (data_end,) = [r for r in records if isinstance(r, DataEnd)]
+    assert data_end.data_section_crc != 0
+    # the footer's summary CRC, by the format's definition: summary start up to the CRC
+    summary_start, _, summary_crc = struct.unpack("<QQI", data[-8 - 20 : -8])
+    assert summary_crc == zlib.crc32(data[summary_start : len(data) - 8 - 4])
+    # a flipped byte inside a chunk is caught
+    spoiled = bytearray(data)
+    spoiled[len(data) // 3] ^= 0xFF
+    with pytest.raises(CRCValidationError):
+        list(StreamReader(io.BytesIO(bytes(spoiled)), validate_crcs=True).records)
 
 
 def test_rosbags_reads_the_same_file(recorded_row) -> None:

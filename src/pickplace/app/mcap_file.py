@@ -4,9 +4,10 @@ Why our own: rosbags' and the mcap package's writers cost 7-12 us a message in P
 rosbags' import alone 0.1 s; the recording writes four messages a tick and may add at most
 15 % to a run. This one appends each message to an uncompressed chunk (about 1 us), and
 writes what readers need to seek: per chunk the message indexes, and at the end a summary
-(schemas, channels, statistics, chunk indexes) with summary offsets and the footer. CRCs
-are written as 0, which the format defines as "not computed". The tests read the files with
-the mcap package's reader and rosbags' MCAP reader.
+(schemas, channels, statistics, chunk indexes) with summary offsets and the footer. Every
+CRC the format has is computed (each chunk's records, the data section, the summary), so a
+reader can tell a damaged file from a good one. The tests read the files with the mcap
+package's reader (checking the CRCs) and rosbags' MCAP reader.
 
 Layout: magic, Header, Schemas, Channels, [Chunk, Message Indexes]..., Data End, summary
 (Schemas, Channels, Statistics, Chunk Indexes), Summary Offsets, Footer, magic.
@@ -19,6 +20,7 @@ from __future__ import annotations
 import os
 import struct
 import tempfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +90,13 @@ class McapFile:
         self._start = self._end = 0  # [ns] log times of the whole file
         self._sequence = 0
         self._closed = False
-        self._out.write(MAGIC + _record(Op.HEADER, _string(profile) + _string(library)))
+        self._data_crc = 0  # CRC-32 of the data section written so far
+        self._write(MAGIC + _record(Op.HEADER, _string(profile) + _string(library)))
+
+    def _write(self, data: bytes) -> None:
+        """Append to the data section (its CRC follows)."""
+        self._out.write(data)
+        self._data_crc = zlib.crc32(data, self._data_crc)
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Register a schema (e.g. a ros2msg definition); its id (1, 2, ...)."""
@@ -96,7 +104,7 @@ class McapFile:
         content = _U16.pack(schema_id) + _string(name) + _string(encoding)
         record = _record(Op.SCHEMA, content + _U32.pack(len(data)) + data)
         self._schemas.append(record)
-        self._out.write(record)
+        self._write(record)
         return schema_id
 
     def add_channel(
@@ -109,7 +117,7 @@ class McapFile:
         record = _record(Op.CHANNEL, content + _string(encoding) + _map(entries))
         self._channels.append(record)
         self._counts[channel_id] = 0
-        self._out.write(record)
+        self._write(record)
         return channel_id
 
     def write(self, channel_id: int, log_time: int, data: bytes) -> None:
@@ -144,16 +152,17 @@ class McapFile:
             self._start, self._end = self._chunk_start, self._chunk_end
         self._start = min(self._start, self._chunk_start)
         self._end = max(self._end, self._chunk_end)
-        head = struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records), 0)
+        crc = zlib.crc32(records)
+        head = struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records), crc)
         content = head + _string("") + _U64.pack(len(records)) + records
         chunk_offset = self._out.tell()
-        self._out.write(_record(Op.CHUNK, content))
+        self._write(_record(Op.CHUNK, content))
         chunk_length = self._out.tell() - chunk_offset
         offsets = b""
         for channel_id, entries in self._chunk_index.items():
             offsets += _U16.pack(channel_id) + _U64.pack(self._out.tell())
             packed = b"".join(struct.pack("<QQ", t, o) for t, o in entries)
-            self._out.write(_record(Op.MESSAGE_INDEX, _U16.pack(channel_id) + _map(packed)))
+            self._write(_record(Op.MESSAGE_INDEX, _U16.pack(channel_id) + _map(packed)))
         index_length = self._out.tell() - chunk_offset - chunk_length
         self._chunk_indexes.append(
             _record(
@@ -177,14 +186,20 @@ class McapFile:
         try:
             self._flush_chunk()
             out = self._out
-            out.write(_record(Op.DATA_END, _U32.pack(0)))
+            out.write(_record(Op.DATA_END, _U32.pack(self._data_crc)))
             summary_start = out.tell()
             groups: list[tuple[int, int, int]] = []  # opcode, start, length
+            summary_crc = 0
+
+            def write(data: bytes) -> None:
+                nonlocal summary_crc
+                out.write(data)
+                summary_crc = zlib.crc32(data, summary_crc)
 
             def group(op: int, records: list[bytes]) -> None:
                 if records:
                     start = out.tell()
-                    out.write(b"".join(records))
+                    write(b"".join(records))
                     groups.append((op, start, out.tell() - start))
 
             group(Op.SCHEMA, self._schemas)
@@ -205,9 +220,10 @@ class McapFile:
             group(Op.CHUNK_INDEX, self._chunk_indexes)
             offsets_start = out.tell()
             for op, start, length in groups:
-                out.write(_record(Op.SUMMARY_OFFSET, struct.pack("<BQQ", op, start, length)))
-            out.write(_record(Op.FOOTER, struct.pack("<QQI", summary_start, offsets_start, 0)))
-            out.write(MAGIC)
+                write(_record(Op.SUMMARY_OFFSET, struct.pack("<BQQ", op, start, length)))
+            # the summary CRC covers the footer up to itself
+            write(_RECORD.pack(Op.FOOTER, 20) + struct.pack("<QQ", summary_start, offsets_start))
+            out.write(_U32.pack(summary_crc) + MAGIC)
             out.close()
             os.replace(self._tmp, self.path)
         except BaseException:
