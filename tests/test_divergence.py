@@ -56,7 +56,7 @@ def test_joint_faster_than_the_bound_is_named(joint: int) -> None:
     with pytest.raises(SimulationDivergedError) as info:
         plant.step(_holding_torque(plant))
     assert info.value.joint == joint
-    assert f"(joint {joint}): speed" in str(info.value)
+    assert f"(joint {joint}): joint speeds 1.5e+03 rad/s together" in str(info.value)
     assert f"beyond {DIVERGED_SPEED:g} rad/s" in str(info.value)
 
 

@@ -5,12 +5,13 @@ limits that exist (message size, name and reason length) are checked up front, s
 from __future__ import annotations
 
 import random
+import shlex
 import subprocess
 import tomllib
 from pathlib import Path
 
 import pytest
-from process_helpers import run_cli
+from process_helpers import PICKPLACE, run_cli
 
 from pickplace.cli import bounds
 from pickplace.cli.main import build_parser
@@ -71,6 +72,8 @@ OUT_OF_BOUNDS = [
     ("move", "--timeout", ["0", "601", "1e300"]),
     ("move", "--wait", ["0", "3601", "1e300"]),
     ("cancel", "--wait", ["0", "3601", "1e300", "-inf"]),
+    ("status", "--wait", ["0", "3601", "1e9", "inf"]),
+    ("demo", "--view-for", ["-1", "86401", "1e300", "nan"]),
 ]
 
 _BASE = {
@@ -79,7 +82,22 @@ _BASE = {
     "demo": ["demo"],
     "move": ["move", "0.3", "0", "0.1"],
     "cancel": ["cancel", "--connect", NOWHERE],
+    "status": ["status", "--connect", NOWHERE],
 }
+
+
+def test_a_reader_that_leaves_early_is_no_error() -> None:
+    """`pickplace arm | true`: the reader is gone before the printing; no traceback, exit 0."""
+    done = subprocess.run(
+        f"{shlex.quote(PICKPLACE)} arm | true",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
 
 
 @pytest.mark.parametrize(

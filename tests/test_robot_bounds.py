@@ -723,3 +723,69 @@ def test_descriptions_near_the_bounds_accepted_step_finite_refused_one_line(raw,
 @given(raw=descriptions_near_bounds(), data=st.data())
 def test_many_descriptions_near_the_bounds(raw, data) -> None:
     _accepted_steps_finite_refused_named(raw, data)
+
+
+# the attack's arm: a 37 kg tool on 2.5 g wrist links 4 and 5, j5 limited to [-1, 2.2] rad
+WRIST_ALIGNED = {
+    **{f"joint{i}__torque_limit": 3000.0 for i in (0, 1, 2, 4, 5)},
+    "joint3__torque_limit": 800.0,
+    **{f"joint{i}__mass": 0.0025 for i in (3, 4)},
+    **{f"joint{i}__inertia": [2.5e-6] * 3 for i in (3, 4)},
+    "joint5__mass": 37.4,
+    "joint5__inertia": [14.7] * 3,
+    "joint4__lower": -1.0,
+    "joint4__upper": 2.2,
+    "rest__q": [0.0, 1.4, -1.4, 0.0, 1.0, 0.0],
+}
+
+
+def test_the_pose_that_lines_up_joints_4_and_6_is_checked() -> None:
+    """With j5 limited to [-1, 2.2] rad the grid's three points (-1, 0.6, 2.2) missed q5 = 0,
+    where joints 4 and 6 share an axis and only link 5's 2.5 g resist their counter-rotation:
+    accepted, its step from rest diverged at 0.5 s. The grid now has q5 = 0 as well."""
+    message = _refusal(WRIST_ALIGNED)
+    assert message.startswith("robot.toml: joint[3].torque_limit: 800 N m clips the first tick")
+    q = json.loads(message.split("at q = ")[1].split(" rad")[0])
+    assert q[4] == 0.0
+    # the same arm past the loader: the attack's step from rest diverges
+    raw = with_changes(**WRIST_ALIGNED)
+    joints = tuple(
+        dataclasses.replace(
+            j,
+            torque_limit=float(raw["joint"][i]["torque_limit"]),
+            mass=float(raw["joint"][i]["mass"]),
+            inertia=np.diag(raw["joint"][i]["inertia"]),
+            lower=float(raw["joint"][i].get("lower", j.lower)),
+            upper=float(raw["joint"][i].get("upper", j.upper)),
+        )
+        for i, j in enumerate(SEED.joints)
+    )
+    desc = dataclasses.replace(SEED, joints=joints, rest_q=np.array(raw["rest"]["q"]))
+    assert _diverges(desc, target=np.array([0.0, 1.4, -1.4, 3.0, -1.0, 0.0]))
+
+
+def test_a_limited_range_wider_than_one_turn_is_refused() -> None:
+    """j2 limited to [-2 pi, 2 pi]: steps of up to 4 pi, beyond what the first-tick and unit-step
+    checks bound (a corner-to-corner step of such an arm diverged at 0.36 s)."""
+    message = _refusal({"joint1__lower": -2 * math.pi, "joint1__upper": 2 * math.pi})
+    assert message.startswith("robot.toml: joint[1].upper: range [-6.28319, 6.28319] rad is wider")
+    assert "leave lower and upper out for a joint without limits" in message
+
+
+@pytest.mark.parametrize(
+    ("changes", "start"),
+    [
+        ({"joint2__name": "j3\u202e"}, "robot.toml: joint[2].name: must be printable text"),
+        ({"control__max_goal_timeout": 1e-300}, "robot.toml: control.max_goal_timeout: 1e-300"),
+        ({"control__max_goal_timeout": 1e300}, "robot.toml: control.max_goal_timeout: 1e+300"),
+    ],
+)
+def test_names_must_be_printable_and_the_goal_cap_sane(changes: dict, start: str) -> None:
+    assert _refusal(changes).startswith(start)
+
+
+def test_the_robot_name_must_be_printable() -> None:
+    raw = with_changes()
+    raw["name"] = "x\x1b[31mred\x07"
+    with pytest.raises(DescriptionError, match=r"robot.toml: name: must be printable text"):
+        parse_description(raw, "robot.toml")

@@ -58,6 +58,7 @@ YAW = Bound(-2 * math.pi, 2 * math.pi, "rad")  # one turn either way
 TOLERANCE = Bound(1e-4, 1.0, "m")  # 0.1 mm (finer than any arm repeats) to a metre
 # [s] wall: waits longer than an hour are a typo; Zenoh and threading refuse absurd ones
 WAIT = Bound(0.0, 3600.0, "s", low_open=True)
+VIEW_FOR = Bound(0.0, 86400.0, "s")  # [s] wall: serving the view after the task, at most a day
 RECONNECT = Bound(0.0, 600.0, "s")  # [s] wall: 10 min covers a robot's reboot
 RETRIES = Bound(0, 100, "")  # each retry re-runs a phase; 100 is already hours of motion
 RUNS = Bound(1, 100_000, "")  # a sweep keeps every run's row in memory: ~100 MB at most

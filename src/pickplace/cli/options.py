@@ -74,7 +74,7 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--view-for",
-        type=non_negative,
+        type=bounds.number(bounds.VIEW_FOR),
         default=None,
         metavar="S",
         help="after the task (replay: at once), serve S seconds, then exit (default: until "
@@ -92,14 +92,6 @@ def positive(text: str) -> float:
     value = float(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def non_negative(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    value = float(text)
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
     return value
 
 

@@ -219,11 +219,17 @@ _WRIST_ANGLES = (0.0, math.pi / 3, 2 * math.pi / 3)  # [rad] 2q evenly round the
 
 def _grid(description: RobotDescription) -> list[np.ndarray]:
     """The rest pose and a grid of joints 2-6 (q1 changes no inertia): 3 positions of the
-    shoulder and elbow across their ranges, 3 of each wrist joint; (6,) each."""
+    shoulder and elbow across their ranges, 3 of each wrist joint (and q5 = 0 inside its
+    range); (6,) each."""
     spans = []
-    for joint in description.joints[1:]:
+    for number, joint in enumerate(description.joints[1:], start=2):
         if math.isfinite(joint.lower) and math.isfinite(joint.upper):
-            spans.append(tuple(np.linspace(joint.lower, joint.upper, 3)))
+            span = tuple(np.linspace(joint.lower, joint.upper, 3))
+            if number == 5 and joint.lower < 0.0 < joint.upper and 0.0 not in span:
+                # q5 = 0 lines up the axes of joints 4 and 6: their counter-rotation has only
+                # link 5's inertia, the pose where a clipped torque throws the wrist hardest
+                span = (*span, 0.0)
+            spans.append(span)
         elif len(spans) < 2:
             spans.append(tuple(np.linspace(-np.pi, np.pi, 3)))
         else:

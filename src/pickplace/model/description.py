@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import unicodedata
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -81,6 +82,8 @@ PHYSICAL_RANGES: dict[str, PhysicalRange] = {
     "lower": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn; omit for none"),
     "upper": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn; omit for none"),
     "rest": PhysicalRange(-2 * math.pi, 2 * math.pi, "rad", "at most one turn"),
+    # [s] simulated: a goal longer than an hour is no pick-and-place motion
+    "max_goal_timeout": PhysicalRange(0.1, 3600.0, "s", "a goal's longest run"),
     # 1 g to 1 t per link; principal moments from a 1 g bead to a 1 t, 2 m beam.
     "mass": PhysicalRange(1e-3, 1e3, "kg", "a link of 1 g to 1 t"),
     "inertia": PhysicalRange(1e-7, 1e3, "kg m^2", "a link of 1 g to 1 t"),
@@ -263,7 +266,12 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
         source=source,
         controller=reader.controller(control),
         max_goal_timeout=(
-            reader.number(control, "max_goal_timeout", "control.max_goal_timeout", positive=True)
+            reader.number(
+                control,
+                "max_goal_timeout",
+                "control.max_goal_timeout",
+                bounds="max_goal_timeout",
+            )
             if "max_goal_timeout" in control
             else DEFAULT_MAX_GOAL_TIMEOUT
         ),
@@ -314,6 +322,9 @@ class _Reader:
         value = table[key]
         if not isinstance(value, str) or not value.strip():
             self.fail(field, f"must be a non-empty string, got {value!r:.80}")
+        if any(unicodedata.category(c).startswith("C") for c in value):
+            # it is printed, written into URDF and recordings: no escapes, no bidi controls
+            self.fail(field, f"must be printable text, got {value!r:.80}")
         if len(value) > MAX_NAME:
             self.fail(field, f"{len(value)} characters, more than {MAX_NAME}")
         return value
@@ -406,6 +417,14 @@ class _Reader:
         upper = num("upper") if "upper" in raw else math.inf
         if lower >= upper:
             self.fail(prefix + "lower", f"lower limit {lower} is not below upper limit {upper}")
+        if math.isfinite(upper - lower) and upper - lower > 2 * math.pi + 1e-9:
+            # a joint that turns further has no limits: say so by leaving them out (its
+            # steps then go the short way, at most half a turn)
+            self.fail(
+                prefix + "upper",
+                f"range [{lower:g}, {upper:g}] rad is wider than one turn (2 pi); leave "
+                "lower and upper out for a joint without limits",
+            )
         mass = num("mass", positive=True)
         inertia = self.inertia(raw, prefix + "inertia")
         largest = float(np.linalg.eigvalsh(inertia)[2])  # [kg m^2]

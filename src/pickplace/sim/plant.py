@@ -226,7 +226,10 @@ class Plant:
         if bad.any():
             joint = int(np.argmax(bad))
             raise SimulationDivergedError(t, joint + 1, "non-finite state")
-        joint = int(np.argmax(np.abs(qd)))
+        joint = int(np.argmax(np.abs(qd)))  # the fastest joint; the bound is on all of them
         raise SimulationDivergedError(
-            t, joint + 1, f"speed {abs(qd[joint]):.3g} rad/s beyond {DIVERGED_SPEED:g} rad/s"
+            t,
+            joint + 1,
+            f"joint speeds {float(np.linalg.norm(qd)):.3g} rad/s together (this joint "
+            f"{abs(qd[joint]):.3g}), beyond {DIVERGED_SPEED:g} rad/s",
         )
