@@ -20,6 +20,7 @@ from pickplace.cli.options import (
     open_zenoh,
 )
 from pickplace.cli.security import require_operator
+from pickplace.cli.text import one_line
 from pickplace.errors import ConfigError, ExitCode, PickPlaceError
 from pickplace.model.reference_kind import ReferenceKind
 
@@ -128,7 +129,7 @@ def _run(
         figures=not args.no_figures,
         handle_sigint=True,
         reconnect=args.reconnect,
-        progress=lambda line: print(line, flush=True),
+        progress=lambda line: print(one_line(line), flush=True),  # it quotes the robot
         controller=controller_of(args),
         record=None if args.record is None else Path(args.record),
         observers=() if view is None else (view,),

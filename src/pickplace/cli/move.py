@@ -17,6 +17,7 @@ from pickplace.cli.options import (
     networked,
     open_zenoh,
 )
+from pickplace.cli.text import one_line
 from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.reference_kind import ReferenceKind
@@ -77,7 +78,8 @@ def cmd_move(args: argparse.Namespace) -> int:
             )
         if not handle.accepted:
             print(
-                f"pickplace: goal rejected ({handle.code.value}): {handle.reason}", file=sys.stderr
+                f"pickplace: goal rejected ({handle.code.value}): {one_line(handle.reason)}",
+                file=sys.stderr,
             )
             bad_goal = handle.code in (ErrorCode.UNREACHABLE, ErrorCode.INVALID_GOAL)
             return ExitCode.BAD_INPUT if bad_goal else ExitCode.FAILED
@@ -104,7 +106,8 @@ def cmd_move(args: argparse.Namespace) -> int:
             if math.isfinite(result.final_error) and math.isfinite(result.duration)
             else ""  # a goal LOST with the robot has no final state to tell
         )
-        print(f"result: {result.status.value} ({result.code.value}) {result.message}{measured}")
+        what = f"{result.status.value} ({result.code.value}) {one_line(result.message)}"
+        print(f"result: {what}{measured}")
         return ExitCode.OK if result.status is GoalStatus.SUCCEEDED else ExitCode.FAILED
 
 

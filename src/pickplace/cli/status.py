@@ -42,7 +42,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     print(f"robot {keys.robot!r} at {', '.join(args.connect) or args.zenoh_config}")
     print(f"  t = {state.t:.2f} s simulated")
     print("  q [rad] = " + ", ".join(f"{v:+.4f}" for v in state.q))
-    print(f"  holding brick: {state.held or 'none'}")
+    print(f"  holding brick: {one_line(state.held) or 'none'}")
     holder = one_line(", ".join(key.rsplit("/", 1)[-1] for key in holders))
     print(f"  lease: {'held by ' + holder if holder else 'free'}")
     return ExitCode.OK

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import unicodedata
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -22,6 +21,7 @@ from pickplace.errors import DescriptionError
 from pickplace.files import load_toml
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.stability import joint_poles
+from pickplace.text import printable
 
 N_JOINTS = 6
 
@@ -322,7 +322,7 @@ class _Reader:
         value = table[key]
         if not isinstance(value, str) or not value.strip():
             self.fail(field, f"must be a non-empty string, got {value!r:.80}")
-        if any(unicodedata.category(c).startswith("C") for c in value):
+        if not printable(value):
             # it is printed, written into URDF and recordings: no escapes, no bidi controls
             self.fail(field, f"must be printable text, got {value!r:.80}")
         if len(value) > MAX_NAME:

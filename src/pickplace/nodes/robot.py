@@ -31,6 +31,7 @@ from pickplace.nodes.command_guard import CommandGuard
 from pickplace.sim.closed_loop import ClosedLoop
 from pickplace.sim.plant import PlantOptions
 from pickplace.sim.world import World
+from pickplace.text import printable
 
 log = logging.getLogger(__name__)
 MAX_REFUSALS = 100  # refused commands remembered (newest kept)
@@ -49,6 +50,8 @@ def bricks_problem(bricks: tuple[Brick, ...]) -> str:
         return "duplicate brick names"
     if any(not b.name for b in bricks):
         return "brick names must be non-empty"
+    if not all(printable(b.name) for b in bricks):
+        return "brick names must be printable text (no control characters)"
     for b in bricks:
         if not (math.isfinite(b.size) and 0 < b.size <= MAX_BRICK_SIZE):
             return f"brick {b.name}: size must be in (0, {MAX_BRICK_SIZE:g}] m, got {b.size:g}"

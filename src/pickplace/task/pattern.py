@@ -38,6 +38,7 @@ from pickplace.model.description import RobotDescription, load_description
 from pickplace.model.ik import tool_down_pose
 from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
+from pickplace.text import printable
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
 CLEARANCE_MARGIN = 0.03  # [m] travel height above the tallest brick top plus a brick
@@ -152,6 +153,8 @@ def parse_pattern(
         raise PatternError(f"{source}: name must be a non-empty string")
     if len(name) > MAX_NAME:
         raise PatternError(f"{source}: name has {len(name)} characters, more than {MAX_NAME}")
+    if not printable(name):
+        raise PatternError(f"{source}: name must be printable text, got {name!r:.80}")
     size = raw["brick_size"]
     if isinstance(size, bool) or not isinstance(size, int | float):
         raise PatternError(f"{source}: brick_size must be a positive number, got {size!r:.80}")
@@ -181,6 +184,10 @@ def parse_pattern(
             raise PatternError(
                 f"{source}: brick #{i + 1}: name has {len(brick_name)} characters, "
                 f"more than {MAX_NAME}"
+            )
+        if not printable(brick_name):
+            raise PatternError(
+                f"{source}: brick #{i + 1}: name must be printable text, got {brick_name!r:.80}"
             )
         if brick_name in names:
             raise PatternError(f"{source}: duplicate brick name {brick_name!r}")
