@@ -86,7 +86,9 @@ def test_the_cap_comes_from_the_description(description) -> None:
     del changed["control"]["max_goal_timeout"]
     assert parse_description(changed).max_goal_timeout == DEFAULT_MAX_GOAL_TIMEOUT
     changed["control"]["max_goal_timeout"] = -1.0
-    with pytest.raises(DescriptionError, match=r"control\.max_goal_timeout: must be > 0"):
+    with pytest.raises(
+        DescriptionError, match=r"control\.max_goal_timeout: -1 s is outside \[0.1, 3600\] s"
+    ):
         parse_description(changed)
 
 

@@ -200,12 +200,13 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
         assert all(b["reason"] for b in report["bricks"] if b["status"] != "placed")
 
 
-def test_a_planner_stopped_while_another_takes_the_robot_reports_the_lease_lost(
-    spawn, tmp_path: Path
-) -> None:
-    """SIGSTOP of the demo past the lease's term (its Zenoh session survives): the robot ends
-    its lease and aborts its goal; another planner takes the robot meanwhile; after SIGCONT
-    the demo reports every unplaced brick `lease lost: robot in use by <the other>`, exit 1."""
+@pytest.mark.parametrize("meanwhile", ["nobody", "another holds it", "another had it"])
+def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile: str) -> None:
+    """SIGSTOP of the demo past the lease's 3 s term, within Zenoh's 10 s session lease: the
+    robot ends its lease and aborts its goal (LEASE_ENDED). After SIGCONT the demo takes the
+    lease again and finishes if nobody had the robot meanwhile; if another planner holds it,
+    or held it and gave it back (the bricks may have moved), every unplaced brick ends with
+    the reason, exit 1. `interruptions` says what happened either way."""
     endpoint = loopback_endpoint()
     start_robot(spawn, endpoint)
     demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=5.0)
@@ -215,19 +216,39 @@ def test_a_planner_stopped_while_another_takes_the_robot_reports_the_lease_lost(
     with zenoh_peer(loopback_endpoint(), (endpoint,)) as bus, MotionClient(bus, keys) as other:
         assert other.wait_for_server(30.0)
         deadline = time.monotonic() + LEASE_TERM + 30.0
-        while True:  # the stopped demo's lease ends one term after its last renewal
-            try:
-                other.acquire_lease()
-                break
-            except RobotInUseError:
+        if meanwhile == "nobody":  # wait until the robot shows no lease holder
+            while bus.live_tokens(keys.lease_holders, 1.0):
                 assert time.monotonic() < deadline, "the stopped planner kept its lease"
                 time.sleep(0.2)
+        else:
+            while True:  # the stopped demo's lease ends one term after its last renewal
+                try:
+                    other.acquire_lease()
+                    break
+                except RobotInUseError:
+                    assert time.monotonic() < deadline, "the stopped planner kept its lease"
+                    time.sleep(0.2)
+            if meanwhile == "another had it":
+                other.release_lease()
         demo.popen.send_signal(signal.SIGCONT)
         code, report = finish(demo)
-        assert code == 1
-        unplaced = [b for b in report["bricks"] if b["status"] != "placed"]
-        assert unplaced
-        for brick in unplaced:
-            assert brick["reason"].startswith(f"lease lost: robot in use by {other.client_id}")
-        assert report["canceled"] is False  # nobody canceled it
-        assert f"task ended early: lease lost: robot in use by {other.client_id}" in demo.output()
+    unplaced = [b for b in report["bricks"] if b["status"] != "placed"]
+    assert report["canceled"] is False  # nobody canceled it
+    if meanwhile == "nobody":
+        assert code == 0, (demo.output(), report["bricks"])
+        assert not unplaced
+        resumed = "the lease ended while this planner was away; nobody took it: resuming"
+        assert resumed in report["interruptions"]
+        assert all(b["attempts"] == 1 for b in report["bricks"])  # no retry spent on it
+        return
+    assert code == 1
+    assert unplaced
+    why = (
+        f"lease lost: robot in use by {other.client_id}"
+        if meanwhile == "another holds it"
+        else "lease lost while away: another planner had the robot meanwhile"
+    )
+    for brick in unplaced:
+        assert brick["reason"].startswith(why), brick
+    assert why in report["interruptions"]
+    assert f"task ended early: {why}" in demo.output()

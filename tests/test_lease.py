@@ -47,7 +47,7 @@ from pickplace.comm.messages import (
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import RobotInUseError
 from pickplace.model.reference_kind import ReferenceKind
-from pickplace.nodes.lease import LEASE_TERM, LeaseKeeper
+from pickplace.nodes.lease import LEASE_ENDED_MESSAGE, LEASE_TERM, LeaseEnd, LeaseKeeper
 from pickplace.nodes.motion_client import MotionClient
 
 KEYS = Keys("crane")
@@ -199,7 +199,7 @@ def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
     and renewing keeps it."""
     bus = LocalBus()
     keeper = LeaseKeeper(bus, KEYS, term=0.3)
-    ended: list[tuple[str, str]] = []
+    ended: list[tuple[str, LeaseEnd]] = []
     keeper.on_end(lambda holder, why: ended.append((holder, why)))
     try:
         holder = ClientCredential.new("stalled")
@@ -210,9 +210,15 @@ def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
         start = time.monotonic()
         assert _eventually(lambda: keeper.holder == "")
         assert time.monotonic() - start >= 0.3 - 0.05  # a term, less the watcher's period
-        assert ended == [(holder.client_id, "not renewed for 0.3 s")]
+        assert ended == [(holder.client_id, LeaseEnd.NOT_RENEWED)]
+        # an ended lease is not renewed, only granted anew, with the next number
+        renew = LeaseRequest(holder.client_id, LeaseAction.RENEW, holder.secret)
+        refused = bus.request(KEYS.lease, renew, LeaseResponse, 1.0)
+        assert not refused.granted and refused.reason == LEASE_ENDED_MESSAGE
+        again = bus.request(KEYS.lease, ask, LeaseResponse, 1.0)
+        assert again.granted and (granted.grant, again.grant) == (1, 2)
         # renewing keeps it: ask every 0.1 s for 1 s (three terms)
-        assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).granted
+        assert bus.request(KEYS.lease, renew, LeaseResponse, 1.0).grant == 2
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).holder == holder.client_id
@@ -361,9 +367,9 @@ def test_a_token_alone_keeps_no_lease_and_the_holders_goal_is_aborted(tmp_path) 
             ended = [decode(r, Result) for r in results]
             assert [r.goal_id for r in ended] == [request.goal_id]
             assert ended[0].status is GoalStatus.ABORTED
-            assert ended[0].code is ErrorCode.CLIENT_LOST
+            assert ended[0].code is ErrorCode.LEASE_ENDED
             assert ended[0].message == (
-                f"lease of client {holder.client_id} ended: not renewed for {LEASE_TERM:g} s"
+                f"lease of client {holder.client_id} ended: not renewed within its term"
             )
             # the robot is free for the next planner
             with (

@@ -95,6 +95,7 @@ class ErrorCode(enum.Enum):
     NOT_ALIVE = "not_alive"  # the client holds no liveliness token
     WRONG_SECRET = "wrong_secret"  # the request's secret does not prove its client id
     NO_LEASE = "no_lease"  # the client does not hold the robot's lease
+    LEASE_ENDED = "lease_ended"  # aborted: the client's lease ended (not renewed, or given back)
 
 
 class CancelCode(enum.Enum):
@@ -109,7 +110,8 @@ class CancelCode(enum.Enum):
 class LeaseAction(enum.Enum):
     """What a planner asks of the robot's lease."""
 
-    ACQUIRE = "acquire"
+    ACQUIRE = "acquire"  # take it (or keep it, if held)
+    RENEW = "renew"  # keep it; refused once it has ended (it is not taken again)
     RELEASE = "release"
 
 
@@ -307,6 +309,7 @@ class LeaseResponse:
     holder: str
     term: float = 0.0  # [s] wall: the lease ends unless renewed within this
     reason: str = ""  # why not granted, when it is not someone else's
+    grant: int = 0  # this robot's count of leases granted, this one included (0: none)
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,11 @@
 
 A planner (a demo, `pickplace move`) asks for the lease on `pickplace/<robot>/lease` with its
 client id and the secret that proves it (`pickplace.comm.credential`). It is granted when
-nobody holds it (or the asker already does) and the asker's liveliness token is up. The
-holder keeps it by asking again within the lease's term (the reply says how long; the
-client renews at a third of it). It ends when the holder gives it back, its token vanishes
+nobody holds it (or the asker already does) and the asker's liveliness token is up; each
+grant has a number, so a planner that takes it again learns whether someone else held it
+in between. The holder keeps it by renewing it within the lease's term (the reply says how
+long; the client renews at a third of it); a renewal of a lease that has ended is refused,
+not a new grant. It ends when the holder gives it back, its token vanishes
 (the process ended or lost the network), or a term passes without a renewal: a liveliness
 token anyone could declare under a public id cannot keep a vanished holder's lease, only
 its secret can. Only the holder may replace the world or send goals; anyone else is told
@@ -15,6 +17,7 @@ too) sees who holds it.
 
 from __future__ import annotations
 
+import enum
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +34,15 @@ STALL = 1.0
 
 
 NO_LEASE_MESSAGE = "take the robot's lease before sending goals"
+LEASE_ENDED_MESSAGE = "the lease ended (not renewed within its term)"
+
+
+class LeaseEnd(enum.Enum):
+    """How a lease ended."""
+
+    GIVEN_BACK = "given back"
+    VANISHED = "its liveliness token vanished"
+    NOT_RENEWED = "not renewed within its term"
 
 
 def in_use_message(holder: str) -> str:
@@ -46,7 +58,7 @@ def is_in_use(reason: str) -> bool:
 class LeaseKeeper:
     """The robot side of the lease; `holder` is the client id holding it ("" for none).
 
-    `on_end(holder, why)` listeners hear of every lease that ends (given back, holder
+    `on_end(holder, end)` listeners hear of every lease that ends (given back, holder
     vanished, term passed), called without the keeper's lock held.
     """
 
@@ -64,9 +76,10 @@ class LeaseKeeper:
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self._holder = ""
+        self._grants = 0  # leases granted so far (a new holder, or the same one again)
         self._renewed = 0.0  # [s] clock: when the holder last asked
         self._holder_token: Closeable | None = None
-        self._listeners: list[Callable[[str, str], None]] = []
+        self._listeners: list[Callable[[str, LeaseEnd], None]] = []
         self._stop = threading.Event()
         self._handles: list[Closeable] = [
             bus.watch_tokens(keys.clients_alive, self._on_client_token),
@@ -81,8 +94,8 @@ class LeaseKeeper:
         with self._lock:
             return self._holder
 
-    def on_end(self, listener: Callable[[str, str], None]) -> None:
-        """Call `listener(holder, why)` whenever a lease ends."""
+    def on_end(self, listener: Callable[[str, LeaseEnd], None]) -> None:
+        """Call `listener(holder, end)` whenever a lease ends."""
         self._listeners.append(listener)
 
     def goal_refusal(self, client_id: str) -> str:
@@ -117,12 +130,12 @@ class LeaseKeeper:
                     ended = self._end()
                 reply = LeaseResponse(False, self._holder)
             else:
-                reply = self._acquire(client)
+                reply = self._acquire(client, renew=request.action is LeaseAction.RENEW)
         if ended:
-            self._tell(ended, "given back")
+            self._tell(ended, LeaseEnd.GIVEN_BACK)
         return reply
 
-    def _acquire(self, client: str) -> LeaseResponse:
+    def _acquire(self, client: str, renew: bool) -> LeaseResponse:
         """Grant, renew or refuse (lock held). Never waits: Zenoh answers requests one at a
         time, so a wait here would be everyone's (the client asks again if its token has
         not reached the robot yet)."""
@@ -132,10 +145,13 @@ class LeaseKeeper:
         if self._holder and self._holder != client:
             return LeaseResponse(False, self._holder)
         if not self._holder:
+            if renew:  # it ended meanwhile: the holder must know, so it is not taken again
+                return LeaseResponse(False, "", reason=LEASE_ENDED_MESSAGE)
             self._holder = client
+            self._grants += 1
             self._holder_token = self.bus.declare_token(self.keys.lease_holder(client))
         self._renewed = self._clock()
-        return LeaseResponse(True, self._holder, self.term)
+        return LeaseResponse(True, self._holder, self.term, grant=self._grants)
 
     def _end(self) -> str:
         """Free the lease (lock held); the holder it had, "" if none."""
@@ -145,9 +161,9 @@ class LeaseKeeper:
             self._holder_token = None
         return holder
 
-    def _tell(self, holder: str, why: str) -> None:
+    def _tell(self, holder: str, end: LeaseEnd) -> None:
         for listener in self._listeners:
-            listener(holder, why)
+            listener(holder, end)
 
     def _on_client_token(self, key: str, alive: bool) -> None:
         client = key.rsplit("/", 1)[-1]
@@ -160,7 +176,7 @@ class LeaseKeeper:
             if self._holder == client:
                 ended = self._end()
         if ended:
-            self._tell(ended, "its liveliness token vanished")
+            self._tell(ended, LeaseEnd.VANISHED)
 
     def _watch_term(self) -> None:
         last = self._clock()
@@ -174,7 +190,7 @@ class LeaseKeeper:
                     ended = self._end()
             last = now
             if ended:
-                self._tell(ended, f"not renewed for {self.term:g} s")
+                self._tell(ended, LeaseEnd.NOT_RENEWED)
 
     def close(self) -> None:
         """Stop serving; the holder's token goes too."""

@@ -103,6 +103,7 @@ class MotionClient:
         self._closing = threading.Event()
         self._renewer: threading.Thread | None = None
         self.lease_lost = ""  # why a renewal was refused ("" while held or never taken)
+        self.lease_grant = 0  # the robot's grant number of the lease held (0: none)
         self._subscriptions: list[Closeable] = [
             bus.subscribe(keys.joint_state, JointState, self._on_state)
         ]
@@ -265,29 +266,18 @@ class MotionClient:
         except (BusError, MessageError):
             return None
 
-    def acquire_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
-        """Take the robot's lease and keep renewing it until this client closes.
+    def acquire_lease(self, timeout: float = REQUEST_TIMEOUT) -> int:
+        """Take the robot's lease and keep renewing it until this client closes; its grant
+        number (asking while holding it returns the same number; one that grew by more
+        than one means another planner held the robot in between).
 
         Raises RobotInUseError naming the holder if another planner has it, BusError if the
         robot does not answer or does not grant it (the reason is in the message).
         """
-        term = self._ask_lease(timeout)
-        self.lease_lost = ""
-        if self._renewer is None or not self._renewer.is_alive():
-            self._renewer = threading.Thread(
-                target=self._renew, args=(term,), name="lease-renewal", daemon=True
-            )
-            self._renewer.start()
-
-    def _ask_lease(self, timeout: float) -> float:
-        """One ACQUIRE; the lease's term [s] if granted, else raises as `acquire_lease`."""
         request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE, self.credential.secret)
         grace = time.monotonic() + TOKEN_GRACE
         while True:
-            try:
-                reply = self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
-            except MessageError as exc:
-                raise BusError(f"bad lease reply from the robot: {exc}") from None
+            reply = self._ask_lease(request, timeout)
             # refused with nobody holding it: our token may not have reached the robot yet
             if reply.granted or reply.holder or time.monotonic() > grace:
                 break
@@ -297,7 +287,19 @@ class MotionClient:
                 raise RobotInUseError(in_use_message(reply.holder))
             why = f": {reply.reason}" if reply.reason else ""
             raise BusError(f"the robot did not grant its lease to {self.client_id}{why}")
-        return reply.term
+        self.lease_grant, self.lease_lost = reply.grant, ""
+        if self._renewer is None or not self._renewer.is_alive():
+            self._renewer = threading.Thread(
+                target=self._renew, args=(reply.term,), name="lease-renewal", daemon=True
+            )
+            self._renewer.start()
+        return reply.grant
+
+    def _ask_lease(self, request: LeaseRequest, timeout: float) -> LeaseResponse:
+        try:
+            return self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
+        except MessageError as exc:
+            raise BusError(f"bad lease reply from the robot: {exc}") from None
 
     def release_lease(self, timeout: float = REQUEST_TIMEOUT) -> None:
         """Give the lease back (it also ends when this client closes); BusError if the
@@ -308,24 +310,28 @@ class MotionClient:
             self._renewer = None
         self._closing.clear()
         request = LeaseRequest(self.client_id, LeaseAction.RELEASE, self.credential.secret)
-        try:
-            self.bus.request(self.keys.lease, request, LeaseResponse, timeout)
-        except MessageError as exc:
-            raise BusError(f"bad lease reply from the robot: {exc}") from None
+        self._ask_lease(request, timeout)
+        self.lease_grant = 0
 
     def _renew(self, term: float) -> None:
-        """Ask again at a third of the term. A robot that is away is asked again at the
-        next period; a lease someone else took meanwhile is given up (`lease_lost` says to
-        whom) until `acquire_lease` is called again."""
+        """RENEW at a third of the term. A robot that is away is asked again at the next
+        period. A lease that ended meanwhile (this process was stopped past the term, or
+        another planner took the robot) is not taken again here: `lease_lost` says why, and
+        whoever calls `acquire_lease` again learns from the grant number what happened."""
+        request = LeaseRequest(self.client_id, LeaseAction.RENEW, self.credential.secret)
         while not self._closing.wait(max(term / 3.0, MIN_RENEW_PERIOD)):
             try:
-                term = self._ask_lease(min(term / 3.0, REQUEST_TIMEOUT)) or term
-                self.lease_lost = ""
-            except RobotInUseError as exc:
-                self.lease_lost = str(exc)
-                return
+                reply = self._ask_lease(request, min(term / 3.0, REQUEST_TIMEOUT))
             except BusError:
-                pass  # away, or our token is not back at the robot yet: next period
+                continue  # away: next period
+            if not reply.granted:
+                self.lease_lost = (
+                    in_use_message(reply.holder)
+                    if reply.holder and reply.holder != self.client_id
+                    else reply.reason or "the lease ended"
+                )
+                return
+            term = reply.term or term
 
     def wait_for_robot_since(self, since: float, timeout: float) -> bool:
         """Wait up to `timeout` [s] until the server's token is up and a joint state arrived

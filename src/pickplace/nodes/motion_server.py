@@ -61,7 +61,7 @@ from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose, validate_pose
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.command_guard import CommandGuard
-from pickplace.nodes.lease import NO_LEASE_MESSAGE, LeaseKeeper
+from pickplace.nodes.lease import NO_LEASE_MESSAGE, LeaseEnd, LeaseKeeper
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
 MAX_RESULTS = 1000  # results kept at most, oldest dropped first
@@ -473,17 +473,19 @@ class MotionServer:
             self._alive_clients.discard(client_id)
         self._abort_goal_of(client_id, f"client {client_id} vanished")
 
-    def _on_lease_end(self, holder: str, why: str) -> None:
-        self._abort_goal_of(holder, f"lease of client {holder} ended: {why}")
+    def _on_lease_end(self, holder: str, end: LeaseEnd) -> None:
+        # a vanished holder is a lost client, whichever of the two watchers hears it first
+        code = ErrorCode.CLIENT_LOST if end is LeaseEnd.VANISHED else ErrorCode.LEASE_ENDED
+        self._abort_goal_of(holder, f"lease of client {holder} ended: {end.value}", code)
 
-    def _abort_goal_of(self, client_id: str, why: str) -> None:
+    def _abort_goal_of(
+        self, client_id: str, why: str, code: ErrorCode = ErrorCode.CLIENT_LOST
+    ) -> None:
         """Abort the running goal if `client_id` sent it; the arm holds."""
         with self._lock:
             outbox: Outbox = []
             if self._active is not None and self._active.client_id == client_id:
-                outbox = self._finish(
-                    GoalStatus.ABORTED, ErrorCode.CLIENT_LOST, why, self._active_error()
-                )
+                outbox = self._finish(GoalStatus.ABORTED, code, why, self._active_error())
             self._send(outbox)
 
     def _send(self, outbox: Outbox) -> None:

@@ -79,6 +79,7 @@ class ClientPort:
         self._t = state.t if state is not None else 0.0  # [s] its last simulated time
         self.reconnects = 0  # times the robot came back as the same instance
         self.leases_retaken = 0  # times the lease ended while away and was taken again
+        self.grant = client.lease_grant  # the robot's number of our lease (0: none yet)
 
     def start(self, motion: Motion) -> PortGoal:
         """Send the motion's goal; returns its token."""
@@ -112,14 +113,15 @@ class ClientPort:
         return ROBOT_LOST
 
     def _retake_lease(self) -> str:
-        """Take the lease again (it ended when the robot stopped seeing this client): "" if
-        held, else why not (another planner took the robot meanwhile, or the robot did not
-        see this client's liveliness token again within the reconnect window)."""
+        """Take the lease again (it ended while this planner could not renew it): "" if held
+        and nobody else held it in between (the grant number went up by one at most), else
+        why not: another planner took the robot, or had it meanwhile (the bricks may have
+        moved), or the robot did not see this client's token again within the window."""
         deadline = time.monotonic() + self.reconnect
         while True:
             try:
-                self.client.acquire_lease()
-                return ""
+                grant = self.client.acquire_lease()
+                break
             except RobotInUseError as exc:
                 self._say(f"lease lost while away: {exc}")
                 return f"lease lost while away: {exc}"
@@ -128,6 +130,15 @@ class ClientPort:
                 if time.monotonic() > deadline:
                     return ROBOT_LOST
                 time.sleep(LEASE_RETRY)
+        if grant > self.grant + 1:
+            why = "lease lost while away: another planner had the robot meanwhile"
+            self._say(why)
+            return why
+        if grant != self.grant:
+            self.leases_retaken += 1
+            self._say("the lease ended while this planner was away; nobody took it: resuming")
+        self.grant = grant
+        return ""
 
     def _say(self, line: str) -> None:
         if self.on_event is not None:
@@ -141,18 +152,12 @@ class ClientPort:
         """The outcome if the goal ended within `timeout` [s] wall, else None."""
         handle = token.handle
         if not handle.accepted and handle.code is ErrorCode.NO_LEASE:
-            # our lease ended while this planner could not renew it (it was stopped, or the
-            # robot did not hear from it for a term): take it again if nobody else did
-            self._say("the lease ended while this planner was away: taking it again")
-            why = self._retake_lease()
-            if why:
-                return self._gone(why, handle)
-            self.leases_retaken += 1
-            token.handle = self.client.send(token.motion.action, token.motion.goal)
-            return None
+            return self._after_lease_end(token)
         if not handle.accepted and handle.code is ErrorCode.BUSY and is_in_use(handle.reason):
             # another planner holds the robot now: no motion of ours can run any more
-            return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.BUSY, f"lease lost: {handle.reason}")
+            why = f"lease lost: {handle.reason}"
+            self._say(why)
+            return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.BUSY, why)
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
             # no answer to the goal: the robot is gone, or going; wait for it, then re-send
             why = self._await_robot(time.monotonic())
@@ -170,7 +175,20 @@ class ClientPort:
                     return self._outcome(handle)  # None while it still runs
                 # the server forgot it: cancel it, best effort, so a retry is not BUSY
                 self.client.cancel(handle, timeout=LOST_CANCEL_TIMEOUT)
+        if handle.result is not None and handle.result.code is ErrorCode.LEASE_ENDED:
+            return self._after_lease_end(token)
         return self._outcome(handle)
+
+    def _after_lease_end(self, token: PortGoal) -> Outcome | None:
+        """Our lease ended while this planner could not renew it (it was stopped, or the
+        robot did not hear from it for a term), and the goal was refused or aborted for
+        that alone: take the lease again if nobody else had it and send the goal again
+        (None: it runs), else end the task (ROBOT_GONE, `lease lost ...`)."""
+        why = self._retake_lease()
+        if why:
+            return self._gone(why, token.handle)
+        token.handle = self.client.send(token.motion.action, token.motion.goal)
+        return None
 
     def cancel(self, token: PortGoal) -> Outcome:
         """Cancel the goal and wait (bounded) for its final outcome."""
