@@ -142,7 +142,7 @@ def _run(
             f"  clearance violation at t = {v.t:.2f} s: {v.what} by {v.depth * 1000:.1f} mm",
             file=sys.stderr,
         )
-    print(report.summary())
+    print("\n".join(one_line(line) for line in report.summary().splitlines()))
     written = ["report.json"] + ([] if args.no_figures else list(FIGURES))
     assert options.out is not None
     files = [str(options.out / w) for w in written] + [str(args.record)] * bool(args.record)
