@@ -36,6 +36,7 @@ from pickplace.comm.messages import (
     JointState,
     MoveToGoal,
     ReferenceMode,
+    TaskCancelRequest,
 )
 from pickplace.model.description import load_description
 from pickplace.model.reference_kind import ReferenceKind
@@ -313,7 +314,19 @@ def test_a_demo_over_tls_is_canceled_by_the_operator_not_the_observer(
             *("cancel", "--connect", planner, "--tls", good, "--identity", "observer"),
             *("--wait", "2"),
         )
-        assert refused.returncode == 1, refused.stdout
+        assert refused.returncode == 2  # refused up front, naming the identity it needs
+        assert "pickplace cancel needs --identity operator" in refused.stderr
+        # and the planner's access control refuses the observer's cancel request itself
+        session = zenoh.open(
+            raw_config(planner, robot.keys.good / "ca.crt", (robot.keys.good, "observer"))
+        )
+        try:
+            request = encode(TaskCancelRequest("observer"))
+            assert [
+                r for r in session.get(KEYS.task_cancel, payload=request, timeout=2) if r.ok
+            ] == []
+        finally:
+            session.close()
         assert demo.popen.poll() is None  # the task runs on
         done = run_cli("cancel", "--connect", planner, "--tls", good, "--wait", "5")
         assert done.returncode == 0, done.stderr
