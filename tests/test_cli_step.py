@@ -89,6 +89,13 @@ def test_smooth_reference_option(tmp_path: Path, capsys: pytest.CaptureFixture) 
         (["--to", "1.0,nan,-0.9,1.0,0.8,1.0"], "finite"),
         (["--to", "1.0,1.3,-0.9,1.0,zero,1.0"], "not a number"),
         (["--to", "1.0,1.7,-0.9,1.0,0.8,1.0"], "j2 = 1.7 rad is outside its limits"),
+        # just outside, said at full precision (rounded it looked inside)
+        (
+            ["--to", "0,1.4,-2.0944,0,0,0"],
+            "j3 = -2.0944 rad is outside its limits [-2.0943951023931957",
+        ),
+        # an unlimited joint too: at most a turn either way
+        (["--to", "0,1.4,-1.4,0,1e300,0"], "--to: angles must lie within +-2 pi rad"),
         (["--from", "0,0.2,-1,0,0,0", "--to", TARGET], "--from: j2"),
         (["--to", "1.0,1.3,-0.1,1.0,0.8,1.0"], "j3"),
     ],

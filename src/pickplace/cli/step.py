@@ -17,6 +17,8 @@ from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.arm import Arm
 from pickplace.model.reference_kind import ReferenceKind
 
+MAX_ANGLE = 2 * math.pi  # [rad] what a joint vector on the command line may say
+
 
 def _joint_vector(text: str, option: str) -> np.ndarray:
     """Six comma-separated finite angles [rad], or a ConfigError naming the option."""
@@ -29,15 +31,20 @@ def _joint_vector(text: str, option: str) -> np.ndarray:
         raise ConfigError(f"{option}: not a number in {text!r}") from None
     if not np.all(np.isfinite(values)):
         raise ConfigError(f"{option}: angles must be finite, got {text!r}")
+    if np.any(np.abs(values) > MAX_ANGLE):
+        # an unlimited joint too: beyond a turn either way the angle says nothing more, and
+        # at 1e15 rad float resolution turns the step into another one
+        raise ConfigError(f"{option}: angles must lie within +-2 pi rad, got {text!r}")
     return values
 
 
 def _check_limits(arm: Arm, q: np.ndarray, option: str) -> None:
     for i, joint in enumerate(arm.description.joints):
         if not joint.lower <= q[i] <= joint.upper:
+            # full precision: rounded, a value just outside would look inside
             raise ConfigError(
-                f"{option}: {joint.name} = {q[i]:g} rad is outside its limits "
-                f"[{joint.lower:.4f}, {joint.upper:.4f}]"
+                f"{option}: {joint.name} = {float(q[i])!r} rad is outside its limits "
+                f"[{joint.lower!r}, {joint.upper!r}]"
             )
 
 
