@@ -148,8 +148,9 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
     spawn, tmp_path: Path
 ) -> None:
     """SIGSTOP of the planner past its Zenoh lease (set to 1 s in its config, so that a goal
-    is still running when it expires): the robot drops the planner's liveliness token, the
-    motion server aborts the running goal (CLIENT_LOST) and holds the arm; after SIGCONT the
+    is still running when it expires): the robot drops the planner's liveliness token or its
+    lease's 3 s term passes, whichever comes first; the motion server aborts the running goal
+    (CLIENT_LOST or LEASE_ENDED) and holds the arm; after SIGCONT the
     planner reconnects, finds its goal aborted, retries the phase and ends with a report."""
     endpoint = loopback_endpoint()
     # half real time: the PLACE's first move (~1.5 s simulated) lasts ~3 s, so the 1 s
@@ -178,8 +179,9 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
         demo.wait_for_output("PICK -> PLACE    brick 1 of 1")  # a long move starts now
         demo.popen.send_signal(signal.SIGSTOP)
 
-        def aborted() -> bool:
-            return any(r.code is ErrorCode.CLIENT_LOST for rs in results.values() for r in rs)
+        def aborted() -> bool:  # its token vanished, or its lease's term passed first
+            ended = (ErrorCode.CLIENT_LOST, ErrorCode.LEASE_ENDED)
+            return any(r.code in ended for rs in results.values() for r in rs)
 
         assert observer.wait_until(aborted, 30.0), "the robot never aborted the lost goal"
 
@@ -252,3 +254,29 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
         assert brick["reason"].startswith(why), brick
     assert why in report["interruptions"]
     assert f"task ended early: {why}" in demo.output()
+
+
+def test_a_robot_restarted_while_the_planner_was_stopped_is_not_taken_for_the_same(
+    spawn, tmp_path: Path
+) -> None:
+    """The demo is stopped; meanwhile its robot is killed and another starts on the same
+    endpoint. After SIGCONT the demo may first read states the dead robot sent before it
+    died; the lease it asks for again names the new robot run, so the task ends `robot
+    restarted` and no brick it was handling is reported placed."""
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=10.0)
+    demo.wait_for_output("brick 2 of 4")
+    demo.popen.send_signal(signal.SIGSTOP)
+    robot.popen.send_signal(signal.SIGKILL)
+    robot.popen.wait(timeout=10.0)
+    start_robot(spawn, endpoint, name="robot2")
+    demo.popen.send_signal(signal.SIGCONT)
+    code, report = finish(demo)
+    assert code == 1
+    statuses = {b["name"]: b for b in report["bricks"]}
+    assert statuses["b1"]["status"] == "placed"
+    for name in ("b2", "b3", "b4"):
+        assert statuses[name]["status"] != "placed", statuses[name]
+        assert statuses[name]["reason"].startswith("robot restarted"), statuses[name]
+    assert any("new instance: restarted" in line for line in report["interruptions"])

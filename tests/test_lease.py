@@ -230,6 +230,29 @@ def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
         bus.close()
 
 
+def test_a_lease_taken_again_is_renewed_again() -> None:
+    """The lease ends under a client (here: given back behind its back); its renewer is told
+    so and stops; `acquire_lease` then gets the next grant number and a renewer of its own,
+    which keeps it over many terms."""
+    bus = LocalBus()
+    keeper = LeaseKeeper(bus, KEYS, term=0.3)
+    try:
+        with MotionClient(bus, KEYS) as client:
+            assert client.acquire_lease() == 1
+            release = LeaseRequest(client.client_id, LeaseAction.RELEASE, client.credential.secret)
+            bus.request(KEYS.lease, release, LeaseResponse, 1.0)
+            assert _eventually(lambda: client.lease_lost == LEASE_ENDED_MESSAGE)
+            assert client.acquire_lease() == 2
+            assert client.lease_lost == ""
+            deadline = time.monotonic() + 1.5  # five terms
+            while time.monotonic() < deadline:
+                assert keeper.holder == client.client_id
+                time.sleep(0.05)
+    finally:
+        keeper.close()
+        bus.close()
+
+
 def test_time_the_robot_itself_was_stopped_does_not_end_the_lease() -> None:
     """A clock jump between two looks (this process was stopped) is not the holder's
     silence: the holder gets a fresh term."""

@@ -47,7 +47,7 @@ from pickplace.nodes.motion_client import MotionClient, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
-from pickplace.task.client_port import RECONNECT, ClientPort
+from pickplace.task.client_port import LEASE_LOST, RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
 from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
 from pickplace.task.statechart import TaskState
@@ -304,6 +304,8 @@ def run_task(
         final: WorldState | None = last_world[0] if last_world else None
         if runner.abandoned:
             say(f"  task ended early: {runner.abandoned}")
+            if runner.abandoned.startswith(LEASE_LOST):
+                _note_held_brick(bus, keys, runner)
         else:
             try:
                 final = _world(bus, keys, WorldRequest())
@@ -323,6 +325,18 @@ def run_task(
         wall,
         tuple(interruptions),
     )
+
+
+def _note_held_brick(bus: Bus, keys: Keys, runner: TaskRunner) -> None:
+    """The robot is still there (another planner has it): if it still holds one of our
+    bricks, say so in that brick's reason, since nobody will set it down for us."""
+    try:
+        held = _world(bus, keys, WorldRequest()).held
+    except ConfigError:
+        return
+    record = runner.records.get(held)
+    if record is not None and record.status is not BrickStatus.PLACED:
+        record.reason += "; the robot still holds it"
 
 
 def build_report(

@@ -310,6 +310,7 @@ class LeaseResponse:
     term: float = 0.0  # [s] wall: the lease ends unless renewed within this
     reason: str = ""  # why not granted, when it is not someone else's
     grant: int = 0  # this robot's count of leases granted, this one included (0: none)
+    instance: str = ""  # the robot process that granted it (JointState.instance)
 
 
 @dataclass(frozen=True)

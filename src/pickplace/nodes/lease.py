@@ -72,6 +72,7 @@ class LeaseKeeper:
         self.bus = bus
         self.keys = keys
         self.term = term
+        self.instance = ""  # the robot process's id (JointState.instance), told to each holder
         self._clock = clock
         self._lock = threading.Lock()
         self._alive: set[str] = set()
@@ -151,7 +152,9 @@ class LeaseKeeper:
             self._grants += 1
             self._holder_token = self.bus.declare_token(self.keys.lease_holder(client))
         self._renewed = self._clock()
-        return LeaseResponse(True, self._holder, self.term, grant=self._grants)
+        return LeaseResponse(
+            True, self._holder, self.term, grant=self._grants, instance=self.instance
+        )
 
     def _end(self) -> str:
         """Free the lease (lock held); the holder it had, "" if none."""

@@ -104,6 +104,8 @@ class MotionClient:
         self._renewer: threading.Thread | None = None
         self.lease_lost = ""  # why a renewal was refused ("" while held or never taken)
         self.lease_grant = 0  # the robot's grant number of the lease held (0: none)
+        self.lease_instance = ""  # the robot process that granted it
+        self._renewals = 0  # renewer threads started: only the latest one renews
         self._subscriptions: list[Closeable] = [
             bus.subscribe(keys.joint_state, JointState, self._on_state)
         ]
@@ -287,10 +289,17 @@ class MotionClient:
                 raise RobotInUseError(in_use_message(reply.holder))
             why = f": {reply.reason}" if reply.reason else ""
             raise BusError(f"the robot did not grant its lease to {self.client_id}{why}")
-        self.lease_grant, self.lease_lost = reply.grant, ""
-        if self._renewer is None or not self._renewer.is_alive():
+        fresh = (reply.grant, reply.instance) != (self.lease_grant, self.lease_instance)
+        self.lease_grant, self.lease_instance, self.lease_lost = reply.grant, reply.instance, ""
+        if fresh or self._renewer is None or not self._renewer.is_alive():
+            # a new grant gets a renewer of its own: one still running may be about to
+            # give up the grant that ended
+            self._renewals += 1
             self._renewer = threading.Thread(
-                target=self._renew, args=(reply.term,), name="lease-renewal", daemon=True
+                target=self._renew,
+                args=(reply.term, self._renewals),
+                name="lease-renewal",
+                daemon=True,
             )
             self._renewer.start()
         return reply.grant
@@ -313,17 +322,21 @@ class MotionClient:
         self._ask_lease(request, timeout)
         self.lease_grant = 0
 
-    def _renew(self, term: float) -> None:
+    def _renew(self, term: float, generation: int) -> None:
         """RENEW at a third of the term. A robot that is away is asked again at the next
         period. A lease that ended meanwhile (this process was stopped past the term, or
         another planner took the robot) is not taken again here: `lease_lost` says why, and
         whoever calls `acquire_lease` again learns from the grant number what happened."""
         request = LeaseRequest(self.client_id, LeaseAction.RENEW, self.credential.secret)
         while not self._closing.wait(max(term / 3.0, MIN_RENEW_PERIOD)):
+            if generation != self._renewals:
+                return  # a newer grant has its own renewer
             try:
                 reply = self._ask_lease(request, min(term / 3.0, REQUEST_TIMEOUT))
             except BusError:
                 continue  # away: next period
+            if generation != self._renewals:
+                return
             if not reply.granted:
                 self.lease_lost = (
                     in_use_message(reply.holder)

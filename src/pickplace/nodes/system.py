@@ -57,6 +57,7 @@ def start_robot_side(
     node = RobotNode(
         bus, keys, robot, plant_options=plant_options, controller=controller, lease=lease
     )
+    lease.instance = node.robot.instance  # a lease names the robot run that granted it
     server = MotionServer(bus, keys, robot, lease=lease)
     node.publish_state()
     return RobotSide(node, server, lease)

@@ -36,6 +36,7 @@ MAX_BACKOFF = 1.0  # [s] wall: the longest wait between two checks
 LEASE_RETRY = 0.2  # [s] wall between two asks for the lease after a reconnect
 ROBOT_LOST = "robot lost"
 ROBOT_RESTARTED = "robot restarted"
+LEASE_LOST = "lease lost"  # another planner has, or had, the robot: the task is over
 
 
 @dataclass
@@ -103,12 +104,17 @@ class ClientPort:
             if self.client.wait_for_robot_since(since, delay):
                 state = self.client.last_state
                 waited = time.monotonic() - start
-                if state is None or state.instance != self.instance:
+                # the lease's answer comes from the live robot; a state may be one the
+                # dead one sent before this process (stopped meanwhile) could read it
+                why = ROBOT_RESTARTED if state is None or state.instance != self.instance else ""
+                why = why or self._retake_lease()
+                if why == ROBOT_RESTARTED:
                     self._say(f"robot back after {waited:.1f} s as a new instance: restarted")
-                    return ROBOT_RESTARTED
-                self.reconnects += 1
-                self._say(f"robot back after {waited:.1f} s as the same instance: resuming")
-                return self._retake_lease()
+                    return why
+                if not why:
+                    self.reconnects += 1
+                    self._say(f"robot back after {waited:.1f} s as the same instance: resuming")
+                return why
         self._say(f"robot not back within {self.reconnect:g} s: lost")
         return ROBOT_LOST
 
@@ -123,15 +129,17 @@ class ClientPort:
                 grant = self.client.acquire_lease()
                 break
             except RobotInUseError as exc:
-                self._say(f"lease lost while away: {exc}")
-                return f"lease lost while away: {exc}"
+                self._say(f"{LEASE_LOST} while away: {exc}")
+                return f"{LEASE_LOST} while away: {exc}"
             except BusError:
                 # refused while our token is not back at the robot yet: ask again shortly
                 if time.monotonic() > deadline:
                     return ROBOT_LOST
                 time.sleep(LEASE_RETRY)
+        if self.instance and self.client.lease_instance != self.instance:
+            return ROBOT_RESTARTED  # a new robot run: the world it simulated is gone
         if grant > self.grant + 1:
-            why = "lease lost while away: another planner had the robot meanwhile"
+            why = f"{LEASE_LOST} while away: another planner had the robot meanwhile"
             self._say(why)
             return why
         if grant != self.grant:
@@ -155,7 +163,7 @@ class ClientPort:
             return self._after_lease_end(token)
         if not handle.accepted and handle.code is ErrorCode.BUSY and is_in_use(handle.reason):
             # another planner holds the robot now: no motion of ours can run any more
-            why = f"lease lost: {handle.reason}"
+            why = f"{LEASE_LOST}: {handle.reason}"
             self._say(why)
             return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.BUSY, why)
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
@@ -185,6 +193,8 @@ class ClientPort:
         that alone: take the lease again if nobody else had it and send the goal again
         (None: it runs), else end the task (ROBOT_GONE, `lease lost ...`)."""
         why = self._retake_lease()
+        if why == ROBOT_RESTARTED:
+            self._say("the robot that granted the lease again is a new instance: restarted")
         if why:
             return self._gone(why, token.handle)
         token.handle = self.client.send(token.motion.action, token.motion.goal)
