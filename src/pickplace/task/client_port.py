@@ -9,10 +9,11 @@ retries in one millisecond):
 - back as a new instance (a restart: the world it simulated is gone), or not back in time:
   the outcome is ROBOT_GONE with `robot restarted` or `robot lost`, and the runner ends the
   task with that reason for every brick not yet placed.
-The lease is handled the same way: a goal refused because this planner's lease ended (it
-was stopped past the lease's term) takes the lease again and is sent again; if another
-planner took the robot meanwhile, the outcome is ROBOT_GONE with `lease lost: robot in use
-by <id>`.
+The lease is handled the same way: a goal refused or aborted because this planner's lease
+ended (it was stopped past the lease's term) takes the lease again and is sent again; if
+another planner holds the robot, or held it meanwhile (the grant number jumped), or the
+lease comes from a new robot run, the outcome is ROBOT_GONE with `lease lost: ...` or
+`robot restarted`.
 """
 
 from __future__ import annotations
@@ -79,7 +80,6 @@ class ClientPort:
         self.instance = state.instance if state is not None else ""  # the robot we set up
         self._t = state.t if state is not None else 0.0  # [s] its last simulated time
         self.reconnects = 0  # times the robot came back as the same instance
-        self.leases_retaken = 0  # times the lease ended while away and was taken again
         self.grant = client.lease_grant  # the robot's number of our lease (0: none yet)
 
     def start(self, motion: Motion) -> PortGoal:
@@ -143,7 +143,6 @@ class ClientPort:
             self._say(why)
             return why
         if grant != self.grant:
-            self.leases_retaken += 1
             self._say("the lease ended while this planner was away; nobody took it: resuming")
         self.grant = grant
         return ""
