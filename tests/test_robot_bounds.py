@@ -227,26 +227,24 @@ def test_well_behaved_integral_gain_is_accepted() -> None:
 
 # -- hypothesis over description values -------------------------------------------------------
 
+# a joint's single-number fields, which the property tests draw near their bounds
+_SCALARS = (
+    "d",
+    "a",
+    "mass",
+    "kp",
+    "kd",
+    "ki",
+    "torque_limit",
+    "velocity_limit",
+    "acceleration_limit",
+    "stop_acceleration",
+)
 _FIELDS = [
     ("control", "rate_hz"),
     ("control", "reach_threshold"),
     ("payload", "mass"),
-    *[
-        (f"joint{i}", key)
-        for i in range(6)
-        for key in (
-            "d",
-            "a",
-            "mass",
-            "kp",
-            "kd",
-            "ki",
-            "torque_limit",
-            "velocity_limit",
-            "acceleration_limit",
-            "stop_acceleration",
-        )
-    ],
+    *[(f"joint{i}", key) for i in range(6) for key in _SCALARS],
     *[(f"joint{i}", "inertia") for i in range(6)],
 ]
 
@@ -588,19 +586,6 @@ def test_the_robust_controller_and_the_seed_stay_accepted() -> None:
 # Values drawn near the bounds of what the loader accepts: one field, a link's mass and
 # inertia, a joint's gains near the pole limits (a = kp dt^2, b = kd dt; the PD loop is stable
 # for 0 < a/2 < b < 2), heavy links with strong motors, or many fields at once.
-
-_SCALARS = (
-    "d",
-    "a",
-    "mass",
-    "kp",
-    "kd",
-    "ki",
-    "torque_limit",
-    "velocity_limit",
-    "acceleration_limit",
-    "stop_acceleration",
-)
 
 
 def _near_bounds(draw: st.DrawFn, key: str) -> float:
