@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -242,7 +243,30 @@ def _grid(description: RobotDescription) -> list[np.ndarray]:
     return poses
 
 
-def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
+@dataclass(frozen=True)
+class GridDynamics:
+    """The arm with its payload over `_grid`'s poses, for the motor checks (computed once)."""
+
+    poses: list[np.ndarray]  # (6,) each
+    mass: np.ndarray  # [kg m^2] (N, 6, 6) M(q), symmetric
+    gravity: np.ndarray  # [N m] (N, 6) G(q)
+
+    @classmethod
+    def of(cls, description: RobotDescription) -> GridDynamics:
+        """Build the model once and evaluate it at every pose of the grid."""
+        arm = Arm(description)
+        arm.set_payload(description.payload_mass)
+        model, data = arm.model, arm.data
+        poses = _grid(description)
+        upper = np.array([pin.crba(model, data, q).copy() for q in poses])  # upper triangles
+        mass = np.triu(upper) + np.swapaxes(np.triu(upper, 1), 1, 2)
+        gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in poses])
+        return cls(poses, mass, gravity)
+
+
+def authority_problem(
+    description: RobotDescription, grid: GridDynamics | None = None
+) -> tuple[str, str] | None:
     """(field, why) if some joint's motor cannot take a 1 rad step of every joint at once
     unclipped: sum_j |M_ij(q)| Kp_j (1 rad) > torque_limit_i at a pose of the grid (with the
     payload; gravity is `holding_problem`'s); None if every joint can.
@@ -256,15 +280,11 @@ def authority_problem(description: RobotDescription) -> tuple[str, str] | None:
     heavier than the link before it (near q5 = 0 joints 4 and 6 then share one axis and
     their counter-rotation has only link 5's inertia), and with kp near the pole limits.
     """
-    arm = Arm(description)
-    arm.set_payload(description.payload_mass)
+    grid = grid or GridDynamics.of(description)
     kp = description.column("kp")  # [1/s^2] (6,)
     limit = description.column("torque_limit")  # [N m] (6,)
-    poses = _grid(description)
-    # |M(q)| from CRBA's upper triangles, all poses at once: (N, 6, 6) [kg m^2]
-    upper = np.abs(np.triu([pin.crba(arm.model, arm.data, q).copy() for q in poses]))
-    diagonal = np.diagonal(upper, axis1=1, axis2=2)  # (N, 6)
-    asked = (upper @ kp + np.swapaxes(upper, 1, 2) @ kp - diagonal * kp) * AUTHORITY_STEP
+    poses = grid.poses
+    asked = np.abs(grid.mass) @ kp * AUTHORITY_STEP  # [N m] (N, 6) sum_j |M_ij| kp_j
     worst = asked.max(axis=0)  # [N m] (6,) largest torque asked over the grid
     over = np.flatnonzero(worst > limit)
     if over.size == 0:
@@ -287,7 +307,9 @@ MAX_KICK = 100.0
 _SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))  # (64, 6) step directions
 
 
-def kick_problem(description: RobotDescription) -> tuple[str, str] | None:
+def kick_problem(
+    description: RobotDescription, grid: GridDynamics | None = None
+) -> tuple[str, str] | None:
     """(field, why) if the first tick of some step within the limits has its torques clipped
     so that a joint's speed changes by more than MAX_KICK in that tick; None otherwise.
 
@@ -299,13 +321,8 @@ def kick_problem(description: RobotDescription) -> tuple[str, str] | None:
     grid, for the largest step of each joint (its range, or pi the short way round for an
     unlimited one) in all 64 sign combinations, with the payload.
     """
-    arm = Arm(description)
-    arm.set_payload(description.payload_mass)
-    model, data = arm.model, arm.data
-    poses = _grid(description)
-    upper = np.array([pin.crba(model, data, q).copy() for q in poses])  # (N, 6, 6)
-    mass = np.triu(upper) + np.swapaxes(np.triu(upper, 1), 1, 2)  # [kg m^2] symmetric M(q)
-    gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in poses])
+    grid = grid or GridDynamics.of(description)
+    poses, mass, gravity = grid.poses, grid.mass, grid.gravity
     limit = description.column("torque_limit")  # [N m] (6,)
     span = np.where(description.limited, description.upper - description.lower, np.pi)
     phi = _SIGNS * (description.column("kp") * span)  # [rad/s^2] (64, 6)

@@ -278,12 +278,19 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     )
     # an arm whose motors cannot hold it up against gravity collapses whatever it is told
     # (the model is built from a description, hence the late import)
-    from pickplace.model.arm import authority_problem, holding_problem, kick_problem
+    from pickplace.model.arm import (
+        GridDynamics,
+        authority_problem,
+        holding_problem,
+        kick_problem,
+    )
 
-    for problem_of in (holding_problem, authority_problem, kick_problem):
-        found = problem_of(description)
-        if found is not None:
-            reader.fail(*found)
+    found = holding_problem(description)
+    if found is None:
+        grid = GridDynamics.of(description)  # one model over the grid for both motor checks
+        found = authority_problem(description, grid) or kick_problem(description, grid)
+    if found is not None:
+        reader.fail(*found)
     return description
 
 
