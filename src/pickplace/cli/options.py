@@ -77,8 +77,8 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
         type=bounds.number(bounds.VIEW_FOR),
         default=None,
         metavar="S",
-        help="after the task (replay: at once), serve S seconds, then exit (default: until "
-        "Ctrl-C; the robot: no effect, it runs until Ctrl-C)",
+        help="after the task (replay: at once), serve S seconds, 0 to 86400, then exit "
+        "(default: until Ctrl-C; the robot: no effect, it runs until Ctrl-C)",
     )
 
 

@@ -59,6 +59,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=bounds.number(bounds.WAIT),
         default=5.0,
         metavar="S",
-        help="wall seconds to wait for the robot to appear (default: 5)",
+        help="wall seconds to wait for the robot to appear, > 0 and <= 3600 s (default: 5)",
     )
     status.set_defaults(run=cmd_status)
