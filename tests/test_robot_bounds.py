@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from description_helpers import dump
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from process_helpers import run_cli
@@ -36,30 +37,6 @@ from pickplace.sim.controller import Gains
 SEED = load_description()
 with default_description_path().open("rb") as _f:
     SEED_RAW: dict[str, Any] = tomllib.load(_f)
-
-
-def _value(v: Any) -> str:
-    if isinstance(v, float):
-        return (
-            "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-        )
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    return str(v)
-
-
-def dump(raw: dict[str, Any]) -> str:
-    """The description's shape as TOML: name, [tables], [[joint]]."""
-    lines = [f"name = {_value(raw['name'])}"]
-    for table in ("control", "payload", "rest"):
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {_value(v)}" for k, v in raw[table].items()]
-    for joint in raw["joint"]:
-        lines.append("[[joint]]")
-        lines += [f"{k} = {_value(v)}" for k, v in joint.items()]
-    return "\n".join(lines) + "\n"
 
 
 def with_changes(**changes: Any) -> dict[str, Any]:

@@ -8,21 +8,30 @@ disturbance observer must take that error out: steady-state error near zero.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import re
 import tomllib
 
 import numpy as np
+import pinocchio as pin
 import pytest
+from description_helpers import dump
 
 from pickplace.errors import DescriptionError
+from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import (
     RobotDescription,
+    check_controller,
     default_description_path,
     load_description,
     parse_description,
 )
-from pickplace.sim.closed_loop import ClosedLoop
-from pickplace.sim.plant import PlantOptions
+from pickplace.model.stability import observer_loop_matrix
+from pickplace.sim.closed_loop import ClosedLoop, simulate
+from pickplace.sim.plant import Plant, PlantOptions
+from pickplace.sim.reference import StepReference
 from pickplace.sim.robust_controller import RobustController
 
 HOLD_TICKS = 1000  # 20 s at 50 Hz: the slowest decay, exp(-kd t / 2) on j3, is e^-50 by then
@@ -119,3 +128,106 @@ def test_demo_runs_the_controller_asked_for(tmp_path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert len(err) == 1 and "--controller applies in process" in err[0]
+
+
+def _with_gains(kp: float, kd: float, rate_hz: float, **joint_fields: float) -> RobotDescription:
+    """The shipped arm with every joint's kp, kd (and `joint_fields`) at `rate_hz`, unchecked:
+    the loop below is built from its parts, as the loader's rule is what is under test."""
+    base = load_description()
+    joints = tuple(dataclasses.replace(j, kp=kp, kd=kd, **joint_fields) for j in base.joints)
+    return dataclasses.replace(base, joints=joints, rate_hz=rate_hz)
+
+
+def test_nominal_robust_loop_at_10_hz_takes_the_corner_step() -> None:
+    """Exact model, no clipping, 10 Hz, gains at the natural-frequency bound: with the
+    observer's prediction taken at the tick's start only, the arm's own dynamics changing
+    within a 0.1 s tick read as disturbance and this step diverged at t = 1.40 s (the seed's
+    law ran it cleanly). The trapezoid prediction keeps it a nominal loop."""
+    raw = _raw_shipped()
+    raw["control"].update(rate_hz=10.0, controller="robust")
+    for joint in raw["joint"]:
+        joint.update(kp=16.0, kd=4.8)
+    desc = parse_description(raw)
+    lower = np.where(desc.limited, desc.lower, -np.pi)
+    upper = np.where(desc.limited, desc.upper, np.pi)
+    loop = ClosedLoop(desc, lower.copy())
+    log = simulate(loop, [upper.copy()], hold=math.inf, timeout=2.0)  # raises if it diverges
+    assert np.max(np.abs(log.qd)) < 30.0  # [rad/s] measured 15.1 (diverged: > 1e3)
+
+
+@pytest.mark.parametrize(
+    ("kp", "kd", "rate_hz", "mass_scale"),
+    [(0.2, 6.8, 10.0, 0.5), (0.2, 6.8, 10.0, 2.0), (15.0, 7.5, 50.0, 0.5), (15.0, 7.5, 50.0, 2.0),
+     (16.0, 4.8, 10.0, 0.5), (16.0, 4.8, 10.0, 2.0)],
+)  # fmt: skip
+def test_observer_loop_model_predicts_the_real_loop_under_mass_error(
+    kp: float, kd: float, rate_hz: float, mass_scale: float
+) -> None:
+    """The robust rule's linear model against the real plant and controller: gravity off and
+    torque limits out of the way (neither is what the model is about), a 1e-6 rad offset
+    grows or decays per tick at the predicted pole radius (measured within 0.3 %)."""
+    desc = _with_gains(kp, kd, rate_hz, torque_limit=1e5)
+    predicted = max(abs(np.linalg.eigvals(observer_loop_matrix(kp, kd, desc.dt, 1 / mass_scale))))
+    plant = Plant(desc, desc.rest_q + 1e-6, options=PlantOptions(mass_scale=mass_scale))
+    controller = RobustController(Arm(desc))
+    for arm in (plant.arm, controller.arm):
+        arm.model.gravity = pin.Motion.Zero()
+    reference = StepReference(desc.rest_q.copy(), 0.0)
+    sizes = []  # norm of (q error [rad], qd dt [rad]) after each tick
+    while len(sizes) < 300 and (not sizes or sizes[-1] < 1e-3):
+        sample = reference.sample_tick(plant.t, plant.dt)
+        plant.step(controller.update(plant.q, plant.qd, sample).tau)
+        sizes.append(float(np.linalg.norm(np.r_[plant.q - desc.rest_q, plant.qd * desc.dt])))
+    measured = (sizes[-1] / sizes[-41]) ** (1 / 40)
+    if predicted < 1.0:
+        assert measured == pytest.approx(predicted, rel=0.01)
+    else:  # 1.30 predicted; 1.16 over the window, which still holds the other modes
+        assert measured > 1.1 and sizes[-1] >= 1e-3
+
+
+def test_gains_the_observer_destabilizes_are_refused_for_the_robust_controller(tmp_path, capsys):
+    """kp 0.2, kd 6.8 at 10 Hz: a stable, overdamped seed loop, but the robust controller's
+    loop has pole radius 1.30 when the masses are half the model's. Refused when the file or
+    a flag picks the robust controller, naming the joint, the error and the radius."""
+    from pickplace.cli.main import main
+
+    raw = _raw_shipped()
+    raw["control"]["rate_hz"] = 10.0
+    for joint in raw["joint"]:
+        joint.update(kp=0.2, kd=6.8)
+    seed = parse_description(raw)  # the seed's loop is fine
+    raw["control"]["controller"] = "robust"
+    with pytest.raises(DescriptionError) as refused:
+        parse_description(raw, "robot.toml")
+    assert re.fullmatch(
+        r"robot\.toml: joint\[0\]\.kp/kd: gains kp = 0\.2, kd = 6\.8 at 10 Hz with the robust "
+        r"controller: .*masses are off by x0\.5: pole radius 1\.299\d* >= 1 .*",
+        str(refused.value),
+    ), refused.value
+    with pytest.raises(DescriptionError, match=r"joint\[0\]\.kp/kd"):
+        ClosedLoop(seed, seed.rest_q.copy(), controller=ControllerKind.ROBUST)
+
+    path = tmp_path / "robot.toml"
+    raw["control"]["controller"] = "seed"
+    path.write_text(dump(raw))
+    out = tmp_path / "out"
+    for argv in (
+        ["demo", "--robot", str(path), "--controller", "robust", "--out", str(out)],
+        ["sweep", "--robot", str(path), "--controller", "robust", "--runs", "1", "--out", str(out)],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "with the robust controller" in err, err
+        assert not out.exists()  # refused before any folder
+
+
+def test_the_shipped_gains_suit_the_robust_controller_with_margin() -> None:
+    """Largest pole radius over masses x0.5 to x2: 0.957 on j3 (see the observer model)."""
+    desc = load_description()
+    radii = [
+        max(abs(np.linalg.eigvals(observer_loop_matrix(j.kp, j.kd, desc.dt, g))))
+        for j in desc.joints
+        for g in np.geomspace(0.5, 2.0, 13)
+    ]
+    assert max(radii) < 0.97
+    check_controller(desc, ControllerKind.ROBUST)

@@ -66,6 +66,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--controller applies in process; a remote robot runs the controller "
             "`pickplace robot --controller` was started with"
         )
+    controller_of(args, arm.description)  # unsuited gains are refused before any folder
     fresh = not Path(args.out).exists()
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
     try:
@@ -130,7 +131,7 @@ def _run(
         handle_sigint=True,
         reconnect=args.reconnect,
         progress=lambda line: print(one_line(line), flush=True),  # it quotes the robot
-        controller=controller_of(args),
+        controller=controller_of(args, arm.description),
         record=None if args.record is None else Path(args.record),
         observers=() if view is None else (view,),
         cancel=cancel,

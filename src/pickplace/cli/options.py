@@ -10,6 +10,7 @@ from pickplace.cli import bounds
 from pickplace.cli.security import add_tls_options, tls_from_args
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
+from pickplace.model.description import RobotDescription, check_controller
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -170,6 +171,11 @@ def add_controller_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def controller_of(args: argparse.Namespace) -> ControllerKind | None:
-    """The `--controller` asked for, or None for the description's."""
-    return None if args.controller is None else ControllerKind(args.controller)
+def controller_of(args: argparse.Namespace, description: RobotDescription) -> ControllerKind | None:
+    """The `--controller` asked for, or None for the description's; `DescriptionError` if
+    the description's gains do not suit it (checked here, before anything starts)."""
+    if args.controller is None:
+        return None
+    kind = ControllerKind(args.controller)
+    check_controller(description, kind)
+    return kind

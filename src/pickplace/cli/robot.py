@@ -62,6 +62,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     from pickplace.nodes.system import run_paced, start_robot_side
 
     arm = load_arm(args.robot)
+    controller = controller_of(args, arm.description)
     keys = Keys(args.name)
     if not networked(args):
         raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
@@ -85,7 +86,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         # the nodes talk in process; only the action interface crosses the boundary
         local = LocalBus()
         stack.callback(local.close)
-        side = start_robot_side(local, keys, arm.description, controller=controller_of(args))
+        side = start_robot_side(local, keys, arm.description, controller=controller)
         boundary = NetworkBoundary(local, network, keys)
         sinks: list[Callable[[JointState], None]] = []
         if args.record is not None:

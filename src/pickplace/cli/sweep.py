@@ -9,7 +9,12 @@ import sys
 import tomllib
 
 from pickplace.cli import bounds
-from pickplace.cli.options import add_reference_option, add_robot_option, load_arm
+from pickplace.cli.options import (
+    add_reference_option,
+    add_robot_option,
+    controller_of,
+    load_arm,
+)
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
@@ -118,9 +123,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     pattern = load_pattern(args.pattern, arm)  # checked here, once, with a clear message
     path = resolve_pattern(args.pattern)
     raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    controller = (
-        description.controller if args.controller is None else ControllerKind(args.controller)
-    )
+    controller = controller_of(args, description) or description.controller
     config = SweepConfig(
         description=description,
         pattern_raw=raw,

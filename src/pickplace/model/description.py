@@ -20,7 +20,7 @@ import numpy as np
 from pickplace.errors import DescriptionError
 from pickplace.files import load_toml
 from pickplace.model.controller_kind import ControllerKind
-from pickplace.model.stability import joint_poles
+from pickplace.model.stability import joint_poles, robust_problem
 from pickplace.text import printable
 
 N_JOINTS = 6
@@ -276,6 +276,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
             else DEFAULT_MAX_GOAL_TIMEOUT
         ),
     )
+    check_controller(description, description.controller)
     # an arm whose motors cannot hold it up against gravity collapses whatever it is told
     # (the model is built from a description, hence the late import)
     from pickplace.model.arm import (
@@ -292,6 +293,23 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     if found is not None:
         reader.fail(*found)
     return description
+
+
+def check_controller(description: RobotDescription, kind: ControllerKind) -> None:
+    """Raise `DescriptionError` naming the joint if `description`'s gains do not suit the
+    controller `kind` at its rate. The seed's are checked when the file is read; the robust
+    controller's observer loop must also stay stable when the masses are off
+    (`pickplace.model.stability.robust_problem`), whether the file or a flag picks it."""
+    if kind is not ControllerKind.ROBUST:
+        return
+    for i, joint in enumerate(description.joints):
+        problem = robust_problem(joint.kp, joint.kd, description.dt)
+        if problem is not None:
+            raise DescriptionError(
+                f"{description.source}: joint[{i}].kp/kd: gains kp = {joint.kp:g}, kd = "
+                f"{joint.kd:g} at {description.rate_hz:g} Hz with the robust controller: "
+                f"{problem}"
+            )
 
 
 class _Reader:

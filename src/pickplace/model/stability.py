@@ -26,6 +26,21 @@ continuous pole s = ln(z) / dt, whose damping ratio -Re(s) / |s| says how it rin
 negative real z rings at the Nyquist frequency, and its damping ratio says how fast that
 dies out).
 
+The robust controller (`RobustController`) drops the integral term and subtracts a
+disturbance estimate d: u_k = -Kp x_k - Kd v_k - d_k. Its observer low-pass filters, with
+weight alpha = dt / (T_f + dt) per tick, the acceleration the arm showed beyond the model's
+prediction. On an exact model that difference is zero and d decays on its own (a pole at
+1 - alpha beside the PD poles). The observer exists for the model being wrong, though, and
+then it closes a loop of its own: if the plant accelerates g times what the model predicts
+(g = 1 / the mass error), it measures (g - 1) u_k, so with z = (x, v, d)
+
+    x_{k+1} = x_k + dt v_k + g dt^2 / 2 u_k
+    v_{k+1} = v_k + g dt u_k
+    d_{k+1} = (1 - alpha) d_k + alpha (g - 1) u_k
+
+The loader asks this loop to be stable for every g from 1 / ROBUST_MASS_ERROR to
+ROBUST_MASS_ERROR: high Kd dt at a low rate with a fast observer is what fails.
+
 The poles are those of the linear loop; they say nothing once the loop runs far from it. A
 natural frequency sqrt(Kp) close to the control rate is such a case: the hold then lasts a
 large part of a period, and the loop asks accelerations that the motors, and the computed
@@ -52,6 +67,14 @@ MAX_TIME_CONSTANT = 60.0  # [s] slower: the error would outlast any goal timeout
 # gains at 10 and 50 Hz, 8 step targets each): steps diverge from 0.55-0.6 on; the seed is at
 # 0.077 (50 Hz) and 0.39 at the slowest rate allowed (10 Hz).
 MAX_NATURAL_FREQUENCY_TICK = 0.5
+# [s] the robust controller's observer time constant: 2.5 ticks at the seed's 50 Hz; fast
+# enough to catch a payload while the lift starts, slow enough to average the one-tick
+# prediction error of fast moves
+OBSERVER_TIME_CONSTANT = 0.05
+# the factor the plant's masses may be off by, either way, with the robust controller's loop
+# still stable: twice the +-20 % its sweep is shown to absorb, and then some
+ROBUST_MASS_ERROR = 2.0
+_MASS_ERRORS = np.geomspace(1.0 / ROBUST_MASS_ERROR, ROBUST_MASS_ERROR, 13)  # g, with 1
 
 
 @dataclass(frozen=True)
@@ -137,3 +160,31 @@ def joint_poles(kp: float, kd: float, ki: float, dt: float) -> JointPoles:
     at control period dt [s] (all finite; see the module docstring for the model)."""
     eigenvalues = np.linalg.eigvals(closed_loop_matrix(kp, kd, ki, dt))
     return JointPoles(tuple(complex(z) for z in eigenvalues), dt, math.sqrt(max(kp, 0.0)))
+
+
+def observer_loop_matrix(kp: float, kd: float, dt: float, g: float) -> np.ndarray:
+    """(3, 3) matrix of the robust controller's joint loop on a plant that accelerates g times
+    what the model predicts (the module docstring's z = (x, v, d))."""
+    alpha = dt / (OBSERVER_TIME_CONSTANT + dt)
+    hold = np.array([0.5 * g * dt * dt, g * dt, alpha * (g - 1.0)])  # where u_k goes
+    u = np.array([-kp, -kd, -1.0])  # u_k = -kp x - kd v - d
+    base = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0 - alpha]])
+    return base + np.outer(hold, u)
+
+
+def robust_problem(kp: float, kd: float, dt: float) -> str | None:
+    """Why the robust controller's loop with gains Kp [1/s^2], Kd [1/s] at period dt [s] is
+    refused: unstable for some mass error within ROBUST_MASS_ERROR (naming the pole radius
+    and the error); None if it is stable throughout."""
+    stack = np.array([observer_loop_matrix(kp, kd, dt, g) for g in _MASS_ERRORS])  # (13, 3, 3)
+    radii = np.abs(np.linalg.eigvals(stack)).max(axis=1)  # (13,)
+    worst = int(radii.argmax())
+    radius = float(radii[worst])
+    if radius < MAX_POLE_RADIUS:
+        return None
+    scale = 1.0 / float(_MASS_ERRORS[worst])  # the plant's masses over the model's
+    return (
+        f"the robust controller's loop is unstable when the masses are off by x{scale:.3g}: "
+        f"pole radius {radius:.6g} >= {MAX_POLE_RADIUS:g} (it must stay stable from "
+        f"x{1 / ROBUST_MASS_ERROR:g} to x{ROBUST_MASS_ERROR:g}; lower kd or raise the rate)"
+    )

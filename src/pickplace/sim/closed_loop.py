@@ -15,7 +15,7 @@ import numpy as np
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm, description_of
 from pickplace.model.controller_kind import ControllerKind
-from pickplace.model.description import RobotDescription
+from pickplace.model.description import RobotDescription, check_controller
 from pickplace.sim.controller import ComputedTorqueController, ControlOutput, Gains
 from pickplace.sim.log import SimulationLog
 from pickplace.sim.plant import Plant, PlantOptions
@@ -51,6 +51,7 @@ class ClosedLoop:
         # the controller's own model: it may differ from the plant's (model error, payload)
         model = Arm(description_of(description if controller_robot is None else controller_robot))
         kind = description.controller if controller is None else controller
+        check_controller(description, kind)  # a flag may pick one the file did not
         self.controller: ComputedTorqueController | RobustController
         if kind is ControllerKind.ROBUST:
             self.controller = RobustController(model, gains)

@@ -4,11 +4,18 @@ observer in joint-acceleration space.
 Computed torque on a nominal model turns the arm into six double integrators, qdd = Phi,
 only when the model is right. With wrong masses, an unknown payload or friction the arm
 instead does qdd = Phi + d, where d (rad/s^2, per joint) lumps every mismatch. The observer
-estimates d each tick from what the arm did against what the model predicted for the torque
-actually applied (after saturation):
+estimates d each tick from what the arm did against what the model predicts for the torque
+actually applied (after saturation), both as means over the tick:
 
-    d_meas = (qd_k - qd_{k-1}) / dt - FD_model(q_{k-1}, qd_{k-1}, tau_{k-1})
+    d_meas = (qd_k - qd_{k-1}) / dt - (a_start + a_end) / 2
+    a_start = FD_model(q_{k-1}, qd_{k-1}, tau_{k-1}),  a_end = FD_model(q_k, qd_k, tau_{k-1})
     d_hat += alpha (d_meas - d_hat)          # first-order low-pass, time constant T_f
+
+The model's mean acceleration over the tick is taken by the trapezoid rule. The start value
+alone would count as disturbance what is only the arm's own dynamics changing within the
+held tick (inertia, Coriolis and gravity at the new pose): at 10-25 Hz with gains near the
+natural-frequency bound that error fed back through d_hat and made a nominal arm diverge
+(exact model, no clipping), where the seed's law ran the same steps cleanly.
 
 and the outer loop subtracts it: Phi = qdd* + Kp e + Kd de - d_hat. At rest under a constant
 disturbance d_hat converges to d, so the steady-state error is zero (where the seed's law
@@ -23,12 +30,9 @@ import numpy as np
 import pinocchio as pin
 
 from pickplace.model.arm import Arm
+from pickplace.model.stability import OBSERVER_TIME_CONSTANT
 from pickplace.sim.controller import ControlOutput, Gains
 from pickplace.sim.reference import ReferenceSample
-
-# [s] observer time constant: 2.5 control ticks; fast enough to catch a payload while the
-# lift starts, slow enough to average out the one-tick prediction error of fast moves
-OBSERVER_TIME_CONSTANT = 0.05
 
 
 class RobustController:
@@ -48,8 +52,9 @@ class RobustController:
         self.dt = arm.description.dt
         self.alpha = self.dt / (time_constant + self.dt)  # low-pass weight per tick
         self.estimate = np.zeros(6)  # [rad/s^2] (6,) d_hat
-        self._qd_last: np.ndarray | None = None  # [rad/s] (6,) velocity at the last update
-        self._predicted = np.zeros(6)  # [rad/s^2] (6,) model's acceleration for the last tau
+        # the last tick's start: q [rad], qd [rad/s], the torque held [N m] and the model's
+        # acceleration for it there [rad/s^2], each (6,); None before the first update
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         """A new goal: nothing to forget (the disturbance estimate is the plant's)."""
@@ -57,21 +62,24 @@ class RobustController:
     def update(self, q: np.ndarray, qd: np.ndarray, ref: ReferenceSample) -> ControlOutput:
         """Torque for the measured state (q, qd) and the reference at this tick."""
         g = self.gains
-        if self._qd_last is not None:
-            measured = (qd - self._qd_last) / self.dt  # [rad/s^2] mean over the last tick
-            self.estimate += self.alpha * (measured - self._predicted - self.estimate)
+        model, data = self.arm.model, self.arm.data
+        if self._last is not None:
+            _, qd_start, tau_held, a_start = self._last
+            measured = (qd - qd_start) / self.dt  # [rad/s^2] mean over the last tick
+            a_end = pin.aba(model, data, q, qd, tau_held)  # the model, at the tick's end
+            predicted = 0.5 * (a_start + a_end)
+            self.estimate += self.alpha * (measured - predicted - self.estimate)
         phi = g.kp * (ref.q - q)
         phi += g.kd * (ref.qd - qd)
         phi += ref.qdd
         phi -= self.estimate
-        model, data = self.arm.model, self.arm.data
         tau = pin.rnea(model, data, q, qd, phi)
         limit = g.torque_limit
         saturated = abs(tau) > limit
         if np.count_nonzero(saturated):
             tau = np.minimum(np.maximum(tau, -limit), limit)
-            self._predicted = pin.aba(model, data, q, qd, tau).copy()
+            a_start = pin.aba(model, data, q, qd, tau).copy()
         else:
-            self._predicted = phi  # unclipped, the model's acceleration is Phi exactly
-        self._qd_last = qd
+            a_start = phi  # unclipped, the model's acceleration is Phi exactly
+        self._last = (q, qd, tau, a_start)
         return ControlOutput(tau, saturated)
