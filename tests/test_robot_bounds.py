@@ -23,6 +23,7 @@ from process_helpers import run_cli
 
 from pickplace.cli.main import main as cli_main
 from pickplace.errors import DescriptionError, ExitCode, SimulationDivergedError
+from pickplace.model import arm as arm_module
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
     PHYSICAL_RANGES,
@@ -451,17 +452,23 @@ HEAVY_TOOL = {  # as the fuzz drew it (seed 1, draw 2416)
 }
 
 
-def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match() -> None:
+def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """A 131 kg tool on a 0.3 kg link 5 (inertia 1e-3): near q5 = 0 joints 4 and 6 share an
     axis and their counter-rotation has only link 5's inertia, while each of them moves
     19 kg m^2. The 129 N m of j5 and 511 N m of j6 cannot take a step of every joint at once
     (j5: 440 N m asked); the clipped torques then go into the light counter-rotation and the
-    step diverged in its first tick. With 100 kN m motors the same arm is accepted and its
-    step stays finite: the saturation was the cause."""
+    step diverged in its first tick. With 100 kN m motors the same arm's steps stay finite:
+    the saturation was the cause. (The loader refuses that one too, since: a tool of 19000
+    times its wrist link's inertia is past the held-tick bound, 2.2e3 > 300; the rule is
+    lifted here to show what the motors alone do.)"""
     message = _refusal(HEAVY_TOOL)
     assert message.startswith("robot.toml: joint[4].torque_limit: 129.183 N m cannot follow")
     # the torque named: sum_j |M_ij| kp_j at the worst pose, recomputed from the symmetric M(q)
     strong = {**HEAVY_TOOL, **{f"joint{i}__torque_limit": 1e5 for i in range(6)}}
+    assert _refusal(strong).startswith("robot.toml: joint[5].inertia: one tick (0.02 s)")
+    monkeypatch.setattr(arm_module, "MAX_HELD_TICK_CHANGE", math.inf)
     accepted = parse_description(with_changes(**strong), "robot.toml")  # the same inertias
     arm = Arm(accepted)
     arm.set_payload(accepted.payload_mass)
@@ -751,3 +758,56 @@ def test_the_robot_name_must_be_printable() -> None:
     raw["name"] = "x\x1b[31mred\x07"
     with pytest.raises(DescriptionError, match=r"robot.toml: name: must be printable text"):
         parse_description(raw, "robot.toml")
+
+
+# the attack's arm: a 2.35 kg tool of 25 kg m^2 on wrist links of 0.08 kg (link 5: 3.2e-7
+# kg m^2), motors of 4.7-37 kN m so that no torque is ever clipped, j5 unlimited
+HEAVY_TOOL_LIGHT_WRIST = {
+    "joint3__mass": 0.08002262054794204,
+    "joint3__inertia": [8.785021922428018e-05] * 3,
+    "joint4__mass": 0.08002262054794204,
+    "joint4__inertia": [3.212292544014523e-07] * 3,
+    "joint5__mass": 2.3485021373507022,
+    "joint5__inertia": [25.043592552014648, 15.130534932908752, 25.043592552014648],
+    **{
+        f"joint{i}__torque_limit": limit
+        for i, limit in enumerate((21910.0, 9202.2, 4668.9, 18675.1, 19440.4, 37167.4))
+    },
+    "rest__q": [0.0, 1.4, -1.4, 0.0, 2.2691402207349203, 0.0],
+}
+
+
+def test_a_torque_held_over_a_tick_that_throws_a_light_link_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Accepted before the held-tick rule: no torque is clipped (the first-tick rule sees
+    nothing), yet as q5 nears pi the counter-rotation of joints 4 and 6 has only link 5's
+    3.2e-7 kg m^2 against a tool that needs ~1 kN m, and the torque held for 20 ms throws it:
+    the step diverged at 0.46 s. Refused with the bound, 8.5e4 times the command > 300."""
+    message = _refusal(HEAVY_TOOL_LIGHT_WRIST)
+    assert re.fullmatch(
+        r"robot\.toml: joint\[5\]\.inertia: one tick \(0\.02 s\) of the arm's own motion "
+        r"changes joint 6's acceleration under the held torque by 8\.\d+e\+04 times its "
+        r"largest step command, beyond 300: at q = \[.*\] rad .*",
+        message,
+    ), message
+    monkeypatch.setattr(arm_module, "MAX_HELD_TICK_CHANGE", math.inf)
+    desc = parse_description(with_changes(**HEAVY_TOOL_LIGHT_WRIST), "robot.toml")
+    with pytest.raises(SimulationDivergedError, match=r"at t = 0\.\d+ s"):
+        target = np.array([3.0, 1.4, -1.4, 3.0, 3.14159, -3.0])
+        simulate(ClosedLoop(desc, desc.rest_q.copy()), [target], hold=math.inf, timeout=2.0)
+
+
+def test_a_tool_a_hundred_times_its_wrist_link_stays_accepted() -> None:
+    """A 2 kg tool of 0.1 kg m^2 on the seed's 1e-3 kg m^2 wrist links: a held tick changes
+    its accelerations by 15 times the command (the seed: 1.75), well inside the bound; its
+    step through the aligned wrist runs."""
+    tool = {
+        "joint5__mass": 2.0,
+        "joint5__inertia": [0.1] * 3,
+        **{f"joint{i}__torque_limit": 100.0 for i in (3, 4, 5)},
+    }
+    desc = parse_description(with_changes(**tool), "robot.toml")
+    target = np.array([1.0, 1.2, -1.2, 2.5, -1.0, -2.5])  # q5 from 0 through the alignment
+    log = simulate(ClosedLoop(desc, desc.rest_q.copy()), [target], hold=math.inf, timeout=2.0)
+    assert np.max(np.abs(log.qd)) < 20.0  # [rad/s]

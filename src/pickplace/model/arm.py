@@ -243,6 +243,9 @@ def _grid(description: RobotDescription) -> list[np.ndarray]:
     return poses
 
 
+_SLOPE_STEP = 1e-6  # [rad] forward difference for the slopes of M and G
+
+
 @dataclass(frozen=True)
 class GridDynamics:
     """The arm with its payload over `_grid`'s poses, for the motor checks (computed once)."""
@@ -250,18 +253,28 @@ class GridDynamics:
     poses: list[np.ndarray]  # (6,) each
     mass: np.ndarray  # [kg m^2] (N, 6, 6) M(q), symmetric
     gravity: np.ndarray  # [N m] (N, 6) G(q)
+    # [kg m^2 / rad] (N, 5, 6, 6) and [N m / rad] (N, 5, 6): dM/dq_k and dG/dq_k for joints
+    # k = 2..6 (joint 1 turns the whole arm about the vertical: M and G do not change)
+    mass_slope: np.ndarray
+    gravity_slope: np.ndarray
 
     @classmethod
     def of(cls, description: RobotDescription) -> GridDynamics:
-        """Build the model once and evaluate it at every pose of the grid."""
+        """Build the model once and evaluate it at every pose of the grid (and a forward
+        difference beside each, for the slopes)."""
         arm = Arm(description)
         arm.set_payload(description.payload_mass)
         model, data = arm.model, arm.data
         poses = _grid(description)
-        upper = np.array([pin.crba(model, data, q).copy() for q in poses])  # upper triangles
+        steps = _SLOPE_STEP * np.eye(6)[1:]  # (5, 6) joints 2-6
+        every = [*poses, *(np.asarray(poses)[:, None] + steps).reshape(-1, 6)]
+        upper = np.array([pin.crba(model, data, q).copy() for q in every])  # upper triangles
         mass = np.triu(upper) + np.swapaxes(np.triu(upper, 1), 1, 2)
-        gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in poses])
-        return cls(poses, mass, gravity)
+        gravity = np.array([pin.computeGeneralizedGravity(model, data, q).copy() for q in every])
+        n = len(poses)
+        mass_slope = (mass[n:].reshape(n, 5, 6, 6) - mass[:n, None]) / _SLOPE_STEP
+        gravity_slope = (gravity[n:].reshape(n, 5, 6) - gravity[:n, None]) / _SLOPE_STEP
+        return cls(poses, mass[:n], gravity[:n], mass_slope, gravity_slope)
 
 
 def authority_problem(
@@ -343,4 +356,53 @@ def kick_problem(
         f"{kick[p, s, i]:.3g} rad/s in that tick, beyond {MAX_KICK:g} rad/s: at q = "
         f"{np.round(poses[p], 3).tolist()} rad the clipped torque drives a motion of little "
         "inertia (raise the limit, lower kp, or make the light link heavier)",
+    )
+
+
+# the most the held tick's own motion may change the accelerations, relative to each joint's
+# largest command (`held_tick_problem`). Measured with tools/fuzz_descriptions.py and a
+# heavy-tool family: the seed 1.75, every arm whose step diverged 438 or more (a 25 kg m^2
+# tool on a 3e-7 kg m^2 wrist link: 8.5e4); arms between 300 and 438 ran their steps.
+MAX_HELD_TICK_CHANGE = 300.0
+
+
+def held_tick_problem(
+    description: RobotDescription, grid: GridDynamics | None = None
+) -> tuple[str, str] | None:
+    """(field, why) if one tick of the arm's own motion changes the accelerations of a
+    held torque by more than MAX_HELD_TICK_CHANGE times the largest step command; None
+    otherwise.
+
+    Computed torque holds tau = M(q_k) Phi + G(q_k) for the whole tick while the arm moves
+    on; the acceleration it then gives is off by M^-1 (dM/dq Phi + dG/dq) dq. Where a light
+    link sits between heavy ones (a tool on a near-massless wrist, near q5 = 0 or pi) M^-1
+    is huge in the light motion and a small change of the needed torque throws it, with no
+    torque ever clipped (so `kick_problem` does not see it). Bounded at every pose of the
+    grid, for the largest step of each joint (kp times its range, or pi) in all 64 sign
+    combinations, and a tick of motion of sqrt(kp) times that range per joint (a PD step's
+    speed scale), summed with absolute values over the moving joints.
+    """
+    grid = grid or GridDynamics.of(description)
+    kp = description.column("kp")  # [1/s^2] (6,)
+    span = np.where(description.limited, description.upper - description.lower, np.pi)
+    command = kp * span  # [rad/s^2] (6,) each joint's largest step command
+    phi = _SIGNS * command  # [rad/s^2] (64, 6)
+    moved = (np.sqrt(kp) * span * description.dt)[1:]  # [rad] (5,) joints 2-6 in one tick
+    needed = grid.mass_slope @ phi.T  # [N m / rad] (N, 5, 6, 64) d(M Phi)/dq_k
+    needed += grid.gravity_slope[..., None]  # and dG/dq_k
+    needed *= moved[:, None, None]  # [N m] over one tick's motion of joint k
+    change = np.linalg.inv(grid.mass)[:, None] @ needed  # [rad/s^2] (N, 5, 6, 64)
+    bound = np.abs(change).sum(axis=1)  # [rad/s^2] (N, 6, 64)
+    ratio = bound / command[:, None]
+    worst = float(ratio.max())
+    if worst <= MAX_HELD_TICK_CHANGE:
+        return None
+    p, i, _ = np.unravel_index(int(ratio.argmax()), ratio.shape)
+    return (
+        f"joint[{i}].inertia",
+        f"one tick ({description.dt:g} s) of the arm's own motion changes joint {i + 1}'s "
+        f"acceleration under the held torque by {worst:.3g} times its largest step command, "
+        f"beyond {MAX_HELD_TICK_CHANGE:g}: at q = {np.round(grid.poses[p], 3).tolist()} rad a "
+        "light link sits between heavy ones and the torque held for the tick throws it "
+        "(make the light link heavier, the heavy one lighter, or raise the control rate)",
     )

@@ -282,14 +282,19 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     from pickplace.model.arm import (
         GridDynamics,
         authority_problem,
+        held_tick_problem,
         holding_problem,
         kick_problem,
     )
 
     found = holding_problem(description)
     if found is None:
-        grid = GridDynamics.of(description)  # one model over the grid for both motor checks
-        found = authority_problem(description, grid) or kick_problem(description, grid)
+        grid = GridDynamics.of(description)  # one model over the grid for the motor checks
+        found = (
+            authority_problem(description, grid)
+            or kick_problem(description, grid)
+            or held_tick_problem(description, grid)
+        )
     if found is not None:
         reader.fail(*found)
     return description
