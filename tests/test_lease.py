@@ -47,8 +47,11 @@ from pickplace.comm.messages import (
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import RobotInUseError
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.nodes import lease
 from pickplace.nodes.lease import LEASE_ENDED_MESSAGE, LEASE_TERM, LeaseEnd, LeaseKeeper
-from pickplace.nodes.motion_client import MotionClient
+from pickplace.nodes.motion_client import GoalHandle, MotionClient
+from pickplace.task.client_port import LEASE_LOST, ClientPort, PortGoal
+from pickplace.task.runner import MoveMotion, OutcomeStatus
 
 KEYS = Keys("crane")
 NEAR = (0.4, 0.1, 0.05)  # [m]
@@ -78,6 +81,7 @@ def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
             other.acquire_lease()
         handle = other.send(ActionName.MOVE_TO, MoveToGoal(0.01, 5.0, position=NEAR))
         assert not handle.accepted
+        assert handle.code is ErrorCode.IN_USE  # not BUSY: that is a goal already running
         assert handle.reason == f"robot in use by {harness.client.client_id}"
         refused = _world(
             harness.bus, WorldRequest((BRICK,), other.client_id, other.credential.secret)
@@ -87,6 +91,50 @@ def test_a_second_planner_is_told_who_holds_the_lease(harness: Harness) -> None:
     # the holder is unaffected
     assert harness.client.send(ActionName.MOVE_TO, MoveToGoal(0.01, 5.0, position=NEAR)).accepted
     assert [b.name for b in harness.world((BRICK,)).bricks] == ["b1"]
+
+
+def test_the_port_acts_on_the_refusal_code_not_its_wording(
+    harness: Harness, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The planner's port tells "another planner holds the robot" (IN_USE: the task is over)
+    from "nobody holds the lease" (NO_LEASE: take it and send again) by the code alone: both
+    refusals reworded, it does the same; and a BUSY refusal (a goal already runs) that reads
+    like the in-use one is a plain rejection, not a lost lease."""
+    monkeypatch.setattr(lease, "in_use_message", lambda holder: f"the arm belongs to {holder}")
+    monkeypatch.setattr(lease, "NO_LEASE_MESSAGE", "lease first, please")
+    motion = MoveMotion(MoveToGoal(0.01, 5.0, position=NEAR), "move near")
+    holder = harness.client.client_id
+    with MotionClient(harness.bus, harness.keys) as other:
+        port = ClientPort(other, reconnect=1.0)
+        token = port.start(motion)
+        assert token.handle.code is ErrorCode.IN_USE
+        assert token.handle.reason == f"the arm belongs to {holder}"
+        outcome = port.poll(token, 1.0)
+        assert outcome is not None and outcome.status is OutcomeStatus.ROBOT_GONE
+        assert outcome.code is ErrorCode.IN_USE
+        assert outcome.message == f"{LEASE_LOST}: the arm belongs to {holder}"
+        assert other.lease_grant == 0  # it did not try to take the robot
+
+        # a goal already running refused with words that read like another's lease
+        busy = GoalHandle("g", ActionName.MOVE_TO, motion.goal)
+        busy.code, busy.reason = ErrorCode.BUSY, f"robot in use by {holder}"
+        outcome = port.poll(PortGoal(motion, busy), 1.0)
+        assert outcome is not None and outcome.status is OutcomeStatus.REJECTED
+        assert outcome.code is ErrorCode.BUSY and outcome.message == busy.reason
+
+        # a planner whose lease ended with nobody taking it meanwhile: the reworded
+        # NO_LEASE refusal makes the port take the lease again and send the goal again
+        harness.client.release_lease()
+        port = ClientPort(other, reconnect=1.0)
+        port.grant = first = other.acquire_lease()
+        other.release_lease()
+        token = port.start(motion)
+        assert token.handle.code is ErrorCode.NO_LEASE
+        assert token.handle.reason == "lease first, please"
+        assert port.poll(token, 0.0) is None  # taken, sent again, running
+        assert other.lease_grant == port.grant == first + 1 and token.handle.accepted
+        result = other.wait(token.handle, 20.0)
+        assert result is not None and result.status is GoalStatus.SUCCEEDED
 
 
 def test_the_lease_ends_when_its_holder_goes(harness: Harness) -> None:

@@ -94,7 +94,8 @@ class ErrorCode(enum.Enum):
     SIMULATION_DIVERGED = "simulation_diverged"  # the robot's simulation blew up; it holds
     NOT_ALIVE = "not_alive"  # the client holds no liveliness token
     WRONG_SECRET = "wrong_secret"  # the request's secret does not prove its client id
-    NO_LEASE = "no_lease"  # the client does not hold the robot's lease
+    NO_LEASE = "no_lease"  # the client does not hold the robot's lease, and nobody does
+    IN_USE = "in_use"  # another client holds the robot's lease (the reason names it)
     LEASE_ENDED = "lease_ended"  # aborted: the client's lease ended (not renewed, or given back)
 
 

@@ -10,9 +10,9 @@ not a new grant. It ends when the holder gives it back, its token vanishes
 (the process ended or lost the network), or a term passes without a renewal: a liveliness
 token anyone could declare under a public id cannot keep a vanished holder's lease, only
 its secret can. Only the holder may replace the world or send goals; anyone else is told
-`robot in use by <holder>`, or to take the lease first. The robot side declares the token
-`pickplace/<robot>/alive/lease/<holder>`, so anyone who may watch liveliness (an observer
-too) sees who holds it.
+`robot in use by <holder>` (a goal: code IN_USE), or to take the lease first (NO_LEASE).
+The robot side declares the token `pickplace/<robot>/alive/lease/<holder>`, so anyone who
+may watch liveliness (an observer too) sees who holds it.
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ import enum
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from pickplace.comm.bus import Bus, Closeable, Keys
 from pickplace.comm.credential import proves, unproven_message
-from pickplace.comm.messages import LeaseAction, LeaseRequest, LeaseResponse
+from pickplace.comm.messages import ErrorCode, LeaseAction, LeaseRequest, LeaseResponse
 
 LEASE_TERM = 3.0  # [s] wall: a lease not renewed for this long ends
 CHECK_PERIOD = 0.1  # [s] wall between two looks at the term
@@ -50,9 +51,13 @@ def in_use_message(holder: str) -> str:
     return f"robot in use by {holder}"
 
 
-def is_in_use(reason: str) -> bool:
-    """Whether a refusal's reason is `in_use_message`'s."""
-    return reason.startswith("robot in use by ")
+@dataclass(frozen=True)
+class GoalRefusal:
+    """Why the lease refuses a client's goal: the code the goal is rejected with (NO_LEASE
+    or IN_USE; clients act on it, never on the wording) and the reason for people."""
+
+    code: ErrorCode
+    reason: str
 
 
 class LeaseKeeper:
@@ -99,14 +104,14 @@ class LeaseKeeper:
         """Call `listener(holder, end)` whenever a lease ends."""
         self._listeners.append(listener)
 
-    def goal_refusal(self, client_id: str) -> str:
-        """Why `client_id` may not send goals ("" if it holds the lease)."""
+    def goal_refusal(self, client_id: str) -> GoalRefusal | None:
+        """Why `client_id` may not send goals (None if it holds the lease)."""
         with self._lock:
             if self._holder and self._holder != client_id:
-                return in_use_message(self._holder)
+                return GoalRefusal(ErrorCode.IN_USE, in_use_message(self._holder))
             if not self._holder:
-                return NO_LEASE_MESSAGE
-            return ""
+                return GoalRefusal(ErrorCode.NO_LEASE, NO_LEASE_MESSAGE)
+            return None
 
     def may_change_world(self, client_id: str, secret: str) -> str:
         """Why `client_id` may not replace the world ("" if it holds the lease and `secret`

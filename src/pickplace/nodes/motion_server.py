@@ -15,8 +15,8 @@ Protocol, per action `pickplace/<robot>/action/<name>/...`:
   holds the arm.
 - Identity: a goal or cancel must carry the secret that proves its client id
   (`pickplace.comm.credential`); only the client that sent a goal may cancel it. With a
-  lease keeper, only the lease holder's goals are accepted (NO_LEASE, or BUSY naming the
-  holder).
+  lease keeper, only the lease holder's goals are accepted (NO_LEASE while nobody holds it,
+  IN_USE naming the holder while another client does).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose, validate_pose
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.command_guard import CommandGuard
-from pickplace.nodes.lease import NO_LEASE_MESSAGE, LeaseEnd, LeaseKeeper
+from pickplace.nodes.lease import LeaseEnd, LeaseKeeper
 
 RESULT_RETENTION = 60.0  # [s] wall time a terminal result stays available for a late fetch
 MAX_RESULTS = 1000  # results kept at most, oldest dropped first
@@ -343,11 +343,9 @@ class MotionServer:
                 f"client {request.client_id} holds no liveliness token "
                 f"({self.keys.client_alive(request.client_id)})",
             )
-        refusal = self.lease.goal_refusal(request.client_id) if self.lease is not None else ""
-        if refusal == NO_LEASE_MESSAGE:
-            raise GoalRejectedError(ErrorCode.NO_LEASE, refusal)
-        if refusal:
-            raise GoalRejectedError(ErrorCode.BUSY, refusal)
+        refusal = self.lease.goal_refusal(request.client_id) if self.lease is not None else None
+        if refusal is not None:
+            raise GoalRejectedError(refusal.code, refusal.reason)
         if request.goal_id in self._seen:
             raise GoalRejectedError(
                 ErrorCode.DUPLICATE_GOAL_ID, f"goal id {request.goal_id} was used"

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from pickplace.comm.bus import BusError
 from pickplace.comm.messages import ErrorCode, GoalStatus
 from pickplace.errors import RobotInUseError
-from pickplace.nodes.lease import is_in_use
 from pickplace.nodes.motion_client import GoalHandle, MotionClient
 from pickplace.task.runner import Motion, Outcome, OutcomeStatus
 
@@ -160,11 +159,11 @@ class ClientPort:
         handle = token.handle
         if not handle.accepted and handle.code is ErrorCode.NO_LEASE:
             return self._after_lease_end(token)
-        if not handle.accepted and handle.code is ErrorCode.BUSY and is_in_use(handle.reason):
+        if not handle.accepted and handle.code is ErrorCode.IN_USE:
             # another planner holds the robot now: no motion of ours can run any more
             why = f"{LEASE_LOST}: {handle.reason}"
             self._say(why)
-            return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.BUSY, why)
+            return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.IN_USE, why)
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
             # no answer to the goal: the robot is gone, or going; wait for it, then re-send
             why = self._await_robot(time.monotonic())
