@@ -18,6 +18,7 @@ from pickplace.errors import ConfigError, ExitCode
 def cmd_cancel(args: argparse.Namespace) -> int:
     """Ask a running `pickplace demo` to cancel its task; exit 0 if one was canceled."""
     from pickplace.comm.bus import BusError, Keys, RequestRefusedError
+    from pickplace.comm.link import LINKED
     from pickplace.comm.messages import MessageError, TaskCancelRequest, TaskCancelResponse
 
     if not networked(args):
@@ -36,14 +37,16 @@ def cmd_cancel(args: argparse.Namespace) -> int:
             print(f"pickplace: bad answer from the planner: {exc}", file=sys.stderr)
             return ExitCode.FAILED
         except BusError as exc:
-            why = bus.link_diagnosis() if args.connect else ""
-            if why and not why.startswith("nothing listens"):
+            found = bus.link_diagnosis() if args.connect else LINKED
+            if found.answered:
                 # something is there but no link came up: the endpoint or key set is wrong
-                raise ConfigError(f"no planner of robot {keys.robot!r} answered: {why}") from None
+                raise ConfigError(
+                    f"no planner of robot {keys.robot!r} answered: {found.why}"
+                ) from None
             # nobody there (yet): no planner is running, an outcome rather than bad input
             print(
                 f"pickplace: no planner of robot {keys.robot!r} answered: {exc}"
-                + (f" ({why})" if why else ""),
+                + (f" ({found.why})" if found.why else ""),
                 file=sys.stderr,
             )
             return ExitCode.FAILED

@@ -16,6 +16,7 @@ import re
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from pickplace.comm.link import LINKED, LinkDiagnosis
 from pickplace.comm.messages import ErrorReply
 from pickplace.errors import ConfigError, PickPlaceError
 
@@ -145,10 +146,11 @@ class Bus(abc.ABC):
     def close(self) -> None:
         """Release everything this bus holds."""
 
-    def link_diagnosis(self) -> str:
-        """Why a peer may not have answered, as a phrase for an error line ("" if nothing is
-        known: in process, or a network link is up)."""
-        return ""
+    def link_diagnosis(self) -> LinkDiagnosis:
+        """Why a peer may not have answered: whether anything answered at the connect
+        endpoints, and a phrase for an error line (LINKED in process, or while a network
+        link is up)."""
+        return LINKED
 
     def __enter__(self) -> Bus:
         return self

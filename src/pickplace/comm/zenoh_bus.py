@@ -33,6 +33,7 @@ from pickplace.comm.bus import (
 )
 from pickplace.comm.codec import check, decode, encode
 from pickplace.comm.endpoint import EndpointRole, check_endpoint
+from pickplace.comm.link import LINKED, LinkDiagnosis, LinkFinding
 from pickplace.comm.messages import ErrorReply, MessageError
 from pickplace.comm.security import (
     TlsOptions,
@@ -137,16 +138,16 @@ def _speaks_tls(endpoint: str) -> bool:
     return address is not None and speaks_tls(*address)
 
 
-def _tls_diagnosis(endpoint: str, tls: TlsOptions) -> str:
-    """Why the TLS link to `endpoint` failed, in one phrase ("" if nothing listens)."""
+def _tls_diagnosis(endpoint: str, tls: TlsOptions) -> str | None:
+    """Why the TLS link to `endpoint` failed, in one phrase (None if nothing listens)."""
     address = _host_port(endpoint)
     if address is None:
-        return ""
+        return None
     found = probe(*address, tls)
     detail = f" ({found.detail})" if found.detail else ""
     match found.verdict:
         case TlsVerdict.NO_LISTENER:
-            return ""
+            return None
         case TlsVerdict.NOT_TLS:
             return (
                 f"{endpoint} does not answer a TLS handshake{detail}: is the robot running "
@@ -207,28 +208,34 @@ class ZenohBus(Bus):
         replies = self._session.liveliness().get(pattern, timeout=timeout)
         return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
 
-    def link_diagnosis(self) -> str:
-        """ "" when a link with a peer is up; else what the connect endpoints tell. With TLS
-        a handshake of our own says why (Zenoh opens the session anyway and retries
+    def link_diagnosis(self) -> LinkDiagnosis:
+        """LINKED when a link with a peer is up; else what the connect endpoints tell:
+        NO_SESSION when something answers at one, NOBODY when nothing does. With TLS a
+        handshake of our own says why (Zenoh opens the session anyway and retries
         silently, so it tells nothing)."""
         if self.peer_count() > 0:
-            return ""
+            return LINKED
         endpoints = list(self._options.connect)
         tls = self._options.tls
         if tls is not None:
             found = [why for why in (_tls_diagnosis(e, tls) for e in endpoints) if why]
             if found:
-                return "; ".join(found)
+                return LinkDiagnosis(LinkFinding.NO_SESSION, "; ".join(found))
         listening = [e for e in endpoints if _tcp_open(e)]
         secured = [e for e in listening if e.startswith("tcp/") and _speaks_tls(e)]
         if secured:
-            return (
+            return LinkDiagnosis(
+                LinkFinding.NO_SESSION,
                 f"{', '.join(secured)} speaks TLS: connect with tls/HOST:PORT and --tls DIR "
-                "(the robot runs with --tls)"
+                "(the robot runs with --tls)",
             )
         if listening:
-            return f"something listens at {', '.join(listening)} but no Zenoh session came up"
-        return f"nothing listens at {', '.join(endpoints) or 'no connect endpoint'}"
+            return LinkDiagnosis(
+                LinkFinding.NO_SESSION,
+                f"something listens at {', '.join(listening)} but no Zenoh session came up",
+            )
+        where = ", ".join(endpoints) or "no connect endpoint"
+        return LinkDiagnosis(LinkFinding.NOBODY, f"nothing listens at {where}")
 
     def peer_count(self) -> int:
         """How many Zenoh sessions this one has a link with (0: nothing reached, e.g. a TLS

@@ -72,7 +72,7 @@ class GoalHandle:
 
 def unreached_message(robot: str, wait: float, bus: Bus) -> str:
     """One line for a robot that did not show up; names a failed TLS handshake if so."""
-    why = bus.link_diagnosis()
+    why = bus.link_diagnosis().why
     return f"no robot {robot!r} answered within {wait:g} s" + (f": {why}" if why else "")
 
 
