@@ -122,6 +122,29 @@ def test_move_target_out_of_bounds_is_refused(position: str, capsys) -> None:
     assert "argument z: must be -10 to 10 m" in capsys.readouterr().err
 
 
+# targets inside the flags' bounds that the arm cannot reach: the robot's IK refuses them,
+# and the line names X Y Z, what is out and the bound (the DH table's reach radius
+# a2 + a3 = 0.3 + 0.5 m, height d1 + 0.8 = 1 m, q2 within [pi/6, pi/2])
+UNREACHABLE_TARGETS = [
+    (("2", "0", "0.3"), "is beyond radial reach: ", "exceeds the reach radius a2 + a3 = 0.8 m"),
+    (("0.3", "0", "5"), "is too high: ", "z = 5 m is above the highest reach d1 + a2 + a3 = 1 m"),
+    (("0.2", "0", "0.05"), "needs a joint outside its limits: ", "rad outside [0.5236, 1.571]"),
+]
+
+
+@pytest.mark.parametrize(
+    ("target", "reason", "bound"), UNREACHABLE_TARGETS, ids=["far", "high", "limits"]
+)
+def test_an_unreachable_move_target_names_the_bound_on_one_line(
+    target: tuple[str, ...], reason: str, bound: str
+) -> None:
+    done = run_cli("move", *target)
+    assert_usage_error(done, bound)
+    x, y, z = target
+    assert done.stderr.startswith(f"pickplace: X Y Z: position ({x}, {y}, {z}) m {reason}")
+    assert done.stdout == ""  # refused before anything moved: no goal, no feedback
+
+
 IN_BOUNDS = [
     ("step", "--duration", ["600", "1e-3"], 600.0),
     ("step", "--mass-scale", ["0.01", "100"], 0.01),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -138,6 +139,72 @@ def test_unreachable_positions_say_why(arm, position, reason):
         arm.ik_nearest(T, arm.description.rest_q)
     assert info.value.reason is reason
     assert reason.value in str(info.value)
+
+
+# the bound each refusal names, from the geometry above: reach radii a2 + a3 = 0.8 m and
+# |a2 - a3| = 0.2 m about the shoulder, heights d1 -+ 0.8 m = -0.6 .. 1 m, q2 in [pi/6, pi/2]
+# and q3 in [-2 pi/3, -pi/8] (4 significant digits)
+Q2_LIMITS = "[0.5236, 1.571]"
+Q3_LIMITS = "[-2.094, -0.3927]"
+BOUNDS = {
+    "too-far": ["exceeds the reach radius a2 + a3 = 0.8 m"],
+    "too-far-diagonal": ["exceeds the reach radius a2 + a3 = 0.8 m"],
+    "too-close": ["is below the inner reach radius |a2 - a3| = 0.2 m"],
+    "on-the-axis": ["is below the inner reach radius |a2 - a3| = 0.2 m"],
+    "too-high": ["z = 1.2 m is above the highest reach d1 + a2 + a3 = 1 m"],
+    "too-low": ["z = -0.7 m is below the lowest reach d1 - a2 - a3 = -0.6 m"],
+    "limits-q2": [f"rad outside {Q2_LIMITS}"],
+    "limits-table-near": [f"j2 = -2.041 rad outside {Q2_LIMITS}", f"rad outside {Q3_LIMITS}"],
+    "limits-table-far": [f"rad outside {Q2_LIMITS}", f"rad outside {Q3_LIMITS}"],
+}
+
+
+@pytest.mark.parametrize(
+    ("name", "position"), [(n, p) for n, p, _ in UNREACHABLE], ids=[n for n, _, _ in UNREACHABLE]
+)
+def test_unreachable_positions_name_the_target_and_the_bound(arm, name, position):
+    """One line in the `what: value and bound` form: the position, the reason, then the
+    quantity that is out and the bound it passes."""
+    with pytest.raises(UnreachableError) as info:
+        arm.ik_nearest(_pose(position), arm.description.rest_q)
+    message = str(info.value)
+    assert "\n" not in message
+    x, y, z = position
+    assert message.startswith(
+        f"position ({x:.4g}, {y:.4g}, {z:.4g}) m {info.value.reason.predicate}: "
+    )
+    for bound in BOUNDS[name]:
+        assert bound in message, message
+
+
+@pytest.mark.parametrize(("z", "reason"), [(1.0 + 1e-9, "highest"), (-0.6 - 1e-12, "lowest")])
+def test_a_height_just_past_the_reach_does_not_read_as_on_it(arm, z, reason):
+    with pytest.raises(UnreachableError) as info:
+        arm.ik_nearest(_pose((0.3, 0.0, z)), arm.description.rest_q)
+    found = re.search(rf"z = (\S+) m is \w+ the {reason} reach [^=]+= (\S+) m", str(info.value))
+    assert found is not None, str(info.value)
+    value, bound = float(found[1]), float(found[2])
+    assert value != bound and (value > bound) == (reason == "highest")
+    assert abs(value - z) <= 1e-9 * abs(z)  # printed with the digits that tell it apart
+
+
+def test_a_pose_only_a_limited_wrist_cannot_take_names_that_joint(description):
+    # j5 limited to [-0.5, 0.5] rad: a pose made with q5 = 1.2 (or its flip -1.2) is out
+    joints = list(description.joints)
+    joints[4] = dataclasses.replace(joints[4], lower=-0.5, upper=0.5)
+    arm = Arm(dataclasses.replace(description, joints=tuple(joints)))
+    q = np.array([0.7, 1.0, -1.0, -0.4, 1.2, 2.5])
+    T = arm.fk(q)
+    assert arm.ik(T) == []
+    with pytest.raises(UnreachableError) as info:
+        arm.ik_nearest(T, q)
+    assert info.value.reason is UnreachableReason.JOINT_LIMITS
+    message = str(info.value)
+    assert message.startswith("pose at (")
+    name = description.joints[4].name
+    assert f"{name} = 1.2 rad outside [-0.5, 0.5]" in message
+    assert f"{name} = -1.2 rad outside [-0.5, 0.5]" in message
+    assert description.joints[1].name + " =" not in message  # the arm itself reaches it
 
 
 def test_reference_configuration_must_be_finite(arm):

@@ -47,13 +47,35 @@ class UnreachableReason(enum.Enum):
     TOO_LOW = "too low"
     JOINT_LIMITS = "needs a joint outside its limits"
 
+    @property
+    def predicate(self) -> str:
+        """The reason said of the target: "position (2, 0, 0.2) m" + " is beyond radial reach"."""
+        return _PREDICATES[self]
+
+
+_PREDICATES = {
+    UnreachableReason.NON_FINITE: "is not finite",
+    UnreachableReason.NOT_A_ROTATION: "is not a rigid pose",
+    UnreachableReason.TOO_FAR: "is beyond radial reach",
+    UnreachableReason.TOO_CLOSE: "is too close to the base axis",
+    UnreachableReason.TOO_HIGH: "is too high",
+    UnreachableReason.TOO_LOW: "is too low",
+    UnreachableReason.JOINT_LIMITS: "needs a joint outside its limits",
+}
+
 
 class UnreachableError(PickPlaceError):
-    """No joint configuration within the limits reaches the pose; `reason` says why."""
+    """No joint configuration within the limits reaches the target; `reason` says why.
 
-    def __init__(self, reason: UnreachableReason, detail: str) -> None:
-        super().__init__(f"unreachable: {reason.value}: {detail}")
+    One line in the project's `what: value and bound` form: `subject` names the target
+    ("position (2, 0, 0.2) m"), `detail` the quantity that is out and the bound it passes
+    ("shoulder distance 2.152 m exceeds the reach radius a2 + a3 = 0.8 m").
+    """
+
+    def __init__(self, reason: UnreachableReason, subject: str, detail: str) -> None:
+        super().__init__(f"{subject} {reason.predicate}: {detail}")
         self.reason = reason
+        self.subject = subject
         self.detail = detail
 
 

@@ -76,13 +76,17 @@ def cmd_move(args: argparse.Namespace) -> int:
                 f"robot {keys.robot!r} refused the goal from identity {args.identity!r} "
                 "(its access control allows this identity no goals)"
             )
+        if not handle.accepted and handle.code is ErrorCode.UNREACHABLE:
+            # the robot's IK or command check refused the target: the fault of X Y Z, said
+            # as every bad value is (`what: value and the bound it passes`)
+            print(f"pickplace: X Y Z: {one_line(handle.reason)}", file=sys.stderr)
+            return ExitCode.BAD_INPUT
         if not handle.accepted:
             print(
                 f"pickplace: goal rejected ({handle.code.value}): {one_line(handle.reason)}",
                 file=sys.stderr,
             )
-            bad_goal = handle.code in (ErrorCode.UNREACHABLE, ErrorCode.INVALID_GOAL)
-            return ExitCode.BAD_INPUT if bad_goal else ExitCode.FAILED
+            return ExitCode.BAD_INPUT if handle.code is ErrorCode.INVALID_GOAL else ExitCode.FAILED
         print(
             f"goal {handle.goal_id} accepted: move to ({args.x}, {args.y}, {args.z}) m, "
             f"yaw {args.yaw} rad",

@@ -36,6 +36,20 @@ def _rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _digits(value: float, *bounds: float) -> int:
+    """Significant digits that tell `value` from each of `bounds` apart: 4, or more where
+    rounded alike a value just past its bound would read as on it."""
+    for digits in range(4, 17):
+        if all(f"{value:.{digits}g}" != f"{bound:.{digits}g}" for bound in bounds):
+            return digits
+    return 17  # distinct floats always differ in 17 digits
+
+
+def _position(p: np.ndarray) -> str:
+    """The target position as an error line names it."""
+    return f"position ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m"
+
+
 def validate_pose(T: np.ndarray) -> np.ndarray:
     """`T` as a (4, 4) float array, or `UnreachableError` if it is not a finite rigid pose.
 
@@ -44,10 +58,12 @@ def validate_pose(T: np.ndarray) -> np.ndarray:
     """
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
-        raise UnreachableError(UnreachableReason.NOT_A_ROTATION, f"pose has shape {T.shape}")
+        raise UnreachableError(
+            UnreachableReason.NOT_A_ROTATION, "pose", f"shape {T.shape} is not (4, 4)"
+        )
     rows = T.tolist()
     if not all(math.isfinite(v) for row in rows for v in row):
-        raise UnreachableError(UnreachableReason.NON_FINITE, "pose contains NaN or inf")
+        raise UnreachableError(UnreachableReason.NON_FINITE, "pose", "it holds NaN or inf")
     cols = [[rows[i][j] for i in range(3)] for j in range(3)]  # columns of R
     orthogonality = max(
         abs(sum(a * b for a, b in zip(cols[i], cols[j], strict=True)) - (i == j))
@@ -59,12 +75,16 @@ def validate_pose(T: np.ndarray) -> np.ndarray:
     if orthogonality > ROTATION_TOLERANCE or determinant < 0:
         raise UnreachableError(
             UnreachableReason.NOT_A_ROTATION,
-            f"R^T R differs from I by {orthogonality:.2g}, det R = {determinant:.3g}",
+            "pose",
+            f"R^T R differs from I by {orthogonality:.2g} (at most {ROTATION_TOLERANCE:g}), "
+            f"det R = {determinant:.3g} (must be positive)",
         )
     if max(abs(v - w) for v, w in zip(rows[3], (0.0, 0.0, 0.0, 1.0), strict=True)) > (
         ROTATION_TOLERANCE
     ):
-        raise UnreachableError(UnreachableReason.NOT_A_ROTATION, "last row is not [0, 0, 0, 1]")
+        raise UnreachableError(
+            UnreachableReason.NOT_A_ROTATION, "pose", "its last row is not [0, 0, 0, 1]"
+        )
     return T
 
 
@@ -115,6 +135,7 @@ class CraneIK:
         self._lower = tuple(float(v) for v in self.lower)
         self._upper = tuple(float(v) for v in self.upper)
         self._unlimited = tuple(bool(v) for v in self.unlimited)
+        self._names = tuple(joint.name for joint in j)
 
     # -- position: q1, q2, q3 --------------------------------------------------------------
 
@@ -156,7 +177,7 @@ class CraneIK:
         """
         p = np.asarray(p, dtype=np.float64)
         if p.shape != (3,) or not all(math.isfinite(v) for v in p.tolist()):
-            raise UnreachableError(UnreachableReason.NON_FINITE, f"position {p} is not finite")
+            raise UnreachableError(UnreachableReason.NON_FINITE, "position", f"got {p}")
         x, y, z = p.tolist()
         rho = math.hypot(x, y)
         h = self.s1 * (z - self.d1)
@@ -174,40 +195,67 @@ class CraneIK:
         # explain through the front branch, the way a user pictures the arm reaching
         if not front:
             raise self._out_of_reach(p, rho, h)
-        raise self._limits_error(p, front)
+        raise self._limits_error(_position(p), 0, front)
 
     def _out_of_reach(self, p: np.ndarray, rho: float, h: float) -> UnreachableError:
-        reach, inner = self.a2 + self.a3, abs(self.a2 - self.a3)
-        where = f"position ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m"
-        if h > reach:
-            reason = UnreachableReason.TOO_HIGH if self.s1 > 0 else UnreachableReason.TOO_LOW
-            return UnreachableError(reason, f"{where} is {h - reach:.4g} m beyond vertical reach")
-        if h < -reach:
-            reason = UnreachableReason.TOO_LOW if self.s1 > 0 else UnreachableReason.TOO_HIGH
-            return UnreachableError(reason, f"{where} is {-h - reach:.4g} m beyond vertical reach")
-        distance = math.hypot(rho - self.a1, h)
+        """Why no planar (q2, q3) reaches `p` at all, with the bound it passes."""
+        reach, inner = self.a2 + self.a3, abs(self.a2 - self.a3)  # [m] about the shoulder
+        where = _position(p)
+        z = float(p[2])
+        top, bottom = self.d1 + reach, self.d1 - reach  # [m] whichever way alpha1 turns
+        if z > top:
+            n = _digits(z, top)
+            return UnreachableError(
+                UnreachableReason.TOO_HIGH,
+                where,
+                f"z = {z:.{n}g} m is above the highest reach d1 + a2 + a3 = {top:.{n}g} m",
+            )
+        if z < bottom:
+            n = _digits(z, bottom)
+            return UnreachableError(
+                UnreachableReason.TOO_LOW,
+                where,
+                f"z = {z:.{n}g} m is below the lowest reach d1 - a2 - a3 = {bottom:.{n}g} m",
+            )
+        distance = math.hypot(rho - self.a1, h)  # [m] shoulder to wrist centre
         if distance > reach:
+            n = _digits(distance, reach)
             return UnreachableError(
                 UnreachableReason.TOO_FAR,
-                f"{where}: shoulder distance {distance:.4g} m exceeds {reach:.4g} m",
+                where,
+                f"shoulder distance {distance:.{n}g} m exceeds the reach radius "
+                f"a2 + a3 = {reach:.{n}g} m",
             )
+        n = _digits(distance, inner)
         return UnreachableError(
             UnreachableReason.TOO_CLOSE,
-            f"{where}: shoulder distance {distance:.4g} m is below {inner:.4g} m",
+            where,
+            f"shoulder distance {distance:.{n}g} m is below the inner reach radius "
+            f"|a2 - a3| = {inner:.{n}g} m",
         )
 
-    def _limits_error(self, p: np.ndarray, raw: Sequence[tuple[float, ...]]) -> UnreachableError:
+    def _outside(self, index: int, angle: float) -> str:
+        """`name = angle rad outside [lower, upper]` for a joint `angle` [rad] that `_fit`
+        refuses."""
+        lo, hi = self._lower[index], self._upper[index]
+        n = _digits(angle, lo, hi)
+        return f"{self._names[index]} = {angle:.{n}g} rad outside [{lo:.{n}g}, {hi:.{n}g}]"
+
+    def _limits_error(
+        self, subject: str, first: int, raw: Sequence[tuple[float, ...]]
+    ) -> UnreachableError:
+        """Every solution `raw` (angles of joints `first`, `first` + 1, ...) is refused:
+        name, for each, the joints outside their limits and those limits."""
         needs = []
         for q in raw:
             outside = [
-                f"q{i + 1}={q[i]:.4g} outside [{self.lower[i]:.4g}, {self.upper[i]:.4g}]"
-                for i in range(3)
-                if self._fit(i, q[i]) is None
+                self._outside(first + i, angle)
+                for i, angle in enumerate(q)
+                if self._fit(first + i, angle) is None
             ]
             needs.append(" and ".join(outside))
         return UnreachableError(
-            UnreachableReason.JOINT_LIMITS,
-            f"position ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m needs " + "; or ".join(needs),
+            UnreachableReason.JOINT_LIMITS, subject, "; or ".join(dict.fromkeys(needs))
         )
 
     # -- orientation: q4, q5, q6 -----------------------------------------------------------
@@ -266,19 +314,29 @@ class CraneIK:
                     solutions.append(np.array(q))
         return solutions
 
+    def _wrist_error(self, T: np.ndarray, hint: np.ndarray) -> UnreachableError:
+        """Why pose `T`, which `_solve` found no solution for, is out: its position (raised
+        from `position_solutions`), or else the wrist joints that every way of reaching it
+        needs outside their limits."""
+        wrists = []
+        for q123 in self.position_solutions(T[:3, 3], float(hint[0])):
+            W = self.r03(*q123).T @ T[:3, :3] @ self.rx_alpha6_t
+            wrists += self._wrist(W, float(hint[3]))
+        p = T[:3, 3]
+        return self._limits_error(f"pose at ({p[0]:.4g}, {p[1]:.4g}, {p[2]:.4g}) m", 3, wrists)
+
     def nearest(self, T: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The solution nearest `q_ref` (see `Arm.ik_nearest`)."""
         q_ref = np.asarray(q_ref, dtype=np.float64)
         if q_ref.shape != (6,) or not np.all(np.isfinite(q_ref)):
             raise UnreachableError(
-                UnreachableReason.NON_FINITE, "reference configuration must be 6 finite angles"
+                UnreachableReason.NON_FINITE,
+                "reference configuration",
+                f"expected 6 finite angles, got {q_ref.tolist()}",
             )
         T = validate_pose(T)
         solutions = self._solve(T, q_ref)
         if not solutions:
-            self.position_solutions(T[:3, 3], float(q_ref[0]))  # raises with the reason
-            raise UnreachableError(
-                UnreachableReason.JOINT_LIMITS, "the wrist needs a joint outside its limits"
-            )
+            raise self._wrist_error(T, q_ref)
         shifted = [nearest_equivalent(q, q_ref, self.unlimited) for q in solutions]
         return min(shifted, key=lambda q: float(np.dot(q - q_ref, q - q_ref)))

@@ -109,7 +109,7 @@ class Workspace:
         """
         z = float(z)
         if not math.isfinite(z):
-            raise UnreachableError(UnreachableReason.NON_FINITE, f"height {z} is not finite")
+            raise UnreachableError(UnreachableReason.NON_FINITE, "height", f"got {z}")
         if not self._q1_free:
             raise DescriptionError(
                 f"{self.description.source}: radial_range needs joint 1 without limits"

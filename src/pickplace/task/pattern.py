@@ -325,6 +325,5 @@ def _check_reach(
             arm.ik_nearest(tool_down_pose(point, pose[3]), arm.description.rest_q)
         except UnreachableError as exc:
             raise PatternError(
-                f"{source}: brick {name!r}: {label} out of reach: {what} "
-                f"({point[0]:.3f}, {point[1]:.3f}, {point[2]:.3f}) m is {exc}"
+                f"{source}: brick {name!r}: {label} out of reach: {what}: {exc}"
             ) from None
