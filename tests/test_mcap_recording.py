@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import itertools
-import os
 import signal
 import struct
 import subprocess
@@ -465,18 +464,6 @@ def test_ctrl_c_leaves_a_complete_recording(tmp_path: Path) -> None:
     assert states[-1] == "finished"
     assert len(messages["/joint_states"]) == len(messages["/tf"]) > 10
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.mcap")]
-
-
-@pytest.mark.slow
-def test_killed_run_leaves_no_half_file(tmp_path: Path) -> None:
-    proc = _demo(tmp_path, "--speed", "4")
-    try:
-        _wait_for_line(proc, "-> PLACE", time.monotonic() + 30)
-        os.kill(proc.pid, signal.SIGKILL)  # no handler runs: nothing can finish the file
-        proc.wait(timeout=10)
-    finally:
-        proc.kill()
-    assert not (tmp_path / "run.mcap").exists()  # absent, never a half file
 
 
 def test_a_run_refused_before_it_starts_leaves_no_file(tmp_path: Path, capsys) -> None:

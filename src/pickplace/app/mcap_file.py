@@ -11,22 +11,36 @@ package's reader (checking the CRCs) and rosbags' MCAP reader.
 
 Layout: magic, Header, Schemas, Channels, [Chunk, Message Indexes]..., Data End, summary
 (Schemas, Channels, Statistics, Chunk Indexes), Summary Offsets, Footer, magic.
-The file is written under a hidden temporary name beside `path` and renamed into place by
-`close()`, so `path` is either absent or complete.
+
+Crash safety, as rosbag2's and SQLite's: what was written stays readable. The file is
+written where it will stay, `path` itself, and grows a whole chunk at a time: a chunk closes
+at 1 MiB or after 1 s of log time, goes to the operating system at once, and to the disk
+(fsync) at most a second later. A process killed outright (SIGKILL, a power cut) leaves a
+file that holds everything up to its last complete chunk; the summary, the footer and the
+end magic come only from `close()`, so such a file never looks finished (MCAP readers read
+it as a stream; `pickplace replay` replays it up to there). An existing file at `path` is
+never replaced by a partial one: the new recording is then written beside it as
+`<stem>.partial-<8 hex digits><suffix>` and renamed onto `path` when `close()` has finished
+it; a kill leaves the old file as it was and the partial one, readable, beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import secrets
 import struct
-import tempfile
+import time
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 MAGIC = b"\x89MCAP0\r\n"
-CHUNK_SIZE = 1 << 20  # [bytes] of messages per chunk
+CHUNK_SIZE = 1 << 20  # [bytes] of messages per chunk at most
+CHUNK_SPAN = 1_000_000_000  # [ns] of log time per chunk at most: what a kill can lose
+SYNC_INTERVAL = 1.0  # [s] wall between two fsyncs of closed chunks: what a power cut can lose
+PARTIAL = ".partial-"  # in the name of a recording written beside an existing file
 
 
 class Op:
@@ -72,14 +86,50 @@ class ChannelInfo:
     schema_id: int
 
 
+def _create(path: Path) -> tuple[Path, int]:
+    """Create `path` exclusively (never through a link, never over a file), or, when it
+    exists, a new `<stem>.partial-XXXXXXXX<suffix>` beside it; the name created and its
+    file descriptor, open for writing."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    candidates = [path] + [
+        path.with_name(f"{path.stem}{PARTIAL}{secrets.token_hex(4)}{path.suffix}")
+        for _ in range(16)
+    ]
+    for candidate in candidates:
+        try:
+            fd = os.open(candidate, flags, 0o666)  # the umask applies, as for any file
+        except FileExistsError:
+            continue
+        _sync_folder(candidate.parent)  # the name itself survives a power cut
+        return candidate, fd
+    raise FileExistsError(f"no free name for a partial recording beside {path}")
+
+
+def _sync_folder(folder: Path) -> None:
+    """fsync a folder: a file created or renamed in it keeps its name after a power cut.
+    Best effort: some file systems cannot open or fsync a folder."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 class McapFile:
-    """An MCAP file being written; `close()` finishes it. One thread at a time."""
+    """An MCAP file being written; `close()` finishes it. One thread at a time.
+
+    `writing` is the file on disk: `path` itself, or a partial file beside it when `path`
+    existed (renamed onto `path` by `close()`). After a failed write nothing more is
+    written, not even by `close()`: the file stays as it was, readable up to its last
+    complete chunk, and never gets an end that would make it look finished.
+    """
 
     def __init__(self, path: Path, profile: str, library: str) -> None:
         self.path = path
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        self._tmp = Path(tmp)
+        self.writing, fd = _create(path)
         self._out = os.fdopen(fd, "wb")
+        self._failed = False
         self._schemas: list[bytes] = []  # Schema records, for the summary
         self._channels: list[bytes] = []
         self._chunk = bytearray()
@@ -91,12 +141,36 @@ class McapFile:
         self._sequence = 0
         self._closed = False
         self._data_crc = 0  # CRC-32 of the data section written so far
+        self._synced = time.monotonic()  # [s] of the last fsync
         self._write(MAGIC + _record(Op.HEADER, _string(profile) + _string(library)))
 
+    @property
+    def replaces(self) -> bool:
+        """True if `close()` renames the finished file onto an existing `path`."""
+        return self.writing != self.path
+
     def _write(self, data: bytes) -> None:
-        """Append to the data section (its CRC follows)."""
-        self._out.write(data)
+        """Append to the file (the data section's CRC follows what is written)."""
+        if self._failed:
+            raise OSError(f"an earlier write to {self.writing} failed")
+        try:
+            self._out.write(data)
+        except BaseException:
+            self._failed = True  # a record may be cut: nothing may follow it
+            raise
         self._data_crc = zlib.crc32(data, self._data_crc)
+
+    def flush(self) -> None:
+        """Hand what was written to the operating system (a kill no longer loses it), and
+        to the disk if the last fsync is SYNC_INTERVAL old (a power cut neither)."""
+        try:
+            self._out.flush()
+            if time.monotonic() - self._synced >= SYNC_INTERVAL:
+                os.fsync(self._out.fileno())
+                self._synced = time.monotonic()
+        except BaseException:
+            self._failed = True
+            raise
 
     def add_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Register a schema (e.g. a ros2msg definition); its id (1, 2, ...)."""
@@ -141,8 +215,9 @@ class McapFile:
         )
         chunk += data
         self._counts[channel_id] += 1
-        if offset >= CHUNK_SIZE:
+        if offset >= CHUNK_SIZE or self._chunk_end - self._chunk_start >= CHUNK_SPAN:
             self._flush_chunk()
+            self.flush()
 
     def _flush_chunk(self) -> None:
         if not self._chunk:
@@ -156,20 +231,28 @@ class McapFile:
         head = struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records), crc)
         content = head + _string("") + _U64.pack(len(records)) + records
         chunk_offset = self._out.tell()
-        self._write(_record(Op.CHUNK, content))
-        chunk_length = self._out.tell() - chunk_offset
+        # the chunk and its message indexes in one write: a kill leaves all of it or a cut
+        # record at the end, which readers see as the end of the data
+        tail = b""
         offsets = b""
+        index_offset = chunk_offset + _RECORD.size + len(content)
         for channel_id, entries in self._chunk_index.items():
-            offsets += _U16.pack(channel_id) + _U64.pack(self._out.tell())
+            offsets += _U16.pack(channel_id) + _U64.pack(index_offset + len(tail))
             packed = b"".join(struct.pack("<QQ", t, o) for t, o in entries)
-            self._write(_record(Op.MESSAGE_INDEX, _U16.pack(channel_id) + _map(packed)))
-        index_length = self._out.tell() - chunk_offset - chunk_length
+            tail += _record(Op.MESSAGE_INDEX, _U16.pack(channel_id) + _map(packed))
+        self._write(_record(Op.CHUNK, content) + tail)
         self._chunk_indexes.append(
             _record(
                 Op.CHUNK_INDEX,
-                struct.pack("<QQQQ", self._chunk_start, self._chunk_end, chunk_offset, chunk_length)
+                struct.pack(
+                    "<QQQQ",
+                    self._chunk_start,
+                    self._chunk_end,
+                    chunk_offset,
+                    _RECORD.size + len(content),
+                )
                 + _map(offsets)
-                + _U64.pack(index_length)
+                + _U64.pack(len(tail))
                 + _string("")
                 + _U64.pack(len(records))
                 + _U64.pack(len(records)),
@@ -179,54 +262,74 @@ class McapFile:
         self._chunk_index = {}
 
     def close(self) -> None:
-        """Write the last chunk, the summary and the footer; rename into place. Idempotent."""
+        """Write the last chunk, the summary and the footer (the end magic last, after an
+        fsync of everything before it); rename into place if `path` existed. Idempotent.
+        After a failed write it only closes the file (see the class)."""
         if self._closed:
             return
         self._closed = True
+        out = self._out
         try:
+            if self._failed:
+                return
             self._flush_chunk()
-            out = self._out
-            out.write(_record(Op.DATA_END, _U32.pack(self._data_crc)))
-            summary_start = out.tell()
-            groups: list[tuple[int, int, int]] = []  # opcode, start, length
-            summary_crc = 0
-
-            def write(data: bytes) -> None:
-                nonlocal summary_crc
-                out.write(data)
-                summary_crc = zlib.crc32(data, summary_crc)
-
-            def group(op: int, records: list[bytes]) -> None:
-                if records:
-                    start = out.tell()
-                    write(b"".join(records))
-                    groups.append((op, start, out.tell() - start))
-
-            group(Op.SCHEMA, self._schemas)
-            group(Op.CHANNEL, self._channels)
-            counts = b"".join(_U16.pack(c) + _U64.pack(n) for c, n in self._counts.items())
-            statistics = struct.pack(
-                "<QHIIIIQQ",
-                sum(self._counts.values()),
-                len(self._schemas),
-                len(self._channels),
-                0,  # attachments
-                0,  # metadata
-                len(self._chunk_indexes),
-                self._start,
-                self._end,
-            )
-            group(Op.STATISTICS, [_record(Op.STATISTICS, statistics + _map(counts))])
-            group(Op.CHUNK_INDEX, self._chunk_indexes)
-            offsets_start = out.tell()
-            for op, start, length in groups:
-                write(_record(Op.SUMMARY_OFFSET, struct.pack("<BQQ", op, start, length)))
-            # the summary CRC covers the footer up to itself
-            write(_RECORD.pack(Op.FOOTER, 20) + struct.pack("<QQ", summary_start, offsets_start))
-            out.write(_U32.pack(summary_crc) + MAGIC)
+            self._write(_record(Op.DATA_END, _U32.pack(self._data_crc)))
+            self._write(self._summary(out.tell()))
+            out.flush()
+            os.fsync(out.fileno())  # all of it on disk before the end that says "finished"
+            self._write(MAGIC)
+            out.flush()
+            os.fsync(out.fileno())
             out.close()
-            os.replace(self._tmp, self.path)
+            if self.replaces:
+                os.replace(self.writing, self.path)
+                _sync_folder(self.path.parent)
         except BaseException:
-            self._out.close()
-            self._tmp.unlink(missing_ok=True)
+            self._failed = True
             raise
+        finally:
+            with contextlib.suppress(OSError):  # after a failed write: the first error counts
+                out.close()
+
+    def discard(self) -> None:
+        """Close the file and delete it: for one that holds nothing worth keeping yet (its
+        header could not be written)."""
+        self._closed = self._failed = True
+        with contextlib.suppress(OSError):
+            self._out.close()
+        self.writing.unlink(missing_ok=True)
+
+    def _summary(self, summary_start: int) -> bytes:
+        """The summary section, the summary offsets and the footer, for a summary that
+        starts at byte `summary_start` of the file."""
+        summary = bytearray()
+        groups: list[tuple[int, int, int]] = []  # opcode, start, length
+
+        def group(op: int, records: list[bytes]) -> None:
+            if records:
+                start = summary_start + len(summary)
+                summary.extend(b"".join(records))
+                groups.append((op, start, summary_start + len(summary) - start))
+
+        group(Op.SCHEMA, self._schemas)
+        group(Op.CHANNEL, self._channels)
+        counts = b"".join(_U16.pack(c) + _U64.pack(n) for c, n in self._counts.items())
+        statistics = struct.pack(
+            "<QHIIIIQQ",
+            sum(self._counts.values()),
+            len(self._schemas),
+            len(self._channels),
+            0,  # attachments
+            0,  # metadata
+            len(self._chunk_indexes),
+            self._start,
+            self._end,
+        )
+        group(Op.STATISTICS, [_record(Op.STATISTICS, statistics + _map(counts))])
+        group(Op.CHUNK_INDEX, self._chunk_indexes)
+        offsets_start = summary_start + len(summary)
+        for op, start, length in groups:
+            summary += _record(Op.SUMMARY_OFFSET, struct.pack("<BQQ", op, start, length))
+        # the summary CRC covers the footer up to itself
+        summary += _RECORD.pack(Op.FOOTER, 20) + struct.pack("<QQ", summary_start, offsets_start)
+        return bytes(summary) + _U32.pack(zlib.crc32(summary))

@@ -22,7 +22,9 @@ The messages are packed as CDR from fixed templates (pickplace.app.cdr) and writ
 pickplace.app.mcap_file, both for speed (a tick costs about 20 us here); their definitions are
 rosbags' for ROS 2 Jazzy (data/ros2_jazzy_types.json, made by tools/ros2_types.py, checked
 by the tests), and the tests check the bytes against rosbags' serializer. The file is
-complete whenever the recording is closed, which the demo does on every way out.
+complete whenever the recording is closed, which the demo does on every way out; a process
+killed before that leaves it readable up to its last complete chunk (a second of simulated
+time at most is lost), see pickplace.app.mcap_file.
 """
 
 from __future__ import annotations
@@ -265,6 +267,10 @@ def check_record_path(path: Path) -> Path:
     return path
 
 
+def _why(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
 def type_definitions() -> dict[str, str]:
     """{ROS 2 type: its ros2msg definition} as shipped in data/ros2_jazzy_types.json."""
     text = (
@@ -277,8 +283,10 @@ class McapRecording:
     """The MCAP file of one run being written; methods write one message each (one thread
     at a time).
 
-    `path` is where the finished file goes (replaced if it exists); errors about it are
-    raised here, before anything is written. A recording closed before any message was
+    `path` is where the file goes; errors about it are raised here, before anything is
+    written. It is written in place and stays readable up to its last complete chunk
+    whatever ends the process (pickplace.app.mcap_file); an existing file at `path` is
+    replaced only by a finished recording. A recording closed before any message was
     written leaves no file.
     """
 
@@ -313,6 +321,9 @@ class McapRecording:
     def _open(self) -> McapFile:
         try:
             mcap = McapFile(self.path, "ros2", f"pickplace {__version__}")
+        except OSError as exc:
+            raise ConfigError(f"cannot write {self.path}: {_why(exc)}") from None
+        try:
             definitions = type_definitions()
             schemas = {
                 kind: mcap.add_schema(kind.value, "ros2msg", definitions[kind.value].encode())
@@ -322,9 +333,17 @@ class McapRecording:
                 self._channels[topic] = mcap.add_channel(
                     topic.value, schemas[TOPIC_TYPES[topic]], "cdr"
                 )
+            mcap.flush()  # the header, schemas and channels on disk before the first chunk
         except OSError as exc:
-            raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
+            mcap.discard()  # nothing of the run in it yet
+            raise ConfigError(f"cannot write {mcap.writing}: {_why(exc)}") from None
         return mcap
+
+    @property
+    def writing(self) -> Path | None:
+        """The file being written: `path`, or a partial file beside an existing `path`
+        (None before the first message)."""
+        return None if self._file is None else self._file.writing
 
     # -- context manager --------------------------------------------------------------------
 
@@ -335,14 +354,25 @@ class McapRecording:
         self.close()
 
     def close(self) -> None:
-        """Finish the file (summary, footer) and move it into place; idempotent."""
+        """Finish the file (summary, footer) and, if `path` existed, rename it onto `path`;
+        idempotent. After a failed write the file is only closed: it keeps what it holds,
+        readable up to its last complete chunk, and is not moved onto `path`."""
         if not self._closed:
             self._closed = True
             if self._file is not None:
                 try:
                     self._file.close()
                 except OSError as exc:
-                    raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
+                    raise ConfigError(self._failure(exc)) from None
+
+    def _failure(self, exc: OSError) -> str:
+        """The one line for a write that failed, saying what is left where."""
+        assert self._file is not None
+        writing = self._file.writing
+        kept = f"{writing} keeps what was recorded up to its last complete chunk"
+        if self._file.replaces:
+            kept += f"; {self.path} is as it was"
+        return f"cannot write {writing}: {_why(exc)} ({kept})"
 
     # -- messages ---------------------------------------------------------------------------
 
@@ -353,7 +383,7 @@ class McapRecording:
         try:
             self._file.write(self._channels[topic], ns, data)
         except OSError as exc:
-            raise ConfigError(f"cannot write {self.path}: {exc.strerror}") from None
+            raise ConfigError(self._failure(exc)) from None
         self.counts[topic] += 1
 
     def write_joint_state(self, state: JointState) -> None:
