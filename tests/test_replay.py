@@ -105,22 +105,22 @@ def test_replay_command_writes_the_figures(recorded, tmp_path: Path, capsys) -> 
     assert f"{len(seen.recorder.states)} joint states" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "flipped", "scrambled"])
+@pytest.mark.parametrize("damage", ["cut-in-magic", "garbage", "empty", "scrambled"])
 def test_unreadable_files_are_refused_with_exit_2(
     recorded, tmp_path: Path, capsys, damage: str
 ) -> None:
+    """Not an MCAP file, or a finished one damaged inside (a cut file, what a killed
+    recorder leaves, is replayed as far as it goes: tests/test_recording_crash.py)."""
     path, _, _ = recorded
     data = path.read_bytes()
     bad = tmp_path / "bad.mcap"
-    if damage == "truncated":
-        bad.write_bytes(data[: len(data) // 2])
+    if damage == "cut-in-magic":
+        bad.write_bytes(data[:5])
     elif damage == "garbage":
         bad.write_bytes(np.random.default_rng(5).bytes(4096))
     elif damage == "empty":
         bad.write_bytes(b"")
-    elif damage == "flipped":  # the end magic broken
-        bad.write_bytes(data[:-3] + b"xyz")
-    else:  # 300 bytes in the middle of the first chunk overwritten
+    else:  # 300 bytes in the middle of a chunk overwritten: its CRC no longer matches
         middle = len(data) // 3
         bad.write_bytes(data[:middle] + b"\xff" * 300 + data[middle + 300 :])
     out = tmp_path / "out"
@@ -128,6 +128,25 @@ def test_unreadable_files_are_refused_with_exit_2(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0], err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_damaged_end_replays_every_message_with_exit_1(recorded, tmp_path: Path, capsys) -> None:
+    """The end magic broken: every message is still there (each chunk's CRC checked), so
+    it is replayed whole, and the one line on stderr says the end is not valid."""
+    path, seen, _ = recorded
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(path.read_bytes()[:-3] + b"xyz")
+    out = tmp_path / "out"
+    assert main(["replay", str(bad), "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    (line,) = captured.err.strip().splitlines()
+    t = seen.recorder.states[-1].t
+    assert line == (
+        f"{bad}: recording has every message, to t = {t:.2f} s, but no valid end (summary, "
+        "footer): it was not finished, or its end is damaged"
+    )
+    assert f"{len(seen.recorder.states)} joint states" in captured.out
+    assert sorted(p.name for p in out.iterdir()) == ["joints.png", "scene.png", "torques.png"]
 
 
 def test_missing_file_and_wrong_topics_are_refused(tmp_path: Path, capsys) -> None:

@@ -11,18 +11,23 @@ compression and any definition of the types that has the fields used):
 - /bricks (visualization_msgs/msg/MarkerArray, optional): the last CUBE of each (ns, id)
   is a brick where it ended, each LINE_LIST of namespace "goals" a goal outline.
 The end-effector path comes from the robot description's kinematics (`--robot`).
+
+An unfinished file (its recorder killed before it closed it) is replayed up to its last
+complete chunk (pickplace.app.mcap_reading); `Replay.ending` says how the file ends and
+`Replay.unfinished_note` gives the line that says so.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pickplace.app.mcap_reading import Ending, McapReadError, read_mcap
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
@@ -42,7 +47,6 @@ EXPECTED_TYPES = {
     BRICKS: MARKER_ARRAY_TYPE,
 }
 MARKER_CUBE, MARKER_LINE_LIST = 1, 5
-MAGIC = b"\x89MCAP0\r\n"  # at the start and the end of every complete MCAP file
 GOALS_NS = "goals"
 
 
@@ -58,6 +62,29 @@ class Replay:
     # [s] and every brick then, with its status ("pending", "held", "placed", ...), after
     # each /bricks message
     brick_history: tuple[tuple[float, tuple[tuple[Brick, str], ...]], ...] = ()
+    # how the file ends: anything but FINISHED means its recorder was stopped before it
+    # closed the file, and what is here ends where its last complete chunk does
+    ending: Ending = Ending.FINISHED
+
+    def unfinished_note(self, path: Path) -> str | None:
+        """The one line that says a recording is unfinished and where it ends; None if its
+        file was finished."""
+        t = float(self.log.t[-1])
+        # a file still being written reads the same as one whose recorder was killed
+        stopped = "the recorder was stopped before it finished, or is still writing it"
+        if self.ending is Ending.CUT:
+            return f"{path}: recording ends early at t = {t:.2f} s ({stopped})"
+        if self.ending is Ending.UNREADABLE:
+            return (
+                f"{path}: recording ends early at t = {t:.2f} s ({stopped}; the rest of the "
+                "file is unreadable)"
+            )
+        if self.ending is Ending.NO_END:
+            return (
+                f"{path}: recording has every message, to t = {t:.2f} s, but no valid end "
+                "(summary, footer): it was not finished, or its end is damaged"
+            )
+        return None
 
     def events(self) -> list[tuple[float, str]]:
         """The state changes as the joint figures mark them (SELECT left out, as the demo)."""
@@ -91,53 +118,50 @@ def _vector(values: Sequence[float], order: list[int]) -> list[float]:
 MAX_RECORDING_BYTES = 4 * 2**30  # ~40 hours of a recorded robot at 50 Hz
 
 
-def _read(path: Path) -> dict[str, list[tuple[int, Any]]]:
-    """{topic: [(log time [ns], decoded message)]} of the topics replay uses; ConfigError if
-    the file is not a readable recording."""
-    from mcap.reader import make_reader
+def _read(path: Path) -> tuple[dict[str, list[tuple[int, Any]]], Ending]:
+    """{topic: [(log time [ns], decoded message)]} of the topics replay uses, and how the
+    file ends; ConfigError if the file is not a readable recording."""
     from mcap_ros2.decoder import DecoderFactory
 
-    try:
-        with path.open("rb") as handle:
-            head = handle.read(len(MAGIC))
-            handle.seek(0, 2)
-            size = handle.tell()
-            handle.seek(max(0, size - len(MAGIC)))
-            tail = handle.read()
-    except OSError as exc:
-        raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
-    if head != MAGIC:
-        raise ConfigError(f"{path} is not an MCAP file (no MCAP magic at its start)")
-    if size > MAX_RECORDING_BYTES:  # a reader would walk it all: a crafted sparse file hangs
-        raise ConfigError(
-            f"{path}: {size / 2**30:.1f} GiB, more than the {MAX_RECORDING_BYTES // 2**30} GiB "
-            "replay reads"
-        )
-    if tail != MAGIC or size < 2 * len(MAGIC):
-        raise ConfigError(f"{path} is not a complete MCAP file (no end magic: truncated?)")
     wanted: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in EXPECTED_TYPES}
     wanted["/robot_description"] = []
     try:
-        with path.open("rb") as handle:
-            reader = make_reader(handle, decoder_factories=[DecoderFactory()])
-            for schema, channel, message, decoded in reader.iter_decoded_messages(
-                topics=list(wanted)
-            ):
-                expected = EXPECTED_TYPES.get(channel.topic, STRING_TYPE)
-                if schema is None or schema.name != expected:
-                    got = schema.name if schema is not None else "no schema"
-                    raise ConfigError(f"{path}: {channel.topic} has type {got}, not {expected}")
-                wanted[channel.topic].append((message.log_time, decoded))
-    except ConfigError:
-        raise
+        content = read_mcap(path, wanted, MAX_RECORDING_BYTES)
+    except McapReadError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     except OSError as exc:
         raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
-    except Exception as exc:  # any failure of the reader means "not a readable recording"
+    factory = DecoderFactory()
+    decoders: dict[int, Callable[[bytes], Any]] = {}
+    try:
+        for schema, channel, message in content.messages:
+            expected = EXPECTED_TYPES.get(channel.topic, STRING_TYPE)
+            if schema is None or schema.name != expected:
+                got = schema.name if schema is not None else "no schema"
+                raise ConfigError(f"{path}: {channel.topic} has type {got}, not {expected}")
+            decoder = decoders.get(channel.id)
+            if decoder is None:
+                decoder = factory.decoder_for(channel.message_encoding, schema)
+                if decoder is None:
+                    raise ConfigError(
+                        f"{path}: no ROS 2 decoder for {channel.topic} "
+                        f"({channel.message_encoding!r} messages, {schema.encoding!r} schema)"
+                    )
+                decoders[channel.id] = decoder
+            wanted[channel.topic].append((message.log_time, decoder(message.data)))
+    except ConfigError:
+        raise
+    except Exception as exc:  # any failure of the decoder means "not a readable recording"
         why = str(exc) or type(exc).__name__
         raise ConfigError(f"{path} is not a readable MCAP recording: {why}") from None
     if not wanted[JOINT_STATES]:
+        if content.ending is not Ending.FINISHED:
+            raise ConfigError(
+                f"{path}: no complete {JOINT_STATES} message before the file ends (the "
+                "recorder was stopped before it finished): nothing to replay"
+            )
         raise ConfigError(f"{path} has no {JOINT_STATES} ({JOINT_STATE_TYPE}) messages")
-    return wanted
+    return wanted, content.ending
 
 
 # [rad], [rad/s], [N m]: beyond these a recording is not of an arm (and cannot be plotted)
@@ -158,7 +182,7 @@ def load_recording(path: str | Path, arm: Arm) -> Replay:
 
 
 def _load(path: Path, arm: Arm) -> Replay:
-    topics = _read(path)
+    topics, ending = _read(path)
     wanted = [j.name for j in arm.description.joints]
     states = [m for _, m in topics[JOINT_STATES]]
     order = _order(list(states[0].name), wanted)
@@ -200,7 +224,7 @@ def _load(path: Path, arm: Arm) -> Replay:
     descriptions = topics["/robot_description"]
     urdf = str(descriptions[0][1].data) if descriptions else ""
     history = _brick_history(topics[BRICKS])
-    return Replay(log, tuple(transitions), bricks, goals, urdf, history)
+    return Replay(log, tuple(transitions), bricks, goals, urdf, history, ending)
 
 
 def _status(colour: Any) -> str:

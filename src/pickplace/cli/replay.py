@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from pickplace.cli.options import add_robot_option, add_view_options, load_arm
@@ -10,7 +11,8 @@ from pickplace.errors import ConfigError, ExitCode
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Redraw joints.png, torques.png and scene.png from an MCAP recording."""
+    """Redraw joints.png, torques.png and scene.png from an MCAP recording; exit 1 (with a
+    line on stderr) if the recording is unfinished and so replayed only as far as it goes."""
     from pickplace.app.output import prepare_dir
     from pickplace.app.replay import load_recording, write_figures
 
@@ -27,6 +29,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"{len(replay.transitions)} transitions, {len(replay.bricks)} bricks"
     )
     print(f"wrote {', '.join(str(w) for w in written)}")
+    # an unfinished recording is replayed as far as it goes, which is not the whole run:
+    # the outcome is not all that was asked (exit 1, as a demo with a failed brick)
+    note = replay.unfinished_note(path)
+    if note is not None:
+        print(note, file=sys.stderr, flush=True)
     if args.view:
         import contextlib
         import threading
@@ -42,7 +49,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 threading.Event().wait(args.view_for)  # None: until Ctrl-C
         finally:
             view.close()
-    return ExitCode.OK
+    return ExitCode.OK if note is None else ExitCode.FAILED
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -51,7 +58,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "replay", help="redraw joints.png, torques.png and scene.png from an MCAP recording"
     )
     add_robot_option(replay)
-    replay.add_argument("file", metavar="FILE.mcap", help="a recording (demo --record)")
+    replay.add_argument(
+        "file",
+        metavar="FILE.mcap",
+        help="a recording (demo --record); an unfinished one (its recorder was killed) is "
+        "replayed up to its last complete chunk, with exit 1",
+    )
     replay.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     add_view_options(replay)
     replay.set_defaults(run=cmd_replay)
