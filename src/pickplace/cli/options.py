@@ -42,7 +42,10 @@ def add_record_option(parser: argparse.ArgumentParser) -> None:
         metavar="FILE.mcap",
         default=None,
         help="record the run as MCAP (ROS 2 profile, CDR): joint states, TF, bricks, "
-        "task states and the URDF; Foxglove, Lichtblick and ros2 bag open it",
+        "task states and the URDF; Foxglove, Lichtblick and ros2 bag open it. Written as it "
+        "goes: a killed run leaves it readable up to its last chunk (1 s). An existing "
+        "FILE.mcap is replaced only by a finished recording, written meanwhile as "
+        "FILE.partial-*.mcap",
     )
 
 
