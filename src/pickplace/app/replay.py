@@ -158,7 +158,8 @@ def _read(path: Path) -> tuple[dict[str, list[tuple[int, Any]]], Ending]:
         if content.ending is not Ending.FINISHED:
             raise ConfigError(
                 f"{path}: no complete {JOINT_STATES} message before the file ends (the "
-                "recorder was stopped before it finished): nothing to replay"
+                "recorder was stopped before it finished, or is still writing it): nothing "
+                "to replay"
             )
         raise ConfigError(f"{path} has no {JOINT_STATES} ({JOINT_STATE_TYPE}) messages")
     return wanted, content.ending
