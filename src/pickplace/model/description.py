@@ -203,9 +203,11 @@ def load_description(path: str | Path | None = None) -> RobotDescription:
     (`pickplace.files`); every value must lie in its `PHYSICAL_RANGES` entry (each link's
     radius of gyration too); each joint's gains must give a stable, well-damped discrete
     closed loop sampled often enough at the control rate (`pickplace.model.stability`: the
-    message names the pole radius); and the motors must hold the arm up against gravity and
-    follow a 1 rad step of each joint unclipped (`pickplace.model.arm.holding_problem`,
-    `authority_problem`).
+    message names the pole radius); the motors must hold the arm up against gravity, follow
+    a 1 rad step of each joint unclipped, not throw a joint in a step's first tick, and the
+    torque held over a tick must not throw a light link (`pickplace.model.arm`:
+    `holding_problem`, `authority_problem`, `kick_problem`, `held_tick_problem`); with the
+    robust controller, `check_controller` too.
     """
     path = default_description_path() if path is None else Path(path)
     raw = load_toml(path, "robot description", DescriptionError)
