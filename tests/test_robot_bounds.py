@@ -614,7 +614,9 @@ def _gains_near_limits(draw: st.DrawFn, rate_hz: float) -> dict[str, float]:
 @st.composite
 def descriptions_near_bounds(draw: st.DrawFn) -> dict[str, Any]:
     changes: dict[str, Any] = {}
-    kind = draw(st.sampled_from(["field", "inertia", "gains", "rate-gains", "strong", "many"]))
+    kind = draw(
+        st.sampled_from(["field", "inertia", "gains", "rate-gains", "strong", "tool", "many"])
+    )
     joint = draw(st.integers(0, 5))
     if kind == "field":
         key = draw(st.sampled_from([*_SCALARS, "rate_hz", "payload"]))
@@ -637,6 +639,18 @@ def descriptions_near_bounds(draw: st.DrawFn) -> dict[str, Any]:
             changes[f"joint{i}__inertia"] = _inertia_near_bounds(draw)
         for i in range(6):
             changes[f"joint{i}__torque_limit"] = 10.0 ** draw(st.floats(2.0, 5.0))
+    elif kind == "tool":  # a heavy tool on light wrist links, motors that never clip
+        moment = 10.0 ** draw(st.floats(-1.0, 2.0))  # [kg m^2] the tool's
+        radius = draw(st.floats(0.3, 4.0))  # [m] of gyration, within the 5 m bound
+        changes["joint5__mass"] = moment / radius**2
+        changes["joint5__inertia"] = [moment, moment * draw(st.floats(0.5, 1.0)), moment]
+        for i in (3, 4):
+            changes[f"joint{i}__mass"] = 10.0 ** draw(st.floats(-3.0, -1.0))
+            changes[f"joint{i}__inertia"] = [10.0 ** draw(st.floats(-7.0, -4.0))] * 3
+        for i in range(6):
+            changes[f"joint{i}__torque_limit"] = 10.0 ** draw(st.floats(3.0, 5.0))
+        changes["control__rate_hz"] = draw(st.sampled_from([10.0, 25.0, 50.0, 200.0]))
+        changes["rest__q"] = [0.0, 1.4, -1.4, 0.0, draw(st.floats(-0.3, 0.3)), 0.0]
     else:
         for _ in range(draw(st.integers(2, 8))):
             i = draw(st.integers(0, 5))
@@ -669,10 +683,14 @@ def _accepted_steps_finite_refused_named(raw: dict[str, Any], data: st.DataObjec
     upper = np.where(desc.limited, desc.upper, np.pi)
     far = np.where(upper - desc.rest_q > desc.rest_q - lower, upper, lower)  # the longest step
     fractions = np.array(data.draw(st.lists(st.floats(0, 1), min_size=6, max_size=6)))
+    # through the aligned wrist: q5 to the other side of 0, joints 4 and 6 far round
+    wrist = desc.rest_q + np.array([0.0, 0.0, 0.0, 2.5, 0.0, -2.5])
+    wrist[4] = -math.copysign(1.0, desc.rest_q[4]) * 0.8
     for target in (
         np.clip(desc.rest_q + 0.5, lower, upper),
         far,
         lower + fractions * (upper - lower),
+        np.clip(wrist, lower, upper),
     ):
         loop = ClosedLoop(desc, desc.rest_q.copy())
         log = simulate(loop, [target], hold=math.inf, timeout=2.0)  # raises if it diverges
