@@ -360,9 +360,10 @@ def kick_problem(
 
 
 # the most the held tick's own motion may change the accelerations, relative to each joint's
-# largest command (`held_tick_problem`). Measured with tools/fuzz_descriptions.py and a
-# heavy-tool family: the seed 1.75, every arm whose step diverged 438 or more (a 25 kg m^2
-# tool on a 3e-7 kg m^2 wrist link: 8.5e4); arms between 300 and 438 ran their steps.
+# largest command (`held_tick_problem`). Measured on a hand-made heavy-tool family (~250 arms,
+# steps through the aligned wrist): the seed 1.75, plausible tools 3-16, every arm whose step
+# diverged 438 or more (a 25 kg m^2 tool on a 3e-7 kg m^2 wrist link: 8.5e4). Some arms above
+# 300 still ran (2.2e3): conservative on purpose.
 MAX_HELD_TICK_CHANGE = 300.0
 
 
