@@ -27,6 +27,7 @@ from pickplace.model import arm as arm_module
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
     PHYSICAL_RANGES,
+    PhysicalRange,
     default_description_path,
     load_description,
     parse_description,
@@ -348,6 +349,13 @@ def _diverges(desc: Any, gains: Gains | None = None, target: np.ndarray = DIVERG
     return not all(np.all(np.isfinite(getattr(log, n))) for n in ("q", "qd", "tau", "ee"))
 
 
+def _lift_carried_mass_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    """For a test of a motor rule on an arm the carried-mass rule would refuse first."""
+    monkeypatch.setitem(
+        PHYSICAL_RANGES, "carried_mass_ratio", PhysicalRange(0.0, math.inf, "", "lifted")
+    )
+
+
 def _refusal(changes: dict[str, Any]) -> str:
     with pytest.raises(DescriptionError) as info:
         parse_description(with_changes(**changes), "robot.toml")
@@ -462,7 +470,10 @@ def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match(
     step diverged in its first tick. With 100 kN m motors the same arm's steps stay finite:
     the saturation was the cause. (The loader refuses that one too, since: a tool of 19000
     times its wrist link's inertia is past the held-tick bound, 2.2e3 > 300; the rule is
-    lifted here to show what the motors alone do.)"""
+    lifted here to show what the motors alone do; so is the carried-mass rule, which refuses
+    it first: link 4's 0.3 kg carries 132 kg.)"""
+    assert _refusal(HEAVY_TOOL).startswith("robot.toml: joint[3].mass: 0.3 kg carries 132.2 kg")
+    _lift_carried_mass_rule(monkeypatch)
     message = _refusal(HEAVY_TOOL)
     assert message.startswith("robot.toml: joint[4].torque_limit: 129.183 N m cannot follow")
     # the torque named: sum_j |M_ij| kp_j at the worst pose, recomputed from the symmetric M(q)
@@ -514,7 +525,9 @@ def test_a_first_tick_whose_clipped_torque_throws_a_light_link_is_refused() -> N
     M^-1 times the cut torque times dt, names the clipped joint. With j6's motor strong enough
     the same arm is accepted and its steps stay finite."""
     message = _refusal(LIGHT_LINK_5)
-    assert message.startswith("robot.toml: joint[5].torque_limit: 159.675 N m clips the first")
+    assert message.startswith(
+        "robot.toml: joint[5].torque_limit: 159.675 N m clips a step within the limits"
+    )
     kick = float(message.split("would gain ")[1].split()[0])
     assert kick > 10 * 100.0  # [rad/s] in one tick, the bound being 100
     strong = parse_description(
@@ -726,12 +739,17 @@ WRIST_ALIGNED = {
 }
 
 
-def test_the_pose_that_lines_up_joints_4_and_6_is_checked() -> None:
+def test_the_pose_that_lines_up_joints_4_and_6_is_checked(monkeypatch: pytest.MonkeyPatch) -> None:
     """With j5 limited to [-1, 2.2] rad the grid's three points (-1, 0.6, 2.2) missed q5 = 0,
     where joints 4 and 6 share an axis and only link 5's 2.5 g resist their counter-rotation:
-    accepted, its step from rest diverged at 0.5 s. The grid now has q5 = 0 as well."""
+    accepted, its step from rest diverged at 0.5 s. The grid now has q5 = 0 as well. (The
+    carried-mass rule, later, refuses it first: 2.5 g carrying 38 kg.)"""
+    assert _refusal(WRIST_ALIGNED).startswith("robot.toml: joint[3].mass: 0.0025 kg carries")
+    _lift_carried_mass_rule(monkeypatch)
     message = _refusal(WRIST_ALIGNED)
-    assert message.startswith("robot.toml: joint[3].torque_limit: 800 N m clips the first tick")
+    assert message.startswith(
+        "robot.toml: joint[3].torque_limit: 800 N m clips a step within the limits"
+    )
     q = json.loads(message.split("at q = ")[1].split(" rad")[0])
     assert q[4] == 0.0
     # the same arm past the loader: the attack's step from rest diverges

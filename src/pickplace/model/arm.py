@@ -315,45 +315,85 @@ def authority_problem(
 
 # [rad/s] the most one tick of clipped torque may change a joint's speed: the highest
 # velocity_limit a description may state (the seed: 1.4 rad/s; the fuzz's arms that diverged
-# in their first tick, 1.7e3 rad/s)
+# in their first tick, 1.7e3 rad/s) ...
 MAX_KICK = 100.0
+# [rad/s^2] ... and the acceleration it may give a joint: 100 rad/s in the seed's 20 ms tick.
+# A bound per tick alone loosens with the rate (at 1 kHz it allowed 1e5 rad/s^2; an attack's
+# light-wrist arm at 500 Hz had 4.2e4 and diverged), an acceleration alone at low rates (500
+# rad/s a tick at 10 Hz): both hold.
+MAX_KICK_ACCELERATION = 5000.0
+STEP_SPEED = 1.0 / math.e  # a critically damped PD step's peak speed per sqrt(kp) x its span
 _SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))  # (64, 6) step directions
+
+
+def _coriolis(grid: GridDynamics, velocity: np.ndarray) -> np.ndarray:
+    """[N m] (N, S, 6) C(q, qd) qd at each pose of the grid for each of the S velocities
+    [rad/s] (S, 6), from the Christoffel symbols of the slopes of M:
+    c_i = sum_jk 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) qd_j qd_k."""
+    n = len(grid.poses)
+    slope = np.zeros((n, 6, 6, 6))  # [n, k, i, j] = dM_ij / dq_k
+    slope[:, 1:] = grid.mass_slope
+    # the sum is symmetric in j and k: c_i = sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k
+    symbols = np.transpose(slope, (0, 2, 3, 1)) - 0.5 * slope  # [n, i, j, k]
+    pairs = (velocity[:, :, None] * velocity[:, None, :]).reshape(len(velocity), 36)  # qd_j qd_k
+    return np.swapaxes(symbols.reshape(n, 6, 36) @ pairs.T, 1, 2)  # (N, S, 6)
 
 
 def kick_problem(
     description: RobotDescription, grid: GridDynamics | None = None
 ) -> tuple[str, str] | None:
-    """(field, why) if the first tick of some step within the limits has its torques clipped
-    so that a joint's speed changes by more than MAX_KICK in that tick; None otherwise.
+    """(field, why) if some step within the limits has its torques clipped so that a joint's
+    speed changes in one tick by more than MAX_KICK, or by more than MAX_KICK_ACCELERATION
+    times the tick; None otherwise.
 
-    At the start of a step from rest the controller asks tau = M(q) Phi + G(q) with
-    Phi = kp * step; each joint's torque is clipped to its limit, and the cut torque d gives
-    the accelerations M^-1 d instead of none. Where a clipped joint drives a motion of little
-    inertia (a light link 5 between joints 4 and 6 that move a heavy tool, near q5 = 0), one
-    tick of it throws the arm past any speed it could control. Checked at every pose of the
-    grid, for the largest step of each joint (its range, or pi the short way round for an
-    unlimited one) in all 64 sign combinations, with the payload.
+    The controller asks tau = M(q) Phi + C(q, qd) qd + G(q) with Phi = kp * step; each
+    joint's torque is clipped to its limit, and the cut torque d gives the accelerations
+    M^-1 d instead of none. Where a clipped joint drives a motion of little inertia (a light
+    link 5 between joints 4 and 6 that move a heavy tool, near q5 = 0), one tick of it throws
+    the arm past any speed it could control. Checked at every pose of the grid, for the
+    largest step of each joint (its range, or pi the short way round for an unlimited one) in
+    all 64 sign combinations, with the payload: at the step's start (at rest) and on its way
+    (moving at the step's speed scale, STEP_SPEED sqrt(kp) x span, accelerating or braking),
+    where the Coriolis and centrifugal torques add to what the motors must give.
     """
     grid = grid or GridDynamics.of(description)
     poses, mass, gravity = grid.poses, grid.mass, grid.gravity
     limit = description.column("torque_limit")  # [N m] (6,)
+    kp = description.column("kp")  # [1/s^2] (6,)
+    dt = description.dt
     span = np.where(description.limited, description.upper - description.lower, np.pi)
-    phi = _SIGNS * (description.column("kp") * span)  # [rad/s^2] (64, 6)
-    tau = phi @ np.swapaxes(mass, 1, 2) + gravity[:, None, :]  # [N m] (N, 64, 6): M Phi + G
-    cut = tau - np.clip(tau, -limit, limit)  # [N m] (N, 64, 6)
-    if not np.any(cut):
+    inertial = (_SIGNS * (kp * span)) @ np.swapaxes(mass, 1, 2)  # [N m] (N, 64, 6): M Phi
+    moving = _coriolis(grid, _SIGNS * (STEP_SPEED * np.sqrt(kp) * span))  # [N m] (N, 64, 6)
+    bound = min(MAX_KICK, MAX_KICK_ACCELERATION * dt)  # [rad/s] a tick
+    inverse: np.ndarray | None = None
+    worst: tuple[float, str, int, int, int, np.ndarray] | None = None
+    for where, asked in (
+        ("at its start", inertial),
+        ("on its way, accelerating", inertial + moving),
+        ("on its way, braking", moving - inertial),
+    ):
+        tau = asked + gravity[:, None, :]  # [N m] (N, 64, 6)
+        cut = tau - np.clip(tau, -limit, limit)  # [N m] (N, 64, 6)
+        if not np.any(cut):
+            continue
+        if inverse is None:
+            inverse = np.linalg.inv(mass)  # (N, 6, 6)
+        kick = np.abs(cut @ np.swapaxes(inverse, 1, 2)) * dt  # [rad/s] M^-1 cut dt
+        top = float(kick.max())
+        if top > bound and (worst is None or top > worst[0]):
+            p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
+            worst = (top, where, int(p), int(s), int(i), cut[p, s])
+    if worst is None:
         return None
-    inverse = np.linalg.inv(mass)  # (N, 6, 6)
-    kick = np.abs(cut @ np.swapaxes(inverse, 1, 2)) * description.dt  # [rad/s] M^-1 cut dt
-    if kick.max() <= MAX_KICK:
-        return None
-    p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
-    k = int(np.argmax(np.abs(inverse[p, i] * cut[p, s])))  # the clipped joint that does it
+    assert inverse is not None
+    top, where, p, _, i, cut_here = worst
+    k = int(np.argmax(np.abs(inverse[p, i] * cut_here)))  # the clipped joint that does it
     return (
         f"joint[{k}].torque_limit",
-        f"{limit[k]:g} N m clips the first tick of a step within the limits (kp = "
-        f"{description.column('kp')[k]:g} 1/s^2) so that joint {i + 1} would gain "
-        f"{kick[p, s, i]:.3g} rad/s in that tick, beyond {MAX_KICK:g} rad/s: at q = "
+        f"{limit[k]:g} N m clips a step within the limits {where} (kp = {kp[k]:g} 1/s^2) so "
+        f"that joint {i + 1} would gain {top:.3g} rad/s in one {dt:g} s tick "
+        f"({top / dt:.3g} rad/s^2), beyond {bound:.3g} rad/s ({MAX_KICK:g} rad/s, and "
+        f"{MAX_KICK_ACCELERATION:g} rad/s^2 over the tick): at q = "
         f"{np.round(poses[p], 3).tolist()} rad the clipped torque drives a motion of little "
         "inertia (raise the limit, lower kp, or make the light link heavier)",
     )

@@ -91,6 +91,11 @@ PHYSICAL_RANGES: dict[str, PhysicalRange] = {
     # centre has every moment <= m r^2, so a link of at most 5 m has a radius of gyration of
     # at most 5 m (the seed's largest is 0.10 m; a 0.3 kg wrist with 70 kg m^2 has 15 m).
     "radius_of_gyration": PhysicalRange(0.0, 5.0, "m", "a link of at most 5 m"),
+    # what a link carries (the links beyond it and the payload) over its own mass: a member
+    # that holds a load is at least 1 % of it (the seed's largest: 5.3, link 4 carrying the
+    # wrist and the 1 kg payload). A 9 g forearm carrying 27 kg was accepted by every other
+    # rule, and the clipped base motor's torque, sustained over the step, threw it.
+    "carried_mass_ratio": PhysicalRange(0.0, 100.0, "", "a link carries at most 100x its mass"),
     # Gains: wide on purpose; whether they work at the control rate is judged by the poles.
     "kp": PhysicalRange(1e-3, 1e6, "1/s^2", "a proportional gain"),
     "kd": PhysicalRange(0.0, 1e5, "1/s", "a derivative gain"),
@@ -278,6 +283,7 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
             else DEFAULT_MAX_GOAL_TIMEOUT
         ),
     )
+    _check_carried_masses(reader, description)
     check_controller(description, description.controller)
     # an arm whose motors cannot hold it up against gravity collapses whatever it is told
     # (the model is built from a description, hence the late import)
@@ -300,6 +306,22 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     if found is not None:
         reader.fail(*found)
     return description
+
+
+def _check_carried_masses(reader: _Reader, description: RobotDescription) -> None:
+    """Each link's carried mass (the links beyond it and the payload) within its
+    `carried_mass_ratio` of the link's own."""
+    masses = description.column("mass")  # [kg] (6,)
+    r = PHYSICAL_RANGES["carried_mass_ratio"]
+    for i in range(N_JOINTS):
+        carried = float(masses[i + 1 :].sum()) + description.payload_mass  # [kg]
+        if carried > r.high * masses[i]:
+            reader.fail(
+                f"joint[{i}].mass",
+                f"{masses[i]:g} kg carries {carried:.4g} kg (the links beyond it and the "
+                f"payload), {carried / masses[i]:.3g} times its own mass, beyond {r.high:g} "
+                f"({r.why})",
+            )
 
 
 def check_controller(description: RobotDescription, kind: ControllerKind) -> None:
