@@ -5,6 +5,7 @@ finite; refused => exit 2 and one line)."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
@@ -24,6 +25,7 @@ from process_helpers import run_cli
 from pickplace.cli.main import main as cli_main
 from pickplace.errors import DescriptionError, ExitCode, SimulationDivergedError
 from pickplace.model import arm as arm_module
+from pickplace.model import stability
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
     PHYSICAL_RANGES,
@@ -35,6 +37,7 @@ from pickplace.model.description import (
 from pickplace.model.stability import MIN_DAMPING_RATIO, closed_loop_matrix, joint_poles
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.controller import Gains
+from pickplace.sim.reference import ReferenceKind
 
 SEED = load_description()
 with default_description_path().open("rb") as _f:
@@ -331,7 +334,7 @@ def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
 # The ranges and the poles alone let through arms whose 2 s step diverged (found by
 # tools/fuzz_descriptions.py on the loader before these rules: 207-231 of the ~2150 accepted
 # out of 6000 drawn diverged, seeds 1-3). Four rules close that: a radius of gyration of at
-# most 5 m, a natural frequency of at most 0.5 rad a tick, motors that take a 1 rad step of
+# most 5 m, a natural frequency of at most 0.3 rad a tick, motors that take a 1 rad step of
 # every joint unclipped, and no first tick of a step whose clipped torques change a joint's
 # speed by more than 100 rad/s. The cases below are the ones the fuzz found, then a property
 # test over values drawn near every bound.
@@ -381,7 +384,7 @@ def test_gains_near_the_pole_limit_are_refused_as_too_fast() -> None:
     message = _refusal({"joint0__kp": 1125.5, "joint0__kd": 44.7})
     assert message.startswith("robot.toml: joint[0].kp/kd/ki: ")
     assert "too fast for the control rate" in message
-    assert f"sqrt(kp) = {math.sqrt(1125.5):.4g} rad/s is 0.671 rad a tick > 0.5" in message
+    assert f"sqrt(kp) = {math.sqrt(1125.5):.4g} rad/s is 0.671 rad a tick > 0.3" in message
 
 
 @pytest.mark.parametrize(
@@ -402,13 +405,18 @@ def test_other_gains_the_fuzz_found_are_refused(rate: float, kp: float, kd: floa
     assert "too fast" in message
 
 
-def test_seed_gains_stay_accepted_at_every_rate_in_range() -> None:
-    """sqrt(15) dt = 0.39 rad a tick at 10 Hz, the slowest rate: inside the 0.5 bound."""
-    for rate in (10.0, 50.0, 1000.0):
+def test_seed_gains_are_accepted_from_13_hz() -> None:
+    """sqrt(15) dt = 0.39 rad a tick at 10 Hz, the slowest rate, beyond the 0.3 bound (whole
+    arms near it diverged, the seed's gains with a 2 kg tool at 10 Hz among them); from
+    sqrt(15) / 0.3 = 12.9 Hz on the seed's gains are accepted."""
+    for rate in (13.0, 50.0, 1000.0):
         assert parse_description(with_changes(control__rate_hz=rate), "r.toml").rate_hz == rate
     assert joint_poles(15.0, 7.5, 0.0, 0.1).natural_frequency * 0.1 == pytest.approx(
         0.387, abs=1e-3
     )
+    message = _refusal({"control__rate_hz": 10.0})
+    assert message.startswith("robot.toml: joint[0].kp/kd/ki: ")
+    assert "0.387 rad a tick > 0.3 (fewer than 21 ticks per period)" in message
 
 
 def test_a_wrist_link_with_an_absurd_radius_of_gyration_is_refused() -> None:
@@ -517,13 +525,18 @@ LIGHT_LINK_5 = {  # as the fuzz drew it (seed 4, draw 3100): a 3.3 kg tool on li
 }
 
 
-def test_a_first_tick_whose_clipped_torque_throws_a_light_link_is_refused() -> None:
+def test_a_first_tick_whose_clipped_torque_throws_a_light_link_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """Each motor takes a 1 rad step of every joint (the rule above), but a pi step of j6
     with kp = 428 asks ~310 N m of its 160 N m: the ~150 N m cut goes, at q5 = 0, into the
     counter-rotation of joints 4 and 6 that only the 0.3 kg link 5 resists. The real first
     tick of that step spins the wrist past 1000 rad/s; the loader's estimate of the kick,
     M^-1 times the cut torque times dt, names the clipped joint. With j6's motor strong enough
-    the same arm is accepted and its steps stay finite."""
+    the same arm is accepted and its steps stay finite. (j6's 0.41 rad a tick is refused by
+    the natural-frequency bound too, since it became 0.3; it is put back at 0.5 here.)"""
+    assert "0.414 rad a tick > 0.3" in _refusal(LIGHT_LINK_5)
+    monkeypatch.setattr(stability, "MAX_NATURAL_FREQUENCY_TICK", 0.5)
     message = _refusal(LIGHT_LINK_5)
     assert message.startswith(
         "robot.toml: joint[5].torque_limit: 159.675 N m clips a step within the limits"
@@ -847,3 +860,85 @@ def test_a_tool_a_hundred_times_its_wrist_link_stays_accepted() -> None:
     target = np.array([1.0, 1.2, -1.2, 2.5, -1.0, -2.5])  # q5 from 0 through the alignment
     log = simulate(ClosedLoop(desc, desc.rest_q.copy()), [target], hold=math.inf, timeout=2.0)
     assert np.max(np.abs(log.qd)) < 20.0  # [rad/s]
+
+
+# The second attack's arms (each accepted before today's last rules; each step diverged).
+WRIST_AT_PI = {  # the light-wrist tool above, j5 limited to [pi - 1, pi + 0.6]
+    **HEAVY_TOOL_LIGHT_WRIST,
+    "joint4__lower": math.pi - 1.0,
+    "joint4__upper": math.pi + 0.6,
+    "rest__q": [0.0, 1.4, -1.4, 0.0, 2.5, 0.0],
+}
+FAST_SMOOTH_TOOL = {  # a 2 kg tool, 100 N m wrist motors, and a fast smooth reference
+    "joint5__mass": 2.0,
+    "joint5__inertia": [0.1] * 3,
+    **{f"joint{i}__torque_limit": 100.0 for i in (3, 4, 5)},
+    **{f"joint{i}__velocity_limit": 20.0 for i in range(6)},
+    **{f"joint{i}__acceleration_limit": 200.0 for i in range(6)},
+}
+LIGHT_WRIST_1KHZ = {  # a 2.8 kg tool on a 51 g link 4 at 1 kHz
+    "control__rate_hz": 1000.0,
+    "joint3__mass": 0.05136470631125373,
+    "joint3__inertia": [1.380215485518842e-06] * 3,
+    "joint5__mass": 2.7904461226471495,
+    "joint5__com": [0.0, 0.0, 0.09382831937086644],
+    "joint5__inertia": [2.7081474407614863, 1.438680372484092, 2.7081474407614863],
+    **{
+        f"joint{i}__torque_limit": limit
+        for i, limit in enumerate((748.519, 1869.42, 8101.33, 137.243, 468.402, 205.140))
+    },
+}
+LIGHT_FOREARM = {  # a 9 g forearm under a 24 kg link 5 and a 3.4 kg tool, at 1 kHz
+    "control__rate_hz": 1000.0,
+    "joint2__mass": 0.009180863901186045,
+    "joint2__inertia": [1.9946434375393777e-06] * 3,
+    "joint4__mass": 24.269550988537134,
+    "joint4__com": [0.0, 0.0, -0.08637642880881412],
+    "joint4__inertia": [15.25427714403846, 15.169595260614487, 15.25427714403846],
+    "joint5__mass": 3.3827079018145594,
+    "joint5__com": [0.0, 0.0, -0.11339665724788435],
+    "joint5__inertia": [3.0279129387687793, 2.649709870090054, 3.0279129387687793],
+    **{
+        f"joint{i}__torque_limit": limit
+        for i, limit in enumerate((764.739, 15503.9, 1184.65, 5791.81, 21145.8, 509.283))
+    },
+}
+
+
+@pytest.mark.parametrize(
+    ("changes", "start", "reference", "why"),
+    [
+        (WRIST_AT_PI, "robot.toml: joint[3].inertia: one tick", ReferenceKind.STEP, "q5 = pi"),
+        (FAST_SMOOTH_TOOL, "robot.toml: joint[2].torque_limit: 80 N m clips", ReferenceKind.SMOOTH,
+         "the smooth reference's 20 rad/s"),
+        (LIGHT_WRIST_1KHZ, "robot.toml: joint[3].torque_limit: 137.243 N m clips",
+         ReferenceKind.STEP, "6.8e4 rad/s^2 of clipped acceleration, 68 rad/s a tick"),
+        (LIGHT_FOREARM, "robot.toml: joint[2].mass: 0.00918086 kg carries 28.95 kg",
+         ReferenceKind.STEP, "a forearm carrying 3150 times its mass"),
+    ],
+    ids=["aligned-wrist-at-pi", "fast-smooth-reference", "light-wrist-1kHz", "light-forearm"],
+)  # fmt: skip
+def test_the_second_attacks_arms_are_refused(
+    changes: dict, start: str, reference: ReferenceKind, why: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each was accepted before the rule that refuses it now (`why`: the grid lacked q5 = pi,
+    the kick rule ignored the smooth reference's speeds, bounded only the speed a tick and
+    not the acceleration, and no rule weighed a link against what it carries), and a 2 s move
+    to the far corner (the smooth reference for the fast one) diverged. Lifting every motor
+    and mass rule shows it still does."""
+    assert _refusal(changes).startswith(start)
+    for name in ("MAX_HELD_TICK_CHANGE", "MAX_KICK", "MAX_KICK_ACCELERATION"):
+        monkeypatch.setattr(arm_module, name, math.inf)
+    _lift_carried_mass_rule(monkeypatch)
+    desc = parse_description(with_changes(**changes), "robot.toml")
+    lower = np.where(desc.limited, desc.lower, -np.pi)
+    upper = np.where(desc.limited, desc.upper, np.pi)
+    targets = [upper, lower, np.array([3.0, 1.4, -1.4, 3.0, 3.74, -3.0])]
+    diverged = 0
+    for target in targets:
+        loop = ClosedLoop(desc, desc.rest_q.copy())
+        with contextlib.suppress(SimulationDivergedError):
+            simulate(loop, [np.clip(target, lower, upper)], reference=reference, timeout=2.0)
+            continue
+        diverged += 1
+    assert diverged >= 1, why

@@ -220,16 +220,19 @@ _WRIST_ANGLES = (0.0, math.pi / 3, 2 * math.pi / 3)  # [rad] 2q evenly round the
 
 def _grid(description: RobotDescription) -> list[np.ndarray]:
     """The rest pose and a grid of joints 2-6 (q1 changes no inertia): 3 positions of the
-    shoulder and elbow across their ranges, 3 of each wrist joint (and q5 = 0 inside its
-    range); (6,) each."""
+    shoulder and elbow across their ranges, 3 of each wrist joint (and every multiple of pi
+    inside j5's range); (6,) each."""
     spans = []
     for number, joint in enumerate(description.joints[1:], start=2):
         if math.isfinite(joint.lower) and math.isfinite(joint.upper):
             span = tuple(np.linspace(joint.lower, joint.upper, 3))
-            if number == 5 and joint.lower < 0.0 < joint.upper and 0.0 not in span:
-                # q5 = 0 lines up the axes of joints 4 and 6: their counter-rotation has only
-                # link 5's inertia, the pose where a clipped torque throws the wrist hardest
-                span = (*span, 0.0)
+            if number == 5:
+                # q5 = 0 or pi lines up the axes of joints 4 and 6: their counter-rotation has
+                # only link 5's inertia, the pose where a torque throws the wrist hardest
+                turns = range(
+                    math.ceil(joint.lower / math.pi), math.floor(joint.upper / math.pi) + 1
+                )
+                span = (*span, *(k * math.pi for k in turns if k * math.pi not in span))
             spans.append(span)
         elif len(spans) < 2:
             spans.append(tuple(np.linspace(-np.pi, np.pi, 3)))
@@ -326,6 +329,26 @@ STEP_SPEED = 1.0 / math.e  # a critically damped PD step's peak speed per sqrt(k
 _SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))  # (64, 6) step directions
 
 
+def _largest_motion(
+    description: RobotDescription, step_speed: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """[rad/s^2] (6,) the largest command and [rad/s] (6,) the largest speed a joint may be
+    asked for: the larger of a step's (kp times the joint's span, its range or pi the short
+    way round; `step_speed` sqrt(kp) times that span) and the smooth reference's (its
+    acceleration_limit and velocity_limit)."""
+    kp = description.column("kp")  # [1/s^2]
+    span = np.where(description.limited, description.upper - description.lower, np.pi)
+    command = np.maximum(kp * span, description.column("acceleration_limit"))
+    speed = np.maximum(step_speed * np.sqrt(kp) * span, description.column("velocity_limit"))
+    return command, speed
+
+
+def largest_command(description: RobotDescription) -> np.ndarray:
+    """[rad/s^2] (6,) the largest acceleration command a joint is given: a step's across its
+    whole span, or the smooth reference's acceleration limit, whichever is larger."""
+    return _largest_motion(description, STEP_SPEED)[0]
+
+
 def _coriolis(grid: GridDynamics, velocity: np.ndarray) -> np.ndarray:
     """[N m] (N, S, 6) C(q, qd) qd at each pose of the grid for each of the S velocities
     [rad/s] (S, 6), from the Christoffel symbols of the slopes of M:
@@ -351,19 +374,20 @@ def kick_problem(
     M^-1 d instead of none. Where a clipped joint drives a motion of little inertia (a light
     link 5 between joints 4 and 6 that move a heavy tool, near q5 = 0), one tick of it throws
     the arm past any speed it could control. Checked at every pose of the grid, for the
-    largest step of each joint (its range, or pi the short way round for an unlimited one) in
-    all 64 sign combinations, with the payload: at the step's start (at rest) and on its way
-    (moving at the step's speed scale, STEP_SPEED sqrt(kp) x span, accelerating or braking),
-    where the Coriolis and centrifugal torques add to what the motors must give.
+    largest command of each joint in all 64 sign combinations, with the payload: at the
+    start (at rest) and on the way (moving at the largest speed, accelerating or braking),
+    where the Coriolis and centrifugal torques add to what the motors must give; the command
+    and the speed are a step's (kp x span, STEP_SPEED sqrt(kp) x span) or the smooth
+    reference's (acceleration_limit, velocity_limit), whichever is larger.
     """
     grid = grid or GridDynamics.of(description)
     poses, mass, gravity = grid.poses, grid.mass, grid.gravity
     limit = description.column("torque_limit")  # [N m] (6,)
     kp = description.column("kp")  # [1/s^2] (6,)
     dt = description.dt
-    span = np.where(description.limited, description.upper - description.lower, np.pi)
-    inertial = (_SIGNS * (kp * span)) @ np.swapaxes(mass, 1, 2)  # [N m] (N, 64, 6): M Phi
-    moving = _coriolis(grid, _SIGNS * (STEP_SPEED * np.sqrt(kp) * span))  # [N m] (N, 64, 6)
+    command, speed = _largest_motion(description, STEP_SPEED)
+    inertial = (_SIGNS * command) @ np.swapaxes(mass, 1, 2)  # [N m] (N, 64, 6): M Phi
+    moving = _coriolis(grid, _SIGNS * speed)  # [N m] (N, 64, 6)
     bound = min(MAX_KICK, MAX_KICK_ACCELERATION * dt)  # [rad/s] a tick
     inverse: np.ndarray | None = None
     worst: tuple[float, str, int, int, int, np.ndarray] | None = None
@@ -381,8 +405,8 @@ def kick_problem(
         kick = np.abs(cut @ np.swapaxes(inverse, 1, 2)) * dt  # [rad/s] M^-1 cut dt
         top = float(kick.max())
         if top > bound and (worst is None or top > worst[0]):
-            p, s, i = np.unravel_index(int(kick.argmax()), kick.shape)
-            worst = (top, where, int(p), int(s), int(i), cut[p, s])
+            at = np.unravel_index(int(kick.argmax()), kick.shape)  # (pose, sign, joint)
+            worst = (top, where, int(at[0]), int(at[1]), int(at[2]), cut[at[0], at[1]])
     if worst is None:
         return None
     assert inverse is not None
@@ -419,16 +443,15 @@ def held_tick_problem(
     link sits between heavy ones (a tool on a near-massless wrist, near q5 = 0 or pi) M^-1
     is huge in the light motion and a small change of the needed torque throws it, with no
     torque ever clipped (so `kick_problem` does not see it). Bounded at every pose of the
-    grid, for the largest step of each joint (kp times its range, or pi) in all 64 sign
-    combinations, and a tick of motion of sqrt(kp) times that range per joint (a PD step's
-    speed scale), summed with absolute values over the moving joints.
+    grid, for the largest command of each joint (a step's kp times its range, or pi; or the
+    smooth reference's acceleration_limit) in all 64 sign combinations, and a tick of motion
+    at sqrt(kp) times that range (a PD step's speed scale) or velocity_limit per joint,
+    summed with absolute values over the moving joints.
     """
     grid = grid or GridDynamics.of(description)
-    kp = description.column("kp")  # [1/s^2] (6,)
-    span = np.where(description.limited, description.upper - description.lower, np.pi)
-    command = kp * span  # [rad/s^2] (6,) each joint's largest step command
+    command, speed = _largest_motion(description, 1.0)  # [rad/s^2], [rad/s] (6,) each
     phi = _SIGNS * command  # [rad/s^2] (64, 6)
-    moved = (np.sqrt(kp) * span * description.dt)[1:]  # [rad] (5,) joints 2-6 in one tick
+    moved = (speed * description.dt)[1:]  # [rad] (5,) joints 2-6 in one tick
     needed = grid.mass_slope @ phi.T  # [N m / rad] (N, 5, 6, 64) d(M Phi)/dq_k
     needed += grid.gravity_slope[..., None]  # and dG/dq_k
     needed *= moved[:, None, None]  # [N m] over one tick's motion of joint k

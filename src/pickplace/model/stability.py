@@ -46,7 +46,7 @@ natural frequency sqrt(Kp) close to the control rate is such a case: the hold th
 large part of a period, and the loop asks accelerations that the motors, and the computed
 torque's decoupling of the joints, cannot deliver within a tick. The loop must sample each
 natural period many times (digital control's usual rule of thumb is 10-30 samples per period
-of the closed loop); the bound below asks ~13.
+of the closed loop); the bound below asks ~21.
 """
 
 from __future__ import annotations
@@ -63,10 +63,12 @@ MAX_POLE_RADIUS = 1.0  # a pole on or outside the unit circle: the error grows (
 MIN_DAMPING_RATIO = 0.3  # below: a step overshoots by more than ~37 % and rings (badly damped)
 MAX_TIME_CONSTANT = 60.0  # [s] slower: the error would outlast any goal timeout (10 s default)
 # [rad per tick] sqrt(Kp) dt: the PD loop's natural frequency times the control period, at most
-# 2 pi / 0.5 ~ 13 ticks per natural period. Measured (tools/fuzz_descriptions.py, one joint's
-# gains at 10 and 50 Hz, 8 step targets each): steps diverge from 0.55-0.6 on; the seed is at
-# 0.077 (50 Hz) and 0.39 at the slowest rate allowed (10 Hz).
-MAX_NATURAL_FREQUENCY_TICK = 0.5
+# 0.3, i.e. at least 2 pi / 0.3 ~ 21 ticks per natural period, the middle of digital control's
+# 10-30. One joint alone diverged from 0.55-0.6 on (tools/fuzz_descriptions.py), but whole arms
+# with several joints near the bound, at 10-25 Hz and with an exact model, diverged from 0.38
+# on (an attack's family: 5 of ~490 accepted at the old 0.5), and so did the seed's gains at
+# 10 Hz (0.39) carrying a 2 kg tool. The seed is at 0.077 (50 Hz); its gains need 13 Hz.
+MAX_NATURAL_FREQUENCY_TICK = 0.3
 # [s] the robust controller's observer time constant: 2.5 ticks at the seed's 50 Hz; fast
 # enough to catch a payload while the lift starts, slow enough to average the one-tick
 # prediction error of fast moves
