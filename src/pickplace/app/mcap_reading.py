@@ -8,6 +8,13 @@ first record that is cut off or unreadable. Chunks are read whole with their CRC
 so a cut or damaged chunk gives no message at all, never part of one. How the file ends is
 reported (`Ending`), so that a caller can say the truth about it.
 
+Whenever the Data End record is there (finished files, and unfinished ones cut after it),
+the data section's CRC it holds is checked (the seeking reader checks only the chunks'
+CRCs): a data section that does not match it is damaged, not cut, and is refused as a
+damaged finished file is, since what a crash leaves never has a wrong CRC (the writer
+syncs everything before it writes that record's file end). A CRC of 0 means "not
+computed" (MCAP specification) and is not checked.
+
 Errors of reading raise `McapReadError` with the reason (a clause to follow "<file>: ");
 the messages are returned raw (schema, channel, message) for the caller to decode.
 """
@@ -16,7 +23,10 @@ from __future__ import annotations
 
 import enum
 import io
+import os
+import stat
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +37,8 @@ _RECORD = struct.Struct("<BQ")  # opcode, content length
 _FOOTER = 0x02
 _DATA_END = 0x0F
 _FOOTER_LENGTH = 20  # [bytes] summary start, summary offset start, summary CRC
+_DATA_END_LENGTH = 4  # [bytes] the data section's CRC
+_CRC_BLOCK = 1 << 20  # [bytes] read at a time to compute a CRC
 
 
 class McapReadError(Exception):
@@ -59,6 +71,45 @@ def _finished(handle: IO[bytes], size: int) -> bool:
     handle.seek(size - end)
     tail = handle.read(end)
     return tail[-len(MAGIC) :] == MAGIC and _RECORD.unpack_from(tail) == (_FOOTER, _FOOTER_LENGTH)
+
+
+def _data_end(handle: IO[bytes], size: int) -> int | None:
+    """Where the Data End record of a finished file starts [byte offset], from its footer:
+    the record just before the summary (or, without one, before the summary offsets or the
+    footer); None if there is no Data End record there."""
+    footer = size - len(MAGIC) - _FOOTER_LENGTH - _RECORD.size
+    handle.seek(footer + _RECORD.size)
+    summary_start, offsets_start = struct.unpack("<QQ", handle.read(16))
+    end = summary_start or offsets_start or footer
+    start = end - _RECORD.size - _DATA_END_LENGTH
+    if not len(MAGIC) <= start <= footer:
+        return None
+    handle.seek(start)
+    if _RECORD.unpack(handle.read(_RECORD.size)) != (_DATA_END, _DATA_END_LENGTH):
+        return None
+    return start
+
+
+def _check_data_crc(handle: IO[bytes], data_end: int) -> None:
+    """McapReadError if the CRC in the Data End record at `data_end` [byte offset] is not
+    0 and not that of the bytes before it (the magic, the header, every data record)."""
+    handle.seek(data_end + _RECORD.size)
+    (stored,) = struct.unpack("<I", handle.read(_DATA_END_LENGTH))
+    if stored == 0:
+        return  # its writer did not compute one
+    handle.seek(0)
+    crc, left = 0, data_end
+    while left:
+        block = handle.read(min(left, _CRC_BLOCK))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        left -= len(block)
+    if crc != stored:
+        raise McapReadError(
+            "damaged: its data section does not match the CRC in its Data End record "
+            f"(computed 0x{crc:08x}, stored 0x{stored:08x})"
+        )
 
 
 def _data_extent(handle: IO[bytes], size: int) -> tuple[int, Ending]:
@@ -108,6 +159,10 @@ def _stream(
     from mcap.reader import NonSeekingReader
 
     extent, ending = _data_extent(handle, size)
+    if ending is Ending.NO_END and size - extent >= _RECORD.size + _DATA_END_LENGTH:
+        handle.seek(extent)
+        if _RECORD.unpack(handle.read(_RECORD.size)) == (_DATA_END, _DATA_END_LENGTH):
+            _check_data_crc(handle, extent)
     handle.seek(0)
     reader = NonSeekingReader(io.BufferedReader(_Prefix(handle, extent)), validate_crcs=True)
     messages: list[tuple[Any, Any, Any]] = []
@@ -130,12 +185,46 @@ def _seek(handle: IO[bytes], topics: list[str]) -> Iterator[tuple[Any, Any, Any]
     yield from SeekingReader(handle, validate_crcs=True).iter_messages(topics=topics)
 
 
+def _kind(mode: int) -> str:
+    """What a file that is not a regular one is, for a message."""
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _open_regular(path: Path) -> IO[bytes]:
+    """`path` open for reading if it is a regular file; McapReadError saying what it is if
+    not. Opened non-blocking (a FIFO must not hang the open) and checked on the open
+    descriptor, so nothing can be swapped in between."""
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+    fd = os.open(path, flags)
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise McapReadError(f"is {_kind(mode)}, not a regular file")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def read_mcap(path: Path, topics: Iterable[str], max_bytes: int) -> McapContent:
     """The messages on `topics` of the MCAP file `path`, finished or not; McapReadError if
-    it is not an MCAP file, larger than `max_bytes`, or (finished) not readable. OSError
-    passes through."""
+    it is not a regular file, not an MCAP file, larger than `max_bytes`, damaged (a data
+    section that does not match its CRC) or (finished) not readable. OSError passes
+    through."""
     topics = list(topics)
-    with path.open("rb") as handle:
+    with _open_regular(path) as handle:
         head = handle.read(len(MAGIC))
         size = handle.seek(0, io.SEEK_END)
         if head != MAGIC:
@@ -147,6 +236,9 @@ def read_mcap(path: Path, topics: Iterable[str], max_bytes: int) -> McapContent:
         if not _finished(handle, size):
             messages, ending = _stream(handle, size, topics)
             return McapContent(tuple(messages), ending)
+        data_end = _data_end(handle, size)
+        if data_end is not None:
+            _check_data_crc(handle, data_end)
         handle.seek(0)
         try:
             return McapContent(tuple(_seek(handle, topics)), Ending.FINISHED)

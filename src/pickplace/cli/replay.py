@@ -18,7 +18,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     arm = load_arm(args.robot)
     path = Path(args.file)
-    if not path.is_file():
+    if not path.exists():  # what it is, if it is not a regular file, the reader says
         raise ConfigError(f"{path}: no such file")
     replay = load_recording(path, arm)
     out = prepare_dir(args.out)
