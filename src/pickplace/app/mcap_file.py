@@ -20,8 +20,9 @@ file that holds everything up to its last complete chunk; the summary, the foote
 end magic come only from `close()`, so such a file never looks finished (MCAP readers read
 it as a stream; `pickplace replay` replays it up to there). An existing file at `path` is
 never replaced by a partial one: the new recording is then written beside it as
-`<stem>.partial-<8 hex digits><suffix>` and renamed onto `path` when `close()` has finished
-it; a kill leaves the old file as it was and the partial one, readable, beside it.
+`<stem>.partial-<8 hex digits><suffix>` (the stem cut if the name would be too long for the
+folder) and renamed onto `path` when `close()` has finished it; a kill leaves the old file
+as it was and the partial one, readable, beside it.
 """
 
 from __future__ import annotations
@@ -86,14 +87,35 @@ class ChannelInfo:
     schema_id: int
 
 
+def name_max(folder: Path) -> int:
+    """[bytes] the longest file name `folder`'s file system takes (255 if it cannot say)."""
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def partial_name(path: Path, tag: str, limit: int) -> str:
+    """`<stem>.partial-<tag><suffix>` for `path`, at most `limit` bytes: a long stem is cut
+    (whole characters), then, if it must be, the suffix; the tag is always kept whole."""
+    stem, suffix = path.stem, path.suffix
+    fixed = len(os.fsencode(f"{PARTIAL}{tag}"))
+    while stem and len(os.fsencode(stem + suffix)) + fixed > limit:
+        stem = stem[:-1]
+    while suffix and len(os.fsencode(suffix)) + fixed > limit:
+        suffix = suffix[:-1]
+    return f"{stem}{PARTIAL}{tag}{suffix}"
+
+
 def _create(path: Path) -> tuple[Path, int]:
     """Create `path` exclusively (never through a link, never over a file), or, when it
-    exists, a new `<stem>.partial-XXXXXXXX<suffix>` beside it; the name created and its
-    file descriptor, open for writing."""
+    exists, a new `<stem>.partial-XXXXXXXX<suffix>` beside it (its stem cut if the name
+    would be too long for the folder); the name created and its file descriptor, open for
+    writing."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    limit = name_max(path.parent)
     candidates = [path] + [
-        path.with_name(f"{path.stem}{PARTIAL}{secrets.token_hex(4)}{path.suffix}")
-        for _ in range(16)
+        path.with_name(partial_name(path, secrets.token_hex(4), limit)) for _ in range(16)
     ]
     for candidate in candidates:
         try:

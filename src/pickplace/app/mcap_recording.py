@@ -32,6 +32,7 @@ from __future__ import annotations
 import enum
 import json
 import math
+import os
 import tempfile
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -43,7 +44,7 @@ import pinocchio as pin
 
 from pickplace.app.brick_tracker import BrickTracker
 from pickplace.app.cdr import CdrTemplate, CdrWriter
-from pickplace.app.mcap_file import McapFile
+from pickplace.app.mcap_file import McapFile, name_max
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import EE_FRAME, Arm
@@ -252,18 +253,27 @@ def goal_marker(index: int, goal: Brick) -> MarkerSpec:
 
 def check_record_path(path: Path) -> Path:
     """`path` if an MCAP file can be written there; ConfigError naming the problem if not."""
-    if path.is_dir():
-        raise ConfigError(f"--record {path}: is a folder, not a file")
-    if path.is_symlink() or (path.exists() and not path.is_file()):
-        # the finished file is renamed onto the path: never onto a device, FIFO or link
-        raise ConfigError(f"--record {path}: exists and is not a regular file")
-    if not path.parent.is_dir():
-        raise ConfigError(f"--record {path}: folder {path.parent} does not exist")
+    longest = name_max(path.parent)
+    length = len(os.fsencode(path.name))
+    if length > longest:
+        raise ConfigError(
+            f"--record {path}: its name is {length} bytes long, more than the {longest} "
+            "its folder takes"
+        )
+    # an existing file is replaced by way of `<stem>.partial-XXXXXXXX<suffix>` beside it,
+    # its stem cut to fit (pickplace.app.mcap_file.partial_name)
     try:
+        if path.is_dir():
+            raise ConfigError(f"--record {path}: is a folder, not a file")
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            # the finished file is renamed onto the path: never onto a device, FIFO or link
+            raise ConfigError(f"--record {path}: exists and is not a regular file")
+        if not path.parent.is_dir():
+            raise ConfigError(f"--record {path}: folder {path.parent} does not exist")
         with tempfile.TemporaryFile(dir=path.parent):
             pass
-    except OSError as exc:
-        raise ConfigError(f"--record {path}: cannot write there: {exc.strerror}") from None
+    except OSError as exc:  # e.g. a path longer than the system takes, a folder not ours
+        raise ConfigError(f"--record {path}: cannot write there: {_why(exc)}") from None
     return path
 
 

@@ -37,9 +37,17 @@ def add_reference_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def record_path(text: str) -> str:
+    """--record's value: a path, refused if empty (Path("") would name the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("the path is empty")
+    return text
+
+
 def add_record_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--record",
+        type=record_path,
         metavar="FILE.mcap",
         default=None,
         help="record the run as MCAP (ROS 2 profile, CDR): joint states, TF, bricks, "
