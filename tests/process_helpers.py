@@ -46,10 +46,11 @@ class Process:
 
 @contextlib.contextmanager
 def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
-    """start(name, *cli_args) runs `python -m pickplace *cli_args`; all killed at exit."""
+    """start(name, *cli_args, preexec_fn=None) runs `python -m pickplace *cli_args`; all
+    killed at exit."""
     started: list[Process] = []
 
-    def start(name: str, *args: str) -> Process:
+    def start(name: str, *args: str, preexec_fn: Callable[[], None] | None = None) -> Process:
         out, err = directory / f"{name}.out", directory / f"{name}.err"
         with out.open("w") as stdout, err.open("w") as stderr:
             popen = subprocess.Popen(
@@ -58,6 +59,7 @@ def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
                 stderr=stderr,
                 stdin=subprocess.DEVNULL,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                preexec_fn=preexec_fn,  # in the child before it runs (e.g. a file size limit)
             )
         process = Process(popen, out, err)
         started.append(process)

@@ -32,6 +32,7 @@ from nodes_helpers import free_port
 
 from pickplace.app.demo import DemoOptions, run_demo
 from pickplace.app.output import write_json
+from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.app.report import BrickResult, Report
 from pickplace.cli.main import main
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
@@ -324,6 +325,9 @@ def test_the_schema_and_the_report_dataclass_agree(schema) -> None:
     ended = {s.value for s in BrickStatus} - {BrickStatus.PENDING.value}
     assert set(bricks["properties"]["status"]["enum"]) == ended
     assert set(schema["properties"]["reference"]["enum"]) == {k.value for k in ReferenceKind}
+    recording = schema["properties"]["recording"]
+    fields = {f.name for f in dataclasses.fields(RecordingOutcome)}
+    assert fields == set(recording["properties"]) == set(recording["required"])
     hop = schema["properties"]["transitions"]["items"]["properties"]
     # the runner records leaf states only: never the superstate or its final PLACED
     leaves = {s.value for s in TaskState} - {TaskState.PICKANDPLACE.value, TaskState.PLACED.value}

@@ -6,14 +6,15 @@ and `pickplace replay` replays that much with one line on stderr and exit 1. An 
 file is replaced only by a finished recording. The chunk table the tests expect is read
 from the finished file with the mcap package (its summary, its chunk records), not with
 the code under test; the processes are real (`python -m pickplace demo`), killed with
-SIGKILL once the file on disk has grown past a few chunks, or stopped by a file size limit
-(a full disk, as far as the writer can tell).
+SIGKILL once the file on disk has grown past a few chunks, or with a file size limit (a full
+disk, as far as the writer can tell), which is a fault of the run: it goes on unrecorded.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import json
 import resource
 import signal
 import struct
@@ -21,8 +22,10 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from importlib import resources
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from mcap.data_stream import ReadDataStream
@@ -401,25 +404,50 @@ def _no_bigger_than(size: int):
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits")
 @pytest.mark.parametrize("existing", [False, True], ids=["new", "existing"])
-def test_a_full_disk_stops_the_recording_and_keeps_what_it_holds(
+def test_a_full_disk_mid_run_is_a_fault_the_task_goes_on_and_the_report_says_it(
     tmp_path: Path, existing: bool
 ) -> None:
+    """A write that fails once the run has started (a full disk) is not bad input: the
+    task goes on unrecorded, report.json says which file holds the recording up to when,
+    the stderr line names that file as partial, exit 1."""
     path = tmp_path / "run.mcap"
     if existing:
         path.write_bytes(b"earlier")
     limit = 300_000  # [bytes] a few chunks of the row demo
+    out = tmp_path / "out"
     done = subprocess.run(
-        [sys.executable, "-m", "pickplace", "demo", "--no-figures", "--out",
-         str(tmp_path / "out"), "--record", str(path)],
+        [sys.executable, "-m", "pickplace", "demo", "--no-figures", "--out", str(out),
+         "--record", str(path)],
         capture_output=True, text=True, timeout=DEADLINE, preexec_fn=_no_bigger_than(limit),
     )  # fmt: skip
-    assert done.returncode == 2 and "Traceback" not in done.stderr
-    (line,) = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
     written = next(tmp_path.glob("run.partial-*.mcap")) if existing else path
-    assert f"cannot write {written}: File too large" in line
-    assert f"{written} keeps what was recorded up to its last complete chunk" in line
-    if existing:
-        assert path.read_bytes() == b"earlier" and f"{path} is as it was" in line
     assert 0 < written.stat().st_size <= limit
+    if existing:
+        assert path.read_bytes() == b"earlier"
     replay = load_recording(written, Arm.default())
     assert replay.ending is Ending.CUT and replay.log.t[-1] > 1.0
+    report = json.loads((out / "report.json").read_text())
+    schema = json.loads((resources.files("pickplace.app") / "data/report.schema.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(report)
+    # the task went on to its end: every brick placed, to the end of REST
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    assert report["transitions"][-1]["to"] == "finished"
+    recording = report["recording"]
+    until, failed = recording["recorded_until_s"], recording["failed_at_s"]
+    assert recording["path"] == str(path) and recording["file"] == str(written)
+    assert recording["finished"] is False
+    assert recording["error"] == f"cannot write {written}: File too large"
+    # the file holds the run to its last message there (a joint state, or a transition at
+    # the same tick); the write that failed was that of the next chunk, at most 1 s on
+    assert abs(until - replay.log.t[-1]) <= TICK + 1e-9
+    assert until < failed <= until + CHUNK_SPAN * 1e-9 + TICK + 1e-9
+    assert failed < report["transitions"][-1]["t"]  # long before the task ended
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"pickplace: recording failed at t = {failed:.2f} s: ")
+    assert f"{written} is partial" in line and f"t = {until:.2f} s" in line
+    assert (f"{path} was not touched" in line) is existing
+    # said as it happened, and the task went on after it
+    stdout = done.stdout
+    assert stdout.index("recording failed") < stdout.index("REST -> FINISHED")
+    assert f"{written} (partial)" in stdout.splitlines()[-1]

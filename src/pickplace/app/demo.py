@@ -8,6 +8,7 @@ ask for it (the `pickplace demo` command asks for all three).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import threading
@@ -24,6 +25,8 @@ from pickplace.app.observer import RunObserver
 
 if TYPE_CHECKING:  # matplotlib and the animation load only when figures are drawn
     from pickplace.app.animation import AnimationFrames
+    from pickplace.app.mcap_recording import McapRecording
+    from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
@@ -113,11 +116,15 @@ def run_demo(
     """Run `pattern` in process (no `bus_factory`) or against the robot `bus_factory()` reaches.
 
     Returns the `Report`; writes report.json (and the figures) only when `options.out` is set.
-    Raises `ConfigError` when the robot cannot be reached or refuses the bricks.
+    Raises `ConfigError` when the robot cannot be reached or refuses the bricks, or the
+    recording cannot be created. A recording that fails later (a full disk, the final
+    rename) does not stop the task: `progress` says so at once, the report at the end
+    (`Report.recording`, exit code 1).
     """
     options = options or DemoOptions()
     description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
+    recording: McapRecording | None = None
     with ExitStack() as stack:
         observers = list(options.observers)
         animation = None
@@ -129,9 +136,12 @@ def run_demo(
         if options.record is not None:
             from pickplace.app.mcap_recording import DemoRecorder, McapRecording
 
+            def on_failure(outcome: RecordingOutcome) -> None:
+                options.progress(f"  {outcome.line()}; the task goes on unrecorded")
+
             # closed by the stack on every way out, last: the file is complete whatever
             # happens to the run
-            recording = McapRecording(options.record, description)
+            recording = McapRecording(options.record, description, on_failure)
             observers.append(DemoRecorder(stack.enter_context(recording)))
         bus: Bus
         if bus_factory is None:
@@ -148,6 +158,8 @@ def run_demo(
         else:
             bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
         report = run_task(bus, keys, pattern, description, options, observers)
+    if recording is not None:  # closed now: its outcome is final
+        report = dataclasses.replace(report, recording=recording.outcome())
     if out is not None:
         write_outputs(report, out, options.figures, animation)
     return report

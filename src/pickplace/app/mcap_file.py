@@ -22,12 +22,15 @@ it as a stream; `pickplace replay` replays it up to there). An existing file at 
 never replaced by a partial one: the new recording is then written beside it as
 `<stem>.partial-<8 hex digits><suffix>` (the stem cut if the name would be too long for the
 folder) and renamed onto `path` when `close()` has finished it; a kill leaves the old file
-as it was and the partial one, readable, beside it.
+as it was and the partial one, readable, beside it. A write that fails (a full disk) or a
+rename that fails raises OSError; the writer then says which file holds what (`location`,
+`finished`, `kept_until`), so its user can tell the truth about it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import secrets
 import struct
@@ -144,14 +147,19 @@ class McapFile:
     `writing` is the file on disk: `path` itself, or a partial file beside it when `path`
     existed (renamed onto `path` by `close()`). After a failed write nothing more is
     written, not even by `close()`: the file stays as it was, readable up to its last
-    complete chunk, and never gets an end that would make it look finished.
+    complete chunk (`kept_until`), and never gets an end that would make it look finished.
+    Writes go to the operating system unbuffered (one system call a chunk), so what a
+    write that returned has written is in the file, and what a failed one left behind is
+    never written later.
     """
 
     def __init__(self, path: Path, profile: str, library: str) -> None:
         self.path = path
         self.writing, fd = _create(path)
-        self._out = os.fdopen(fd, "wb")
+        self._out = os.fdopen(fd, "wb", buffering=0)
         self._failed = False
+        self.finished = False  # summary, footer and end magic written and synced
+        self.renamed = False  # the finished file was renamed onto `path`
         self._schemas: list[bytes] = []  # Schema records, for the summary
         self._channels: list[bytes] = []
         self._chunk = bytearray()
@@ -171,22 +179,38 @@ class McapFile:
         """True if `close()` renames the finished file onto an existing `path`."""
         return self.writing != self.path
 
+    @property
+    def location(self) -> Path:
+        """The file that holds the recording: `path` once the finished file was renamed onto
+        it (or when it was written there), else the partial file."""
+        return self.path if self.renamed else self.writing
+
+    @property
+    def kept_until(self) -> int | None:
+        """[ns] log time of the last message in the file's last complete chunk; None before
+        the first chunk. What a reader gets from the file as it is now."""
+        return self._end if self._chunk_indexes else None
+
     def _write(self, data: bytes) -> None:
         """Append to the file (the data section's CRC follows what is written)."""
         if self._failed:
             raise OSError(f"an earlier write to {self.writing} failed")
+        view = memoryview(data)
         try:
-            self._out.write(data)
+            while view:  # a raw write may take only part of it (a disk filling up)
+                written = self._out.write(view)
+                if not written:  # no progress: say so rather than loop on it
+                    raise OSError(errno.EIO, "the file took no more bytes")
+                view = view[written:]
         except BaseException:
             self._failed = True  # a record may be cut: nothing may follow it
             raise
         self._data_crc = zlib.crc32(data, self._data_crc)
 
     def flush(self) -> None:
-        """Hand what was written to the operating system (a kill no longer loses it), and
-        to the disk if the last fsync is SYNC_INTERVAL old (a power cut neither)."""
+        """Sync what was written to the disk if the last fsync is SYNC_INTERVAL old (a power
+        cut no longer loses it; a kill never did: each write goes to the system at once)."""
         try:
-            self._out.flush()
             if time.monotonic() - self._synced >= SYNC_INTERVAL:
                 os.fsync(self._out.fileno())
                 self._synced = time.monotonic()
@@ -245,10 +269,6 @@ class McapFile:
         if not self._chunk:
             return
         records = bytes(self._chunk)
-        if not self._chunk_indexes:
-            self._start, self._end = self._chunk_start, self._chunk_end
-        self._start = min(self._start, self._chunk_start)
-        self._end = max(self._end, self._chunk_end)
         crc = zlib.crc32(records)
         head = struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(records), crc)
         content = head + _string("") + _U64.pack(len(records)) + records
@@ -263,6 +283,11 @@ class McapFile:
             packed = b"".join(struct.pack("<QQ", t, o) for t, o in entries)
             tail += _record(Op.MESSAGE_INDEX, _U16.pack(channel_id) + _map(packed))
         self._write(_record(Op.CHUNK, content) + tail)
+        # written whole: the file holds this chunk, a reader gets its messages
+        if not self._chunk_indexes:
+            self._start, self._end = self._chunk_start, self._chunk_end
+        self._start = min(self._start, self._chunk_start)
+        self._end = max(self._end, self._chunk_end)
         self._chunk_indexes.append(
             _record(
                 Op.CHUNK_INDEX,
@@ -286,7 +311,9 @@ class McapFile:
     def close(self) -> None:
         """Write the last chunk, the summary and the footer (the end magic last, after an
         fsync of everything before it); rename into place if `path` existed. Idempotent.
-        After a failed write it only closes the file (see the class)."""
+        After a failed write it only closes the file (see the class). OSError if a write
+        fails (`finished` stays False) or the rename does (`finished` is True, `renamed`
+        False: the finished file is the partial one)."""
         if self._closed:
             return
         self._closed = True
@@ -297,15 +324,15 @@ class McapFile:
             self._flush_chunk()
             self._write(_record(Op.DATA_END, _U32.pack(self._data_crc)))
             self._write(self._summary(out.tell()))
-            out.flush()
             os.fsync(out.fileno())  # all of it on disk before the end that says "finished"
             self._write(MAGIC)
-            out.flush()
             os.fsync(out.fileno())
             out.close()
+            self.finished = True
             if self.replaces:
                 os.replace(self.writing, self.path)
                 _sync_folder(self.path.parent)
+            self.renamed = self.replaces
         except BaseException:
             self._failed = True
             raise

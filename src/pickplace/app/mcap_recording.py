@@ -24,7 +24,9 @@ rosbags' for ROS 2 Jazzy (data/ros2_jazzy_types.json, made by tools/ros2_types.p
 by the tests), and the tests check the bytes against rosbags' serializer. The file is
 complete whenever the recording is closed, which the demo does on every way out; a process
 killed before that leaves it readable up to its last complete chunk (a second of simulated
-time at most is lost), see pickplace.app.mcap_file.
+time at most is lost), see pickplace.app.mcap_file. A write or the final rename that fails
+once the run has started does not stop the run: the recording stops and says which file
+holds what (pickplace.app.recording_outcome).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import pinocchio as pin
 from pickplace.app.brick_tracker import BrickTracker
 from pickplace.app.cdr import CdrTemplate, CdrWriter
 from pickplace.app.mcap_file import McapFile, name_max
+from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import EE_FRAME, Arm
@@ -294,14 +297,29 @@ class McapRecording:
     at a time).
 
     `path` is where the file goes; errors about it are raised here, before anything is
-    written. It is written in place and stays readable up to its last complete chunk
+    written, and by the first message (ConfigError: the file cannot be created; nothing is
+    left). It is written in place and stays readable up to its last complete chunk
     whatever ends the process (pickplace.app.mcap_file); an existing file at `path` is
     replaced only by a finished recording. A recording closed before any message was
     written leaves no file.
+
+    A write that fails later (a full disk) is a fault of the run, not bad input: nothing is
+    raised, the recording stops (later messages are dropped), `on_failure` is told the
+    outcome at once, and `outcome()` says which file holds what; so does a rename that
+    fails in `close()`.
     """
 
-    def __init__(self, path: str | Path, description: RobotDescription) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        description: RobotDescription,
+        on_failure: Callable[[RecordingOutcome], None] | None = None,
+    ) -> None:
         self.path = check_record_path(Path(path))
+        self._on_failure = on_failure
+        self._error = ""  # what failed, once something did
+        self._failed_at: float | None = None  # [s] simulated
+        self._last_ns = 0  # [ns] log time of the last message handed to the file
         self._file: McapFile | None = None  # opened with the first message
         self._channels: dict[Topic, int] = {}
         self._closed = False
@@ -365,35 +383,64 @@ class McapRecording:
 
     def close(self) -> None:
         """Finish the file (summary, footer) and, if `path` existed, rename it onto `path`;
-        idempotent. After a failed write the file is only closed: it keeps what it holds,
-        readable up to its last complete chunk, and is not moved onto `path`."""
-        if not self._closed:
-            self._closed = True
-            if self._file is not None:
-                try:
-                    self._file.close()
-                except OSError as exc:
-                    raise ConfigError(self._failure(exc)) from None
+        idempotent, never raises. After a failed write the file is only closed: it keeps
+        what it holds, readable up to its last complete chunk, and is not moved onto
+        `path`. A failure here is in `outcome()` (not told to `on_failure`: the run is
+        over)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._file is None:
+            return
+        try:
+            self._file.close()
+        except OSError as exc:  # (after a failed write it only closes, and never raises)
+            if self._file.finished:  # every byte is there; only the rename failed
+                self._error = f"cannot rename {self._file.writing} onto {self.path}: {_why(exc)}"
+            else:
+                self._error = f"cannot write {self._file.writing}: {_why(exc)}"
+            self._failed_at = self._last_ns / 1e9
 
-    def _failure(self, exc: OSError) -> str:
-        """The one line for a write that failed, saying what is left where."""
+    def outcome(self) -> RecordingOutcome:
+        """Which file holds the recording, whether it is finished, up to when, and what
+        failed (see RecordingOutcome); final once `close()` has run."""
+        if self._file is None:
+            return RecordingOutcome(str(self.path), "", False, None, self._error)
+        kept = self._file.kept_until
+        return RecordingOutcome(
+            str(self.path),
+            str(self._file.location),
+            self._file.finished,
+            None if kept is None else kept / 1e9,
+            self._error,
+            self._failed_at,
+        )
+
+    def _fail(self, exc: OSError, ns: int) -> None:
+        """A write failed at log time `ns`: stop recording, and say so at once."""
         assert self._file is not None
-        writing = self._file.writing
-        kept = f"{writing} keeps what was recorded up to its last complete chunk"
-        if self._file.replaces:
-            kept += f"; {self.path} is as it was"
-        return f"cannot write {writing}: {_why(exc)} ({kept})"
+        self._error = f"cannot write {self._file.writing}: {_why(exc)}"
+        self._failed_at = ns / 1e9
+        self._file.close()  # only closes it: the failed file gets no end
+        if self._on_failure is not None:
+            self._on_failure(self.outcome())
 
     # -- messages ---------------------------------------------------------------------------
 
     def _write(self, topic: Topic, ns: int, data: bytes) -> None:
+        if self._error or self._closed:
+            return  # after a failure the run goes on unrecorded
         if self._file is None:  # the URDF first, stamped with the first message's time
             self._file = self._open()
             self._write(Topic.ROBOT_DESCRIPTION, ns, encode_string(self._urdf))
+            if self._error:
+                return
         try:
             self._file.write(self._channels[topic], ns, data)
         except OSError as exc:
-            raise ConfigError(self._failure(exc)) from None
+            self._fail(exc, ns)
+            return
+        self._last_ns = max(self._last_ns, ns)
         self.counts[topic] += 1
 
     def write_joint_state(self, state: JointState) -> None:

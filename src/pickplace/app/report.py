@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.errors import ExitCode
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription
@@ -20,7 +21,7 @@ from pickplace.sim.log import SimulationLog
 from pickplace.task.clearance import Violation
 from pickplace.task.runner import BrickStatus, Transition
 
-REPORT_SCHEMA_VERSION = 1
+REPORT_SCHEMA_VERSION = 2  # 2: `recording`
 
 
 MEMORY_ONLY = {"in_json": False}  # field metadata: kept in the Report, not in report.json
@@ -86,6 +87,9 @@ class Report:
     description: RobotDescription = field(
         metadata=MEMORY_ONLY, repr=False, compare=False
     )  # the robot the task ran on
+    # the --record file: which file holds it, finished or partial, what failed; None
+    # without --record
+    recording: RecordingOutcome | None = None
 
     @property
     def all_placed(self) -> bool:
@@ -99,8 +103,10 @@ class Report:
 
     @property
     def exit_code(self) -> ExitCode:
-        """OK when every brick was placed within the reach threshold, else FAILED."""
-        return ExitCode.OK if self.all_placed else ExitCode.FAILED
+        """OK when every brick was placed within the reach threshold and the recording (if
+        any) did not fail, else FAILED."""
+        recorded = self.recording is None or not self.recording.failed
+        return ExitCode.OK if self.all_placed and recorded else ExitCode.FAILED
 
     def to_json(self) -> dict[str, Any]:
         """The report.json document (plain JSON values; finite numbers only)."""
@@ -112,6 +118,7 @@ class Report:
         document["bricks"] = [b.to_json() for b in self.bricks]
         document["peak_torque_nm"] = list(self.peak_torque_nm)
         document["interruptions"] = list(self.interruptions)
+        document["recording"] = None if self.recording is None else self.recording.to_json()
         document["transitions"] = [
             {"t": tr.t, "from": tr.source.value, "to": tr.target.value} for tr in self.transitions
         ]

@@ -146,8 +146,13 @@ def _run(
     print("\n".join(one_line(line) for line in report.summary().splitlines()))
     written = ["report.json"] + ([] if args.no_figures else list(FIGURES))
     assert options.out is not None
-    files = [str(options.out / w) for w in written] + [str(args.record)] * bool(args.record)
+    files = [str(options.out / w) for w in written]
+    recording = report.recording
+    if recording is not None and recording.file:  # the file that holds it, whatever befell it
+        files.append(recording.file + ("" if recording.finished else " (partial)"))
     print(f"wrote {', '.join(files)}")
+    if recording is not None and recording.failed:  # a fault of the run: exit 1, said last
+        print(f"pickplace: {one_line(recording.line())}", file=sys.stderr, flush=True)
     return report.exit_code
 
 

@@ -54,7 +54,8 @@ def add_record_option(parser: argparse.ArgumentParser) -> None:
         "task states and the URDF; Foxglove, Lichtblick and ros2 bag open it. Written as it "
         "goes: a killed run leaves it readable up to its last chunk (1 s). An existing "
         "FILE.mcap is replaced only by a finished recording, written meanwhile as "
-        "FILE.partial-*.mcap",
+        "FILE.partial-*.mcap. A write that fails mid-run (a full disk) does not stop the run: "
+        "it goes on unrecorded, says which file holds what, and exits 1",
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -21,10 +22,13 @@ from pickplace.cli.options import (
     zenoh_options,
 )
 from pickplace.cli.security import check_listen
+from pickplace.cli.text import one_line
 from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError, ExitCode
 
 if TYPE_CHECKING:
+    from pickplace.app.mcap_recording import McapRecording
+    from pickplace.app.recording_outcome import RecordingOutcome
     from pickplace.comm.messages import JointState
     from pickplace.comm.zenoh_bus import ZenohBus
 
@@ -49,8 +53,18 @@ def refuse_duplicate(network: ZenohBus, keys: Keys, has_peers: bool) -> None:
         )
 
 
+def _recording_failed(outcome: RecordingOutcome) -> None:
+    """A write of `--record` failed: the robot keeps serving, unrecorded; say so now."""
+    line = f"{outcome.line()}; the robot keeps serving, unrecorded"
+    print(f"pickplace robot: {one_line(line)}", file=sys.stderr, flush=True)
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
-    """Run the robot node and the motion server on Zenoh until Ctrl-C or SIGTERM."""
+    """Run the robot node and the motion server on Zenoh until Ctrl-C or SIGTERM.
+
+    A `--record` file that fails once the robot runs (a full disk) does not stop it: it keeps
+    serving, unrecorded, says so on stderr at once and when it stops, and exits 1.
+    """
     import signal
     import threading
     from contextlib import ExitStack
@@ -73,13 +87,16 @@ def cmd_robot(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
         signal.signal(signum, lambda *_: stop.set())
+    recording: McapRecording | None = None
     with ExitStack() as stack:
         on_tick: Callable[[JointState], None] | None = None
         if args.record is not None:
             from pickplace.app.mcap_recording import McapRecording, RobotRecorder
 
             # entered first, left last: the file is finished after the robot stops
-            recording = stack.enter_context(McapRecording(Path(args.record), arm.description))
+            recording = stack.enter_context(
+                McapRecording(Path(args.record), arm.description, _recording_failed)
+            )
         network = open_zenoh(args)
         stack.enter_context(network)
         refuse_duplicate(network, keys, bool(args.connect or args.zenoh_config))
@@ -89,7 +106,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         side = start_robot_side(local, keys, arm.description, controller=controller)
         boundary = NetworkBoundary(local, network, keys)
         sinks: list[Callable[[JointState], None]] = []
-        if args.record is not None:
+        if recording is not None:
             sinks.append(RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick)
         if args.view:
             from pickplace.app.view import LiveView, ViewOptions
@@ -114,7 +131,15 @@ def cmd_robot(args: argparse.Namespace) -> int:
         finally:
             boundary.close()
             side.close()
-    print("robot stopped" + (f"; recorded {args.record}" if args.record else ""), flush=True)
+    if recording is None:
+        print("robot stopped", flush=True)
+        return ExitCode.OK
+    outcome = recording.outcome()  # closed now: final
+    if outcome.failed:
+        print("robot stopped", flush=True)
+        print(f"pickplace robot: {one_line(outcome.line())}", file=sys.stderr, flush=True)
+        return ExitCode.FAILED
+    print(f"robot stopped; recorded {outcome.file or 'nothing'}", flush=True)
     return ExitCode.OK
 
 

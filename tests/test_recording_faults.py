@@ -1,0 +1,230 @@
+"""A recording that fails once the run has started is a fault, not bad input: the final
+rename (a folder put where the file was) or a full disk (a file size limit in the child
+process; the demo's case is in tests/test_recording_crash.py). The task goes on,
+report.json says which file holds the recording and whether it is finished, the last line
+on stderr names that file, exit 1; `pickplace robot` keeps serving and exits 1 when
+stopped.
+
+Real files and real processes; every wait is on a condition with a deadline.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import resource
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from nodes_helpers import loopback_endpoint
+from process_helpers import Process, run_cli, spawner
+
+from pickplace.app.mcap_file import PARTIAL
+from pickplace.app.mcap_reading import Ending
+from pickplace.app.mcap_recording import McapRecording
+from pickplace.app.recording_outcome import RecordingOutcome
+from pickplace.app.replay import load_recording
+from pickplace.cli.main import main
+from pickplace.comm.messages import JointState
+from pickplace.model.arm import Arm
+
+TICK = 0.02  # [s] the recording's tick
+DEADLINE = 120.0  # [s] wall, for a process to reach a state or to end
+
+
+def _record(path: Path, ticks: int) -> McapRecording:
+    """A recording of `ticks` joint states (seeded), left open."""
+    arm = Arm.default()
+    rng = np.random.default_rng(3)
+    rest = np.array(arm.description.rest_q)
+    recording = McapRecording(path, arm.description)
+    for k in range(ticks):
+        q = tuple(rest + rng.normal(scale=0.05, size=6))
+        zeros = (0.0,) * 6
+        recording.write_joint_state(
+            JointState(t=(k + 1) * TICK, q=q, qd=zeros, q_ref=q, tau=zeros, saturated=(False,) * 6)
+        )
+    return recording
+
+
+def _schema() -> dict:
+    return json.loads((resources.files("pickplace.app") / "data/report.schema.json").read_text())
+
+
+def _report(out: Path) -> dict:
+    """report.json in `out`, checked against its schema."""
+    report = json.loads((out / "report.json").read_text())
+    jsonschema.Draft202012Validator(_schema()).validate(report)
+    return report
+
+
+def test_a_recording_that_goes_well_is_in_the_report_as_finished(tmp_path: Path, capsys) -> None:
+    path, out = tmp_path / "run.mcap", tmp_path / "out"
+    assert main(["demo", "--no-figures", "--record", str(path), "--out", str(out)]) == 0
+    assert capsys.readouterr().err == ""
+    recording = _report(out)["recording"]
+    replay = load_recording(path, Arm.default())
+    assert replay.ending is Ending.FINISHED
+    assert recording == {
+        "path": str(path),
+        "file": str(path),
+        "finished": True,
+        "recorded_until_s": pytest.approx(replay.log.t[-1], abs=TICK + 1e-9),
+        "error": "",
+        "failed_at_s": None,
+    }
+    # without --record: null
+    assert main(["demo", "--no-figures", "--out", str(tmp_path / "plain")]) == 0
+    assert _report(tmp_path / "plain")["recording"] is None
+
+
+# -- the final rename fails: the finished file stays beside, and says so ----------------------
+
+
+def test_a_failed_rename_leaves_the_finished_file_beside_and_says_so(tmp_path: Path) -> None:
+    path = tmp_path / "swap.mcap"
+    path.write_bytes(b"earlier")
+    recording = _record(path, 120)
+    partial = recording.writing
+    assert partial is not None and partial != path
+    path.unlink()  # meanwhile someone puts a folder where the file was
+    (path / "x").mkdir(parents=True)
+    recording.close()  # no exception: the run is over, its report must still be written
+    outcome = recording.outcome()
+    assert outcome.failed and outcome.finished
+    assert outcome.file == str(partial) and outcome.path == str(path)
+    assert outcome.error.startswith(f"cannot rename {partial} onto {path}: ")
+    replay = load_recording(partial, Arm.default())
+    assert replay.ending is Ending.FINISHED and len(replay.log.t) == 120
+    assert outcome.recorded_until_s == pytest.approx(replay.log.t[-1], abs=1e-9)
+    line = outcome.line()
+    assert "\n" not in line and f"{partial} is finished" in line
+    assert "partial:" not in line and "not touched" not in line
+
+
+# -- a full disk under `pickplace robot`: it keeps serving -------------------------------------
+
+
+def _no_bigger_than(size: int):
+    def limit() -> None:  # in the child: writes past `size` fail (EFBIG) as on a full disk
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+
+    return limit
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator:
+    with spawner(tmp_path) as start:
+        yield start
+
+
+def _wait_for_error(process: Process, text: str) -> None:
+    """Wait until `text` is on the process's stderr (fail if it exits first)."""
+    deadline = time.monotonic() + DEADLINE
+    while text not in process.errors():
+        assert process.popen.poll() is None, (process.output(), process.errors())
+        assert time.monotonic() < deadline, f"no {text!r} on stderr within {DEADLINE} s"
+        with contextlib.suppress(subprocess.TimeoutExpired):  # a bounded wait between looks
+            process.popen.wait(timeout=0.05)
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits and signals")
+def test_a_full_disk_under_the_robot_keeps_it_serving_and_ends_with_exit_1(
+    spawn, tmp_path: Path
+) -> None:
+    """The recording fails (a file size limit in the robot's process); the robot says so
+    at once and keeps serving: a demo then runs its whole task against it. Stopped, it
+    names the partial file, which replays up to where it said, and exits 1."""
+    endpoint = loopback_endpoint()
+    path = tmp_path / "robot.mcap"
+    limit = 150_000  # [bytes] two or three chunks of the robot's ticks
+    robot = spawn(
+        "robot",
+        *("robot", "--listen", endpoint, "--speed", "10", "--record", str(path)),
+        preexec_fn=_no_bigger_than(limit),
+    )
+    _wait_for_error(robot, "the robot keeps serving, unrecorded")
+    (first,) = robot.errors().strip().splitlines()
+    assert f"cannot write {path}: File too large" in first and f"{path} is partial" in first
+    demo = spawn(
+        "demo", "demo", "--connect", endpoint, "--no-figures", "--out", str(tmp_path / "out")
+    )
+    assert demo.popen.wait(timeout=DEADLINE) == 0, (demo.output(), demo.errors())
+    assert [b["status"] for b in _report(tmp_path / "out")["bricks"]] == ["placed"] * 4
+    robot.popen.send_signal(signal.SIGINT)
+    assert robot.popen.wait(timeout=DEADLINE) == 1
+    lines = robot.errors().strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in robot.errors(), lines
+    last = lines[1]
+    assert last.startswith("pickplace robot: recording failed at t = ")
+    assert f"{path} is partial" in last
+    assert robot.output().strip().splitlines()[-1] == "robot stopped"
+    assert 0 < path.stat().st_size <= limit
+    replay = load_recording(path, Arm.default())
+    assert replay.ending is Ending.CUT
+    assert f"to t = {replay.log.t[-1]:.2f} s" in last  # the time it names is what replays
+
+
+# -- the final rename fails under a real demo ------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX file semantics")
+def test_a_demo_whose_final_rename_fails_writes_its_report_and_exits_1(
+    spawn, tmp_path: Path
+) -> None:
+    """`--record swap.mcap` onto an existing file; while the task runs the file is replaced
+    by a folder, so the finished recording cannot be renamed onto it: the report is still
+    written and names the finished partial file, stderr says it is finished, exit 1."""
+    path = tmp_path / "swap.mcap"
+    _record(path, 50).close()  # an earlier, finished recording
+    out = tmp_path / "out"
+    demo = spawn("demo", "demo", "--record", str(path), "--speed", "5", "--no-figures",
+                 "--out", str(out))  # fmt: skip
+    demo.wait_for_output("brick 1 of 4", timeout=DEADLINE)
+    (partial,) = tmp_path.glob(f"swap{PARTIAL}*.mcap")
+    path.unlink()
+    (path / "x").mkdir(parents=True)
+    assert demo.popen.wait(timeout=DEADLINE) == 1, demo.errors()
+    assert "Traceback" not in demo.errors()
+    report = _report(out)
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    recording = report["recording"]
+    assert recording["finished"] is True and recording["file"] == str(partial)
+    assert recording["error"].startswith(f"cannot rename {partial} onto {path}: ")
+    (line,) = demo.errors().strip().splitlines()
+    assert f"{partial} is finished" in line and "partial:" not in line
+    assert f"{partial}," not in demo.output() and str(partial) in demo.output().splitlines()[-1]
+    done = run_cli("replay", str(partial), "--out", str(tmp_path / "replayed"))
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    replay = load_recording(partial, Arm.default())
+    assert recording["recorded_until_s"] == pytest.approx(replay.log.t[-1], abs=TICK + 1e-9)
+    assert replay.transitions[-1][1] == "finished"  # the whole task is in it
+
+
+# -- bad input before the run: exit 2, nothing written ----------------------------------------
+
+
+# -- the outcome's own words -------------------------------------------------------------
+
+
+def test_an_outcome_says_where_the_data_is_in_one_line() -> None:
+    partial = RecordingOutcome("run.mcap", "run.partial-0123abcd.mcap", False, 4.02, "e", 5.0)
+    assert "run.partial-0123abcd.mcap is partial" in partial.line()
+    assert "run.mcap was not touched" in partial.line()
+    empty = RecordingOutcome("run.mcap", "run.mcap", False, None, "e", 0.02)
+    assert "holds no complete chunk (nothing to replay)" in empty.line()
+    fine = RecordingOutcome("run.mcap", "run.mcap", True, 25.0, "")
+    assert not fine.failed
+    assert set(fine.to_json()) == set(_schema()["properties"]["recording"]["properties"])
