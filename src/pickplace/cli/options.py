@@ -37,16 +37,25 @@ def add_reference_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def record_path(text: str) -> str:
+    """--record's value: a path, refused if empty (Path("") would name the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("the path is empty")
+    return text
+
+
 def add_record_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--record",
+        type=record_path,
         metavar="FILE.mcap",
         default=None,
         help="record the run as MCAP (ROS 2 profile, CDR): joint states, TF, bricks, "
         "task states and the URDF; Foxglove, Lichtblick and ros2 bag open it. Written as it "
         "goes: a killed run leaves it readable up to its last chunk (1 s). An existing "
         "FILE.mcap is replaced only by a finished recording, written meanwhile as "
-        "FILE.partial-*.mcap",
+        "FILE.partial-*.mcap. A write that fails mid-run (a full disk) does not stop the run: "
+        "it goes on unrecorded, says which file holds what, and exits 1",
     )
 
 
