@@ -80,8 +80,10 @@ PICKPLACE = str(Path(sys.executable).parent / "pickplace")  # the installed comm
 CLI_DEADLINE = 60.0  # [s] wall: a hang (a FIFO, /dev/zero, rate_hz = 1e300) fails the test
 
 
-def run_cli(*args: str, timeout: float = CLI_DEADLINE) -> subprocess.CompletedProcess[str]:
-    """The installed `pickplace` command run to completion, with a deadline."""
+def run_cli(
+    *args: str, timeout: float = CLI_DEADLINE, cwd: Path | None = None
+) -> subprocess.CompletedProcess[str]:
+    """The installed `pickplace` command run to completion (in `cwd`), with a deadline."""
     return subprocess.run(
-        [PICKPLACE, *args], capture_output=True, text=True, timeout=timeout, check=False
+        [PICKPLACE, *args], capture_output=True, text=True, timeout=timeout, check=False, cwd=cwd
     )

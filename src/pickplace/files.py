@@ -6,6 +6,10 @@ and a small file can still break a parser (a 5000-digit integer is a ValueError,
 `[` a RecursionError). Every such case ends here as the caller's one-line error (a
 `ConfigError` or `DescriptionError`, exit code 2), before any byte is parsed or any memory
 is spent on more than `MAX_FILE_BYTES`.
+
+A path can also be one the file system cannot even look up: a name longer than 255 bytes, a
+loop of symbolic links, a folder the user may not search. pathlib's `exists()` and
+`is_dir()` raise for these rather than answer; `path_status` makes them the one-line error.
 """
 
 from __future__ import annotations
@@ -42,6 +46,27 @@ def _kind(mode: int) -> str:
     if stat.S_ISSOCK(mode):
         return "a socket"
     return "not a regular file"
+
+
+def path_status(
+    path: str | Path, error: type[PickPlaceError], option: str = ""
+) -> os.stat_result | None:
+    """`os.stat` of a path the user gave, None if nothing is there; else `error` with one line.
+
+    "Nothing there" is a missing file or a missing folder on the way (ENOENT, ENOTDIR), which
+    the caller handles as it sees fit. Any other failure of the look-up (a name too long, a
+    loop of links, no permission to search a folder) is `error("[option ]path: why")`.
+    """
+    try:
+        return os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+    except ValueError:  # an embedded NUL byte: no file system can name it
+        why = "contains a NUL byte"
+    label = f"{option} " if option else ""
+    raise error(f"{label}{path}: {why}")
 
 
 def read_text(

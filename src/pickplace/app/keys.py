@@ -16,6 +16,7 @@ import datetime
 import ipaddress
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -26,8 +27,10 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from pickplace.app.output import make_folders, remove_folders
 from pickplace.comm.security import CA_FILE, Identity, certificate_file, key_file
 from pickplace.errors import ConfigError
+from pickplace.files import path_status
 
 DEFAULT_DAYS = 365  # [days] validity of the authority and of every certificate
 MAX_DAYS = 3650  # [days] ten years; longer is a typo more often than a plan
@@ -220,17 +223,23 @@ def create_key_set(
         raise ConfigError(f"--days must be 1-{MAX_DAYS}, got {days}")
     checked = [check_host(h) for h in hosts]
     target = Path(directory)
-    if target.exists() and not target.is_dir():
+    info = path_status(target, ConfigError, "key folder")
+    if info is not None and not stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"{target} exists and is not a folder")
-    existing = [name for name in set_files() if (target / name).exists()]
+    existing = [
+        name
+        for name in set_files()
+        if path_status(target / name, ConfigError, "key folder") is not None
+    ]
     if existing:
         raise ConfigError(
             f"{target} already holds a key set ({', '.join(existing)}); refusing to overwrite it"
         )
+    created = make_folders(target, ConfigError, "key folder")
     try:
-        target.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".keys-", dir=target))
     except OSError as exc:
+        remove_folders(created)
         raise ConfigError(f"cannot create {target}: {exc.strerror}") from None
     try:
         authority = new_authority(days)

@@ -2,32 +2,64 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, PickPlaceError
+from pickplace.files import path_status
 
 if TYPE_CHECKING:  # matplotlib is imported only by whoever draws a figure
     from matplotlib.figure import Figure
 
 
+def make_folders(path: Path, error: type[PickPlaceError], what: str) -> list[Path]:
+    """Create `path` and any missing folder above it; return those created, outermost first.
+
+    A failure (a name too long for the file system, no permission, a file in the way)
+    removes what this call created, so a refused path leaves no empty folders behind, and
+    raises `error("cannot create <what> <path>: why")`.
+    """
+    missing: list[Path] = []
+    folder = path
+    while path_status(folder, error, what) is None and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    created: list[Path] = []
+    try:
+        for folder in reversed(missing):
+            folder.mkdir()
+            created.append(folder)
+    except OSError as exc:
+        remove_folders(created)
+        raise error(f"cannot create {what} {path}: {exc.strerror}") from None
+    return created
+
+
+def remove_folders(created: list[Path]) -> None:
+    """Remove the folders `make_folders` created (outermost first), if they are still empty."""
+    for folder in reversed(created):
+        with contextlib.suppress(OSError):  # not empty (someone wrote there): keep it
+            folder.rmdir()
+
+
 def prepare_dir(path: str | Path) -> Path:
     """Create the output folder if needed; a clear error if it cannot be one."""
     path = Path(path)
-    if path.exists() and not path.is_dir():
+    info = path_status(path, ConfigError, "output folder")
+    if info is not None and not stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"output folder {path} exists and is not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create output folder {path}: {exc.strerror}") from None
+    created = make_folders(path, ConfigError, "output folder")
     try:  # say so now, not after a whole run (os.access would let root through)
         with tempfile.TemporaryFile(dir=path):
             pass
     except OSError as exc:
+        remove_folders(created)
         raise ConfigError(f"output folder {path} is not writable: {exc.strerror}") from None
     return path
 

@@ -14,6 +14,7 @@ from pickplace.cli.options import (
     add_reference_option,
     add_robot_option,
     add_view_options,
+    check_record_path,
     controller_of,
     load_arm,
     networked,
@@ -22,6 +23,7 @@ from pickplace.cli.options import (
 from pickplace.cli.security import require_operator
 from pickplace.cli.text import one_line
 from pickplace.errors import ConfigError, ExitCode, PickPlaceError
+from pickplace.files import path_status
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
@@ -67,7 +69,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "`pickplace robot --controller` was started with"
         )
     controller_of(args, arm.description)  # unsuited gains are refused before any folder
-    fresh = not Path(args.out).exists()
+    check_record_path(args)
+    fresh = path_status(args.out, ConfigError, "--out") is None
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
     try:
         return _run_with_view(args, arm, pattern, out)

@@ -7,6 +7,7 @@ module builds the parser from them and turns a `PickPlaceError` into one line.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import re
 import sys
@@ -62,8 +63,51 @@ def _attach_negative_lists(argv: Sequence[str]) -> list[str]:
     return out
 
 
+# failures of a look-up that what a path says causes, not the machine: a name longer than the
+# file system allows, a loop of symbolic links, a file where the path needs a folder
+_PATH_ERRNOS = frozenset({errno.ENAMETOOLONG, errno.ELOOP, errno.ENOTDIR})
+
+
+def _given_paths(args: argparse.Namespace) -> list[str]:
+    """Every string value of the parsed command line (paths among them), defaults included."""
+    values: list[str] = []
+    for value in vars(args).values():
+        items = value if isinstance(value, list | tuple) else [value]
+        values += [item for item in items if isinstance(item, str) and item]
+    return values
+
+
+def _within(name: str, given: str) -> bool:
+    """Whether the path `name` is the path `given` or lies inside it."""
+    a, b = os.path.abspath(name), os.path.abspath(given)
+    return a == b or a.startswith(b.rstrip(os.sep) + os.sep)
+
+
+def user_path_error(exc: OSError, args: argparse.Namespace) -> str | None:
+    """The one line for an OSError that a path from the command line caused, else None.
+
+    The boundaries check the paths they are given (pickplace.files.path_status); this is the
+    net under them. A name too long is always the user's: the program's own file names are
+    short and only ever added to a path the user gave. A loop of links or a file in the way
+    is the user's when the failing path is one they gave, or lies inside one. Every other
+    OSError (a full disk, an I/O error, a path the program made up) is a fault, not bad
+    input, and is left alone.
+    """
+    if exc.errno not in _PATH_ERRNOS:
+        return None
+    names = [os.fsdecode(n) for n in (exc.filename, exc.filename2) if isinstance(n, str | bytes)]
+    if exc.errno == errno.ENAMETOOLONG:
+        return f"{names[0] if names else 'a path'}: {exc.strerror}"
+    given = _given_paths(args)
+    for name in names:
+        if any(_within(name, path) for path in given):
+            return f"{name}: {exc.strerror}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: parse, run, and turn a `PickPlaceError` into one line and exit code 2."""
+    """Entry point: parse, run, and turn a `PickPlaceError` (or an OSError a path the user
+    gave caused) into one line and exit code 2."""
     args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
     np.set_printoptions(precision=4, suppress=True)
     try:
@@ -84,6 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         # stdout's buffer cannot be flushed any more; point it at devnull for the exit
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return ExitCode.OK
+    except OSError as exc:
+        message = user_path_error(exc, args)
+        if message is None:
+            raise  # a fault of the machine or of the program: its traceback is the report
+        print(f"pickplace: error: {one_line(message)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from pickplace.cli.options import add_robot_option, add_view_options, load_arm
 from pickplace.errors import ConfigError, ExitCode
+from pickplace.files import path_status
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -18,8 +19,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     arm = load_arm(args.robot)
     path = Path(args.file)
-    if not path.exists():  # what it is, if it is not a regular file, the reader says
+    # what it is, if it is not a regular file, the reader says; a name too long, here
+    if path_status(path, ConfigError) is None:
         raise ConfigError(f"{path}: no such file")
+    path_status(args.out, ConfigError, "--out")  # refused before the recording is read
     replay = load_recording(path, arm)
     out = prepare_dir(args.out)
     written = write_figures(replay, arm, out, f"replay of {path.name}")

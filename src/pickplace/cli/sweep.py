@@ -6,7 +6,6 @@ import argparse
 import math
 import os
 import sys
-import tomllib
 
 from pickplace.cli import bounds
 from pickplace.cli.options import (
@@ -16,6 +15,7 @@ from pickplace.cli.options import (
     load_arm,
 )
 from pickplace.errors import ConfigError, ExitCode
+from pickplace.files import load_toml
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.reference_kind import ReferenceKind
 
@@ -109,7 +109,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from pickplace.app.sweep import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
     from pickplace.app.sweep_backends import DaskCluster, ProcessPool, SweepFailedError
     from pickplace.app.sweep_figures import sweep_figure
-    from pickplace.task.pattern import load_pattern, resolve_pattern
+    from pickplace.task.pattern import PatternError, parse_pattern, resolve_pattern
 
     ranges = tuple(parse_vary(text) for text in args.vary)
     if args.jobs is not None and args.scheduler is not None:
@@ -120,9 +120,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     arm = load_arm(args.robot)
     description = arm.description
-    pattern = load_pattern(args.pattern, arm)  # checked here, once, with a clear message
+    # read once, bounded, and checked here with a clear message; the runs parse this `raw`
     path = resolve_pattern(args.pattern)
-    raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    raw = load_toml(path, "pattern", PatternError)
+    pattern = parse_pattern(raw, arm, str(path))
     controller = controller_of(args, description) or description.controller
     config = SweepConfig(
         description=description,

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import enum
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
 from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError
+from pickplace.files import path_status
 
 CA_FILE = "ca.crt"
 
@@ -58,7 +60,8 @@ def tls_options(directory: str | Path, identity: str) -> TlsOptions:
         names = ", ".join(i.value for i in Identity)
         raise ConfigError(f"--identity must be one of {names}, got {identity!r}") from None
     options = TlsOptions(Path(directory), who)
-    if not options.directory.is_dir():
+    info = path_status(options.directory, ConfigError, "--tls")
+    if info is None or not stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"--tls {directory}: no such folder (make one with pickplace keys init)")
     for path in (options.ca, options.certificate, options.private_key):
         try:

@@ -31,7 +31,7 @@ from pickplace.comm.codec import MAX_BYTES, encode
 from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
 from pickplace.comm.messages import WorldRequest, WorldState
 from pickplace.errors import ConfigError, UnreachableError
-from pickplace.files import load_toml
+from pickplace.files import load_toml, path_status
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription, load_description
@@ -95,7 +95,8 @@ def resolve_pattern(name_or_path: str) -> Path:
     if name_or_path in shipped:
         return shipped[name_or_path]
     path = Path(name_or_path)
-    if not path.exists():  # anything else that exists is refused by read_text, saying why
+    # anything else that exists is refused by read_text, saying why
+    if path_status(path, PatternError, "pattern") is None:
         names = ", ".join(shipped)
         raise PatternError(
             f"pattern {name_or_path!r} is neither a shipped one ({names}) nor a file"

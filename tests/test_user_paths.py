@@ -1,0 +1,149 @@
+"""Paths the file system cannot even look up (a name longer than 255 bytes, a loop of links)
+are bad input like any other: one line naming the option or the path, exit 2, nothing
+written, through the real command line. The CLI's last net under the boundaries turns such an
+OSError into one line too, and leaves every other OSError (a fault) alone."""
+
+from __future__ import annotations
+
+import errno
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+from process_helpers import run_cli
+
+import pickplace.cli.step
+from pickplace.cli.main import main
+
+LONG = "x" * 300  # one name of 300 bytes: every Linux file system allows at most 255
+TOO_LONG = os.strerror(errno.ENAMETOOLONG)  # "File name too long", in the C library's words
+LOOP = os.strerror(errno.ELOOP)  # "Too many levels of symbolic links"
+STEP = ("step", "--to", "0,1,-1,0,0,0")
+NOWHERE_TLS = "tls/127.0.0.1:9"  # never connected to: the key folder is refused first
+
+# (command line, what the one line must name); "existing.mcap" is an empty file made first
+LONG_NAME_CASES = [
+    (("demo", "--record", f"{LONG}.mcap"), f"--record {LONG}.mcap"),
+    (("robot", "--listen", "tcp/127.0.0.1:0", "--record", f"{LONG}.mcap"), "--record"),
+    (("demo", "--out", LONG), f"--out {LONG}"),
+    ((*STEP, "--out", LONG), LONG),
+    ((*STEP, "--out", f"a/b/{LONG}"), f"a/b/{LONG}"),  # a/ and a/b/ are not left behind
+    (("sweep", "--runs", "1", "--out", LONG), LONG),
+    (("replay", "existing.mcap", "--out", LONG), f"--out {LONG}"),
+    (("replay", f"{LONG}.mcap"), f"{LONG}.mcap"),
+    (("check", LONG), f"pattern {LONG}"),
+    (("demo", "--pattern", LONG), f"pattern {LONG}"),
+    (("sweep", "--pattern", LONG), f"pattern {LONG}"),
+    (("keys", "init", LONG), LONG),
+    (("keys", "init", f"a/b/{LONG}"), f"a/b/{LONG}"),
+    (("status", "--connect", NOWHERE_TLS, "--tls", LONG), f"--tls {LONG}"),
+    (("move", "0.3", "0", "0.1", "--connect", NOWHERE_TLS, "--tls", LONG), f"--tls {LONG}"),
+]
+LONG_NAME_IDS = [
+    "demo --record",
+    "robot --record",
+    "demo --out",
+    "step --out",
+    "step --out nested",
+    "sweep --out",
+    "replay --out",
+    "replay FILE",
+    "check PATTERN",
+    "demo --pattern",
+    "sweep --pattern",
+    "keys init DIR",
+    "keys init nested",
+    "status --tls",
+    "move --tls",
+]
+
+
+def _files(folder: Path) -> set[str]:
+    return {str(p.relative_to(folder)) for p in folder.rglob("*")}
+
+
+def assert_one_line(result: subprocess.CompletedProcess[str], *needles: str) -> None:
+    assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr[-2000:]
+    assert lines[0].startswith("pickplace: error: "), lines[0]
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(("args", "names"), LONG_NAME_CASES, ids=LONG_NAME_IDS)
+def test_a_name_too_long_is_one_line_and_writes_nothing(
+    args: tuple[str, ...], names: str, tmp_path: Path
+) -> None:
+    (tmp_path / "existing.mcap").touch()
+    before = _files(tmp_path)
+    result = run_cli(*args, cwd=tmp_path)  # demo's, step's and sweep's default out/ is here
+    assert_one_line(result, names, TOO_LONG)
+    assert _files(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    "args",
+    [(*STEP, "--out", "loop"), ("check", "loop"), ("demo", "--record", "loop")],
+    ids=["step --out", "check", "demo --record"],
+)
+def test_a_loop_of_links_is_named_as_such(args: tuple[str, ...], tmp_path: Path) -> None:
+    (tmp_path / "loop").symlink_to("loop")
+    result = run_cli(*args, cwd=tmp_path)
+    assert_one_line(result, "loop", LOOP)
+    assert _files(tmp_path) == {"loop"}
+
+
+# -- the net in main(): an OSError that a given path caused is bad input, any other a fault --
+
+
+def _step_raising(monkeypatch: pytest.MonkeyPatch, exc: OSError) -> None:
+    """`pickplace step` replaced by a command that fails with `exc` (the part under test is
+    main's mapping of the exception, not the step)."""
+
+    def run(args: object) -> int:
+        raise exc
+
+    monkeypatch.setattr(pickplace.cli.step, "cmd_step", run)
+
+
+def test_a_name_too_long_escaping_a_command_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / LONG
+    where = str(out / "joints.png")
+    _step_raising(monkeypatch, OSError(errno.ENAMETOOLONG, TOO_LONG, where))
+    assert main([*STEP, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"pickplace: error: {where}: {TOO_LONG}\n"
+
+
+@pytest.mark.parametrize("code", [errno.ELOOP, errno.ENOTDIR])
+def test_a_bad_given_path_escaping_a_command_is_one_line(
+    code: int, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    where = str(tmp_path / "out" / "joints.png")  # inside the --out folder given
+    _step_raising(monkeypatch, OSError(code, os.strerror(code), where))
+    assert main([*STEP, "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == f"pickplace: error: {where}: {os.strerror(code)}\n"
+
+
+@pytest.mark.parametrize(
+    ("code", "where"),
+    [
+        (errno.ENOTDIR, "/proc/self/elsewhere/x"),  # not a path the user gave: a fault
+        (errno.ELOOP, None),  # no path at all
+        (errno.EIO, "GIVEN"),  # the user's path, but the disk failed: a fault
+        (errno.ENOSPC, "GIVEN"),
+    ],
+)
+def test_other_oserrors_stay_faults(
+    code: int, where: str | None, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    name = str(out / "joints.png") if where == "GIVEN" else where
+    _step_raising(monkeypatch, OSError(code, os.strerror(code), name))
+    with pytest.raises(OSError) as raised:
+        main([*STEP, "--out", str(out)])
+    assert raised.value.errno == code
