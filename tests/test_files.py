@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import os
 import subprocess
+from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -202,3 +204,42 @@ def test_fuzz_pattern_loader_raises_only_pattern_error(text: str, tmp_path_facto
 
 
 ARM = Arm.default()
+
+
+# -- a leading UTF-8 byte-order mark (Windows editors write one) is not part of the text ----
+
+BOM = b"\xef\xbb\xbf"
+
+
+def test_robot_file_with_a_byte_order_mark_is_read_as_without(tmp_path: Path) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_bytes(BOM + default_description_path().read_bytes())
+    result = run_cli("arm", "--robot", str(path))
+    assert result.returncode == 0, result.stderr
+    read, shipped = load_description(path), load_description()
+    np.testing.assert_equal([asdict(j) for j in read.joints], [asdict(j) for j in shipped.joints])
+    assert (read.dt, read.payload_mass) == (shipped.dt, shipped.payload_mass)
+
+
+def test_pattern_with_a_byte_order_mark_is_read_as_without(tmp_path: Path) -> None:
+    path = tmp_path / "row.toml"
+    path.write_bytes(BOM + shipped_patterns()["row"].read_bytes())
+    result = run_cli("check", str(path))
+    assert result.returncode == 0, result.stderr
+    assert load_pattern(str(path), ARM).bricks == load_pattern("row", ARM).bricks
+
+
+def test_zenoh_config_with_a_byte_order_mark_is_applied(tmp_path: Path) -> None:
+    path = tmp_path / "zenoh.json5"
+    path.write_bytes(BOM + b'{ mode: "peer", scouting: { delay: 123 } }\n')
+    assert read_text(path, "Zenoh config", ConfigError).startswith("{")
+    assert _config(ZenohOptions(config_file=str(path))).get_json("scouting/delay") == "123"
+
+
+def test_only_one_leading_byte_order_mark_is_dropped(tmp_path: Path) -> None:
+    """A second one is text (U+FEFF), where TOML allows none: refused, with its position."""
+    path = tmp_path / "twice.toml"
+    path.write_bytes(BOM + BOM + shipped_patterns()["row"].read_bytes())
+    assert_one_line_error(run_cli("check", str(path)), str(path), "not valid TOML", "line 1")
+    path.write_bytes(BOM + b"name = '\xff'\n")  # a byte error is counted in the file
+    assert_one_line_error(run_cli("check", str(path)), "not UTF-8 text (byte 11")

@@ -10,10 +10,16 @@ is spent on more than `MAX_FILE_BYTES`.
 A path can also be one the file system cannot even look up: a name longer than 255 bytes, a
 loop of symbolic links, a folder the user may not search. pathlib's `exists()` and
 `is_dir()` raise for these rather than answer; `path_status` makes them the one-line error.
+
+A leading UTF-8 byte-order mark (which Windows editors write) is dropped before parsing: it
+marks the encoding and is not text; tomllib refuses it as a stray character ("Invalid
+statement", line 1, column 1). Zenoh's JSON5 parser happens to skip it: all three file kinds
+now read alike.
 """
 
 from __future__ import annotations
 
+import codecs
 import os
 import re
 import stat
@@ -81,7 +87,7 @@ def read_text(
     raises `error(f"{path}: ...")` with one line. The file is opened non-blocking (a FIFO
     must not hang the open), checked with fstat on the open descriptor (no race between
     check and read), and read to at most `max_bytes` + 1 bytes, so a file that grows while
-    read is refused too.
+    read is refused too. A leading UTF-8 byte-order mark is dropped.
     """
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
@@ -111,10 +117,12 @@ def read_text(
     finally:
         os.close(fd)
     data = b"".join(chunks)
+    skipped = len(codecs.BOM_UTF8) if data.startswith(codecs.BOM_UTF8) else 0
     try:
-        return data.decode("utf-8")
+        return data[skipped:].decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{path}: {what} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        at = skipped + exc.start  # counted in the file, byte-order mark included
+        raise error(f"{path}: {what} is not UTF-8 text (byte {at}: {exc.reason})") from None
 
 
 def parse_toml(
