@@ -83,6 +83,8 @@ _BASE = {
     "move": ["move", "0.3", "0", "0.1"],
     "cancel": ["cancel", "--connect", NOWHERE],
     "status": ["status", "--connect", NOWHERE],
+    "sweep": ["sweep"],
+    "keys": ["keys", "init", "keys"],
 }
 
 
@@ -112,6 +114,55 @@ def test_flag_out_of_bounds_is_refused_at_parse_time(
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"argument {flag}: " in err, err
+
+
+# every integer flag and its bound as the message must state it (the seed's in full)
+INTEGER_FLAGS = [
+    ("demo", "--retries", "0 to 100"),
+    ("sweep", "--retries", "0 to 100"),
+    ("sweep", "--runs", "1 to 100000"),
+    ("sweep", "--jobs", "1 to 256"),
+    ("sweep", "--chunk", "1 to 1000"),
+    ("sweep", "--seed", "0 to 9223372036854775807"),
+    ("demo", "--view-port", "1 to 65535"),
+    ("keys", "--days", "1 to 3650 days"),
+]
+HUGE = ["99999999999999999999999", "-99999999999999999999999", "9" * 5000, "2" + "0" * 40]
+
+
+@pytest.mark.parametrize(
+    ("command", "flag", "bound", "value"),
+    [(c, f, b, v) for c, f, b in INTEGER_FLAGS for v in HUGE],
+    ids=[f"{c} {f} {v[:8]}..{len(v)}" for c, f, _ in INTEGER_FLAGS for v in HUGE],
+)
+def test_an_integer_too_large_is_out_of_range_not_a_non_integer(
+    command: str, flag: str, bound: str, value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err) < 300, err
+    assert f"argument {flag}: must be {bound}, got {value[:20]}" in err, err
+
+
+@pytest.mark.parametrize("value", ["1.5", "1e3", "0x10", "1_0", "\u0661", "", "+"])
+@pytest.mark.parametrize(("command", "flag", "bound"), INTEGER_FLAGS)
+def test_what_is_not_a_whole_number_is_not_an_integer(
+    command: str, flag: str, bound: str, value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Only ASCII digits: int() would also take "1_0" and the Arabic-Indic digit one."""
+    with pytest.raises(SystemExit) as info:
+        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
+    assert info.value.code == 2
+    assert f"argument {flag}: not an integer" in capsys.readouterr().err
+
+
+def test_the_seed_s_bound_is_exact() -> None:
+    top = 2**63 - 1
+    assert build_parser().parse_args(["sweep", f"--seed={top}"]).seed == top
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["sweep", f"--seed={top + 1}"])
 
 
 @pytest.mark.parametrize("position", ["1e300", "-11", "nan", "inf"])

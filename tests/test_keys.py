@@ -16,6 +16,8 @@ from cryptography.x509.oid import NameOID
 from nodes_helpers import free_port
 from process_helpers import START_TIMEOUT, run_cli, spawner
 
+from pickplace.app.keys import MAX_DAYS
+from pickplace.cli import bounds
 from pickplace.cli.main import main
 from pickplace.cli.security import is_loopback
 from pickplace.comm.bus import Keys
@@ -93,8 +95,9 @@ def test_keys_init_refuses_even_one_leftover_file(tmp_path: Path, capsys) -> Non
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--days", "0"], "--days must be 1-3650"),
-        (["--days", "100000"], "--days must be 1-3650"),
+        (["--days", "0"], "argument --days: must be 1 to 3650 days, got 0"),
+        (["--days", "100000"], "argument --days: must be 1 to 3650 days, got 100000"),
+        (["--days", "9" * 30], "argument --days: must be 1 to 3650 days, got " + "9" * 30),
         (["--host", "bad host!"], "neither an IP address nor a DNS name"),
     ],
 )
@@ -102,7 +105,11 @@ def test_keys_init_bad_input_is_one_line_and_writes_nothing(
     tmp_path: Path, capsys, args: list[str], message: str
 ) -> None:
     folder = tmp_path / "keys"
-    assert main(["keys", "init", str(folder), *args]) == 2
+    try:
+        code = main(["keys", "init", str(folder), *args])
+    except SystemExit as exc:  # a bound checked while parsing: argparse's own exit
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err
     assert message in err
     assert len(err.strip().splitlines()) == 1
@@ -206,3 +213,8 @@ def test_robot_refuses_a_config_file_that_listens_beyond_loopback(tmp_path: Path
     assert done.returncode == 2
     assert len(done.stderr.strip().splitlines()) == 1
     assert "refusing to listen on tcp/0.0.0.0" in done.stderr
+
+
+def test_the_days_flag_and_the_key_set_agree_on_the_longest_validity() -> None:
+    """The flag is checked while parsing, create_key_set again for callers of the API."""
+    assert bounds.DAYS.high == MAX_DAYS

@@ -12,8 +12,9 @@ from pickplace.cli.main import main
 @pytest.mark.parametrize(
     ("args", "says"),
     [
-        (["--view-port", "0"], "port must be 1-65535"),
-        (["--view-port", "http"], "not a port number"),
+        (["--view-port", "0"], "argument --view-port: must be 1 to 65535, got 0"),
+        (["--view-port", "99999999999999999999999"], "must be 1 to 65535, got 9999"),
+        (["--view-port", "http"], "argument --view-port: not an integer: 'http'"),
         (["--view-for", "-1"], "--view-for"),
         # TEST-NET-1: an address no machine has, so binding fails at once (nothing is sent)
         (["--view-host", "192.0.2.1"], "--view-host 192.0.2.1: cannot listen there"),

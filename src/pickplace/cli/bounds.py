@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,11 +28,12 @@ class Bound:
     low_open: bool = False
 
     def text(self) -> str:
-        """The bound as help text shows it, e.g. `0.1-1000` or `> 0 and <= 600 s`."""
+        """The bound as help text shows it, e.g. `0.1 to 1000` or `> 0 and <= 600 s`."""
         unit = f" {self.unit}" if self.unit else ""
+        low, high = _shown(self.low), _shown(self.high)
         if self.low_open:
-            return f"> {self.low:g} and <= {self.high:g}{unit}"
-        return f"{self.low:g} to {self.high:g}{unit}"
+            return f"> {low} and <= {high}{unit}"
+        return f"{low} to {high}{unit}"
 
     def contains(self, value: float) -> bool:
         """True for a finite value inside the bound."""
@@ -39,6 +41,11 @@ class Bound:
             return False
         above = value > self.low if self.low_open else value >= self.low
         return above and value <= self.high
+
+
+def _shown(value: float) -> str:
+    """An integer bound in full (2**63 - 1 is not 9.22337e+18), a float one as %g."""
+    return str(value) if isinstance(value, int) else f"{value:g}"
 
 
 # [s] simulated: a step run or a single move longer than 10 min only fills memory (the log
@@ -65,6 +72,8 @@ RUNS = Bound(1, 100_000, "")  # a sweep keeps every run's row in memory: ~100 MB
 JOBS = Bound(1, 256, "")  # worker processes on this machine
 CHUNK = Bound(1, 1000, "")  # runs a worker takes at once
 SEED = Bound(0, 2**63 - 1, "")  # numpy's seed range, non-negative
+PORT = Bound(1, 65535, "")  # a TCP port to listen on
+DAYS = Bound(1, 3650, "days")  # a certificate's validity: ten years is a typo more than a plan
 REASON_CHARS = MAX_TEXT  # the longest string a message carries
 
 
@@ -84,15 +93,27 @@ def number(bound: Bound) -> Callable[[str], float]:
     return parse
 
 
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+MAX_DIGITS = 100  # past every bound here (2**63 has 19 digits); more are not even converted
+
+
 def integer(bound: Bound) -> Callable[[str], int]:
-    """An argparse `type` that reads an integer inside `bound`."""
+    """An argparse `type` that reads an integer inside `bound`.
+
+    A number too large for the bound is out of range, however many digits it has; only
+    text that is not a whole number at all is "not an integer".
+    """
 
     def parse(text: str) -> int:
-        if len(text) > 20 or not text.strip().lstrip("+-").isdigit():
+        digits = text.strip()
+        if not _INTEGER.fullmatch(digits):
             raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}")
-        value = int(text)
+        shown = digits if len(digits) <= 40 else f"{digits[:20]}... ({len(digits)} digits)"
+        if len(digits.lstrip("+-").lstrip("0")) > MAX_DIGITS:
+            raise argparse.ArgumentTypeError(f"must be {bound.text()}, got {shown}")
+        value = int(digits)
         if not bound.contains(value):
-            raise argparse.ArgumentTypeError(f"must be {bound.text()}, got {text}")
+            raise argparse.ArgumentTypeError(f"must be {bound.text()}, got {shown}")
         return value
 
     parse.__name__ = "integer"

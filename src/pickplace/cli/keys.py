@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from pickplace.cli import bounds
 from pickplace.errors import ExitCode
 
 
@@ -25,7 +26,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "localhost and 127.0.0.1 are always included)",
     )
     init.add_argument(
-        "--days", type=int, default=365, metavar="N", help="validity in days (default: 365)"
+        "--days",
+        type=bounds.integer(bounds.DAYS),
+        default=365,
+        metavar="N",
+        help=f"validity, {bounds.DAYS.text()} (default: 365)",
     )
     init.set_defaults(run=cmd_keys_init)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from typing import TYPE_CHECKING
 
 from pickplace.cli import bounds
@@ -69,14 +68,7 @@ def check_record_path(args: argparse.Namespace) -> None:
         path_status(args.record, ConfigError, "--record")
 
 
-def port_number(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be 1-65535, got {value}")
-    return value
+port_number = bounds.integer(bounds.PORT)  # --view-port
 
 
 def add_view_options(parser: argparse.ArgumentParser) -> None:
@@ -93,7 +85,11 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
         help="address the view binds to (default: 127.0.0.1, this machine only)",
     )
     group.add_argument(
-        "--view-port", type=port_number, default=8080, metavar="PORT", help="(default: 8080)"
+        "--view-port",
+        type=port_number,
+        default=8080,
+        metavar="PORT",
+        help=f"{bounds.PORT.text()} (default: 8080)",
     )
     group.add_argument(
         "--view-for",
@@ -108,14 +104,6 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
 def load_arm(path: str | None) -> Arm:
     """The arm of --robot FILE, or the shipped seed arm."""
     return Arm.default() if path is None else Arm.from_file(path)
-
-
-def positive(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def add_bus_options(parser: argparse.ArgumentParser, title: str = "", client: bool = True) -> None:
