@@ -17,6 +17,7 @@ import pytest
 
 from pickplace.app.sweep import Variation
 from pickplace.cli import main
+from pickplace.cli.main import build_parser
 
 VARY = [
     "--vary",
@@ -87,6 +88,13 @@ def test_bad_vary_is_one_line_and_exit_2(spec: str, needle: str, tmp_path: Path,
         (["--jobs", "0"], "argument --jobs: must be 1 to 256"),
         (["--jobs", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
         (["--scheduler", "127.0.0.1:8786"], "tcp://HOST:PORT"),
+        (["--scheduler", "tcp://127.0.0.1:99999"], "port 99999 out of range 1-65535"),
+        (["--scheduler", "tls://127.0.0.1:0"], "port 0 out of range 1-65535"),
+        (["--scheduler", "tcp://127.0.0.1:" + "9" * 40], "port 999999999... out of range"),
+        (["--scheduler", "tcp://127.0.0.1:x"], "port 'x' is not a number"),
+        (["--scheduler", "udp://127.0.0.1:8786"], "expected tcp://HOST:PORT or tls://HOST:PORT"),
+        (["--scheduler", "tcp://:8786"], "expected tcp://HOST:PORT"),
+        (["--scheduler", "tcp://::1:8786"], "an IPv6 host goes in brackets"),
     ],
 )
 def test_bad_sweep_options_are_one_line(
@@ -100,6 +108,23 @@ def test_bad_sweep_options_are_one_line(
     assert code == 2
     assert len(err) == 1 and needle in err[0], err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_scheduler_is_refused_while_parsing(capsys) -> None:
+    """At parse time: not after Dask's 10 s connect timeout, and before any run."""
+    with pytest.raises(SystemExit) as parsed:
+        build_parser().parse_args(["sweep", "--scheduler", "tcp://127.0.0.1:99999"])
+    assert parsed.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "argument --scheduler: scheduler address 'tcp://127.0.0.1:99999': port 99999" in line
+
+
+@pytest.mark.parametrize(
+    "address",
+    ["tcp://127.0.0.1:8786", "tls://scheduler.example:1", "tcp://[::1]:65535", "tcp://h:8786"],
+)
+def test_good_scheduler_addresses_pass(address: str) -> None:
+    assert build_parser().parse_args(["sweep", "--scheduler", address]).scheduler == address
 
 
 def test_same_parameter_twice_is_refused(tmp_path: Path, capsys) -> None:

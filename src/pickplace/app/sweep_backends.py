@@ -13,6 +13,7 @@ import signal
 from typing import Any
 
 from pickplace.app.sweep import Progress, SweepConfig, run_chunk
+from pickplace.comm.endpoint import check_scheduler
 from pickplace.errors import ConfigError, PickPlaceError
 
 Rows = list[dict[str, Any]]
@@ -71,12 +72,10 @@ class ProcessPool:
 
 
 class DaskCluster:
-    """An existing Dask distributed scheduler at `address` (tcp://HOST:PORT)."""
+    """An existing Dask distributed scheduler at `address` (tcp:// or tls://HOST:PORT)."""
 
     def __init__(self, address: str) -> None:
-        if not address.startswith("tcp://") or ":" not in address[len("tcp://") :]:
-            raise ConfigError(f"--scheduler must be tcp://HOST:PORT, got {address!r}")
-        self.address = address
+        self.address = check_scheduler(address)
 
     def __call__(
         self, config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress

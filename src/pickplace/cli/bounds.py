@@ -13,7 +13,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pickplace.comm.endpoint import EndpointRole, check_endpoint
+from pickplace.comm.endpoint import EndpointRole, check_endpoint, check_scheduler
 from pickplace.comm.messages import MAX_TEXT
 from pickplace.errors import ConfigError
 
@@ -142,3 +142,11 @@ def _endpoint(role: EndpointRole) -> Callable[[str], str]:
 
 listen_endpoint = _endpoint(EndpointRole.LISTEN)
 connect_endpoint = _endpoint(EndpointRole.CONNECT)
+
+
+def scheduler(text: str) -> str:
+    """An argparse `type` for `sweep --scheduler`: tcp:// or tls://HOST:PORT, port 1-65535."""
+    try:
+        return check_scheduler(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -72,8 +72,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     sweep.add_argument(
         "--scheduler",
+        type=bounds.scheduler,
         metavar="tcp://HOST:PORT",
-        help="run on an existing Dask distributed cluster (pip install 'pickplace[cluster]')",
+        help="run on an existing Dask distributed cluster (pip install 'pickplace[cluster]'); "
+        "tcp:// or tls://, port 1-65535",
     )
     sweep.add_argument(
         "--chunk",
