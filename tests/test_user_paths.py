@@ -147,3 +147,15 @@ def test_other_oserrors_stay_faults(
     with pytest.raises(OSError) as raised:
         main([*STEP, "--out", str(out)])
     assert raised.value.errno == code
+
+
+def test_make_folders_returns_what_it_made_and_removes_only_that(tmp_path: Path) -> None:
+    from pickplace.app.output import make_folders, remove_folders
+    from pickplace.errors import ConfigError
+
+    (tmp_path / "a").mkdir()
+    made = make_folders(tmp_path / "a" / "b" / "c", ConfigError, "folder")
+    assert made == [tmp_path / "a" / "b", tmp_path / "a" / "b" / "c"]
+    assert make_folders(tmp_path / "a" / "b" / "c", ConfigError, "folder") == []
+    remove_folders(made)
+    assert _files(tmp_path) == {"a"}  # the folder that was there stays

@@ -33,7 +33,12 @@ def make_folders(path: Path, error: type[PickPlaceError], what: str) -> list[Pat
     created: list[Path] = []
     try:
         for folder in reversed(missing):
-            folder.mkdir()
+            try:
+                folder.mkdir()
+            except FileExistsError:
+                if not folder.is_dir():
+                    raise
+                continue  # made meanwhile by another process (a parallel run): not ours
             created.append(folder)
     except OSError as exc:
         remove_folders(created)
