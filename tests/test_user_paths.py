@@ -22,23 +22,28 @@ LOOP = os.strerror(errno.ELOOP)  # "Too many levels of symbolic links"
 STEP = ("step", "--to", "0,1,-1,0,0,0")
 NOWHERE_TLS = "tls/127.0.0.1:9"  # never connected to: the key folder is refused first
 
-# (command line, what the one line must name); "existing.mcap" is an empty file made first
+# (command line, what the one line must say); "existing.mcap" is an empty file made first.
+# --record names its limit itself (pickplace.app.mcap_recording.check_record_path).
+RECORD_NAME = (f"--record {LONG}.mcap", "its name is 305 bytes long, more than the 255")
 LONG_NAME_CASES = [
-    (("demo", "--record", f"{LONG}.mcap"), f"--record {LONG}.mcap"),
-    (("robot", "--listen", "tcp/127.0.0.1:0", "--record", f"{LONG}.mcap"), "--record"),
-    (("demo", "--out", LONG), f"--out {LONG}"),
-    ((*STEP, "--out", LONG), LONG),
-    ((*STEP, "--out", f"a/b/{LONG}"), f"a/b/{LONG}"),  # a/ and a/b/ are not left behind
-    (("sweep", "--runs", "1", "--out", LONG), LONG),
-    (("replay", "existing.mcap", "--out", LONG), f"--out {LONG}"),
-    (("replay", f"{LONG}.mcap"), f"{LONG}.mcap"),
-    (("check", LONG), f"pattern {LONG}"),
-    (("demo", "--pattern", LONG), f"pattern {LONG}"),
-    (("sweep", "--pattern", LONG), f"pattern {LONG}"),
-    (("keys", "init", LONG), LONG),
-    (("keys", "init", f"a/b/{LONG}"), f"a/b/{LONG}"),
-    (("status", "--connect", NOWHERE_TLS, "--tls", LONG), f"--tls {LONG}"),
-    (("move", "0.3", "0", "0.1", "--connect", NOWHERE_TLS, "--tls", LONG), f"--tls {LONG}"),
+    (("demo", "--record", f"{LONG}.mcap"), RECORD_NAME),
+    (("robot", "--listen", "tcp/127.0.0.1:0", "--record", f"{LONG}.mcap"), RECORD_NAME),
+    (("demo", "--out", LONG), (f"--out {LONG}", TOO_LONG)),
+    ((*STEP, "--out", LONG), (LONG, TOO_LONG)),
+    ((*STEP, "--out", f"a/b/{LONG}"), (f"a/b/{LONG}", TOO_LONG)),  # a/, a/b/ not left behind
+    (("sweep", "--runs", "1", "--out", LONG), (LONG, TOO_LONG)),
+    (("replay", "existing.mcap", "--out", LONG), (f"--out {LONG}", TOO_LONG)),
+    (("replay", f"{LONG}.mcap"), (f"{LONG}.mcap", TOO_LONG)),
+    (("check", LONG), (f"pattern {LONG}", TOO_LONG)),
+    (("demo", "--pattern", LONG), (f"pattern {LONG}", TOO_LONG)),
+    (("sweep", "--pattern", LONG), (f"pattern {LONG}", TOO_LONG)),
+    (("keys", "init", LONG), (LONG, TOO_LONG)),
+    (("keys", "init", f"a/b/{LONG}"), (f"a/b/{LONG}", TOO_LONG)),
+    (("status", "--connect", NOWHERE_TLS, "--tls", LONG), (f"--tls {LONG}", TOO_LONG)),
+    (
+        ("move", "0.3", "0", "0.1", "--connect", NOWHERE_TLS, "--tls", LONG),
+        (f"--tls {LONG}", TOO_LONG),
+    ),
 ]
 LONG_NAME_IDS = [
     "demo --record",
@@ -73,21 +78,21 @@ def assert_one_line(result: subprocess.CompletedProcess[str], *needles: str) -> 
         assert needle in lines[0], lines[0]
 
 
-@pytest.mark.parametrize(("args", "names"), LONG_NAME_CASES, ids=LONG_NAME_IDS)
+@pytest.mark.parametrize(("args", "says"), LONG_NAME_CASES, ids=LONG_NAME_IDS)
 def test_a_name_too_long_is_one_line_and_writes_nothing(
-    args: tuple[str, ...], names: str, tmp_path: Path
+    args: tuple[str, ...], says: tuple[str, ...], tmp_path: Path
 ) -> None:
     (tmp_path / "existing.mcap").touch()
     before = _files(tmp_path)
     result = run_cli(*args, cwd=tmp_path)  # demo's, step's and sweep's default out/ is here
-    assert_one_line(result, names, TOO_LONG)
+    assert_one_line(result, *says)
     assert _files(tmp_path) == before
 
 
 @pytest.mark.parametrize(
     "args",
-    [(*STEP, "--out", "loop"), ("check", "loop"), ("demo", "--record", "loop")],
-    ids=["step --out", "check", "demo --record"],
+    [(*STEP, "--out", "loop"), ("check", "loop"), ("demo", "--out", "loop")],
+    ids=["step --out", "check", "demo --out"],
 )
 def test_a_loop_of_links_is_named_as_such(args: tuple[str, ...], tmp_path: Path) -> None:
     (tmp_path / "loop").symlink_to("loop")

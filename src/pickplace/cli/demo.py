@@ -14,7 +14,6 @@ from pickplace.cli.options import (
     add_reference_option,
     add_robot_option,
     add_view_options,
-    check_record_path,
     controller_of,
     load_arm,
     networked,
@@ -69,7 +68,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "`pickplace robot --controller` was started with"
         )
     controller_of(args, arm.description)  # unsuited gains are refused before any folder
-    check_record_path(args)
+    if args.record is not None:  # checked before the out folder is made: refused, nothing is left
+        from pickplace.app.mcap_recording import check_record_path
+
+        check_record_path(Path(args.record))
     fresh = path_status(args.out, ConfigError, "--out") is None
     out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
     try:

@@ -7,8 +7,6 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli import bounds
 from pickplace.cli.security import add_tls_options, tls_from_args
-from pickplace.errors import ConfigError
-from pickplace.files import path_status
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, check_controller
@@ -58,14 +56,6 @@ def add_record_option(parser: argparse.ArgumentParser) -> None:
         "FILE.partial-*.mcap. A write that fails mid-run (a full disk) does not stop the run: "
         "it goes on unrecorded, says which file holds what, and exits 1",
     )
-
-
-def check_record_path(args: argparse.Namespace) -> None:
-    """Refuse a `--record` path the file system cannot look up (a name longer than it allows,
-    a loop of links), before any folder is made or any node starts; the recorder checks the
-    rest (a folder, a missing folder, a device) when it opens the file."""
-    if args.record is not None:
-        path_status(args.record, ConfigError, "--record")
 
 
 port_number = bounds.integer(bounds.PORT)  # --view-port

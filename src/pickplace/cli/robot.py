@@ -15,7 +15,6 @@ from pickplace.cli.options import (
     add_record_option,
     add_robot_option,
     add_view_options,
-    check_record_path,
     controller_of,
     load_arm,
     networked,
@@ -78,7 +77,6 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     arm = load_arm(args.robot)
     controller = controller_of(args, arm.description)
-    check_record_path(args)
     keys = Keys(args.name)
     if not networked(args):
         raise ConfigError("pickplace robot needs --listen, --connect or --zenoh-config")
