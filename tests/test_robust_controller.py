@@ -19,7 +19,7 @@ import pytest
 from description_helpers import dump
 
 from pickplace.errors import DescriptionError
-from pickplace.model.arm import Arm, largest_command
+from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import (
     RobotDescription,
@@ -229,38 +229,3 @@ def test_the_shipped_gains_suit_the_robust_controller_with_margin() -> None:
     ]
     assert max(radii) < 0.97
     check_controller(desc, ControllerKind.ROBUST)
-
-
-# an attack's arm: the seed's masses at 15 Hz, gains inside every bound, and a j2 motor of
-# 107 N m that the far corner's step pins while the arm falls past its straight elbow
-FALLING_ARM = (
-    (12.9664, 4.80417, 705.745),
-    (14.2867, 5.29530, 106.884),
-    (1.36179, 2.01336, 69811.2),
-    (12.5750, 3.62095, 50308.0),
-    (7.46541, 3.02850, 2340.58),
-    (12.3545, 8.69739, 1056.97),
-)
-
-
-def test_the_disturbance_estimate_is_bounded_by_the_largest_command() -> None:
-    """The falling arm's measured mismatch reached ~500 rad/s^2 in a tick; followed, the
-    estimate threw the arm (diverged at 0.87 s) where the seed's law rode the fall out. The
-    estimate is held within each joint's largest command (kp x span here), and the robust
-    controller rides it out too."""
-    raw = _raw_shipped()
-    raw["control"].update(rate_hz=15.0, controller="robust")
-    for joint, (kp, kd, limit) in zip(raw["joint"], FALLING_ARM, strict=True):
-        joint.update(kp=kp, kd=kd, torque_limit=limit)
-    desc = parse_description(raw)
-    target = np.array([-3.142, 0.524, -2.094, -3.142, -3.142, -3.142])  # the far corner
-    loop = ClosedLoop(desc, desc.rest_q.copy())
-    loop.set_target(target)
-    assert isinstance(loop.controller, RobustController)
-    bound = largest_command(desc)
-    estimates = []
-    for _ in range(int(2.0 / desc.dt)):  # 2 s; raises if it diverges
-        loop.tick()
-        estimates.append(np.abs(loop.controller.estimate))
-    assert np.all(np.array(estimates) <= bound + 1e-12)
-    assert np.max(np.array(estimates) / bound) == pytest.approx(1.0)  # the bound held it

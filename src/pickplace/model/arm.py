@@ -343,12 +343,6 @@ def _largest_motion(
     return command, speed
 
 
-def largest_command(description: RobotDescription) -> np.ndarray:
-    """[rad/s^2] (6,) the largest acceleration command a joint is given: a step's across its
-    whole span, or the smooth reference's acceleration limit, whichever is larger."""
-    return _largest_motion(description, STEP_SPEED)[0]
-
-
 def _coriolis(grid: GridDynamics, velocity: np.ndarray) -> np.ndarray:
     """[N m] (N, S, 6) C(q, qd) qd at each pose of the grid for each of the S velocities
     [rad/s] (S, 6), from the Christoffel symbols of the slopes of M:

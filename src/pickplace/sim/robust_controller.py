@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from pickplace.model.arm import Arm, largest_command
+from pickplace.model.arm import Arm
 from pickplace.model.stability import OBSERVER_TIME_CONSTANT
 from pickplace.sim.controller import ControlOutput, Gains
 from pickplace.sim.reference import ReferenceSample
@@ -52,10 +52,6 @@ class RobustController:
         self.dt = arm.description.dt
         self.alpha = self.dt / (time_constant + self.dt)  # low-pass weight per tick
         self.estimate = np.zeros(6)  # [rad/s^2] (6,) d_hat
-        # [rad/s^2] (6,) |d_hat| at most each joint's largest command: a mismatch beyond it is
-        # no model error to take out but a fault (the arm falling past a clipped motor), and
-        # an estimate that followed it threw such an arm (15 Hz, a passing straight elbow)
-        self._bound = largest_command(arm.description)
         # the last tick's start: q [rad], qd [rad/s], the torque held [N m] and the model's
         # acceleration for it there [rad/s^2], each (6,); None before the first update
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -73,7 +69,6 @@ class RobustController:
             a_end = pin.aba(model, data, q, qd, tau_held)  # the model, at the tick's end
             predicted = 0.5 * (a_start + a_end)
             self.estimate += self.alpha * (measured - predicted - self.estimate)
-            np.clip(self.estimate, -self._bound, self._bound, out=self.estimate)
         phi = g.kp * (ref.q - q)
         phi += g.kd * (ref.qd - qd)
         phi += ref.qdd
