@@ -451,3 +451,22 @@ def test_a_full_disk_mid_run_is_a_fault_the_task_goes_on_and_the_report_says_it(
     stdout = done.stdout
     assert stdout.index("recording failed") < stdout.index("REST -> FINISHED")
     assert f"{written} (partial)" in stdout.splitlines()[-1]
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits")
+def test_a_figure_the_full_disk_refuses_after_the_run_is_a_fault_not_bad_input(
+    tmp_path: Path,
+) -> None:
+    """The output folder was fine when the run started; the disk filled during it, and the
+    first figure cannot be written: one line naming the file and why, exit 1 (a fault), not
+    exit 2 (bad input), and no half-written file left in the folder."""
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "pickplace", "demo", "--out", str(out)],
+        capture_output=True, text=True, timeout=DEADLINE, preexec_fn=_no_bigger_than(20_000),
+    )  # fmt: skip
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1, done.stderr
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert lines[0].startswith("pickplace: error: cannot write ") and "File too large" in lines[0]
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]

@@ -32,6 +32,12 @@ class SimulationDivergedError(PickPlaceError):
         self.detail = detail
 
 
+class OutputError(PickPlaceError):
+    """An output file (report, figure, table) could not be written once the run had started:
+    a fault of the machine (a full disk, a folder removed), not bad input (exit code 1). A bad
+    output folder is refused before the run as `ConfigError`."""
+
+
 class RobotInUseError(PickPlaceError):
     """Another planner holds the robot's lease; the message names it (exit code 1)."""
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from pickplace.app.brick_tracker import BrickTracker
 from pickplace.comm.messages import JointState
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 
@@ -157,7 +157,7 @@ def write_animation(
                 writer.grab_frame()
         os.replace(tmp, path)
     except OSError as exc:
-        raise ConfigError(f"cannot write {path}: {exc.strerror}") from None
+        raise OutputError(f"cannot write {path}: {exc.strerror}") from None
     finally:
         Path(tmp).unlink(missing_ok=True)
     return path

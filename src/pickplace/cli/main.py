@@ -18,7 +18,13 @@ import numpy as np
 
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
 from pickplace.cli.text import one_line
-from pickplace.errors import ExitCode, PickPlaceError, RobotInUseError, SimulationDivergedError
+from pickplace.errors import (
+    ExitCode,
+    OutputError,
+    PickPlaceError,
+    RobotInUseError,
+    SimulationDivergedError,
+)
 from pickplace.version import __version__
 
 # modules, in the order --help lists them
@@ -113,6 +119,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.run(args)
     except SimulationDivergedError as exc:  # a fault of the run, not bad input
+        print(f"pickplace: error: {one_line(str(exc))}", file=sys.stderr)
+        return ExitCode.FAILED
+    except OutputError as exc:  # a fault after the run started (a full disk), not bad input
         print(f"pickplace: error: {one_line(str(exc))}", file=sys.stderr)
         return ExitCode.FAILED
     except RobotInUseError as exc:  # not bad input: the robot is busy with another planner
