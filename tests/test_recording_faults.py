@@ -213,6 +213,34 @@ def test_a_demo_whose_final_rename_fails_writes_its_report_and_exits_1(
     assert replay.transitions[-1][1] == "finished"  # the whole task is in it
 
 
+def test_a_new_recording_whose_file_is_replaced_mid_run_is_reported_lost(
+    spawn, tmp_path: Path
+) -> None:
+    """`--record run.mcap`, a new file; while the task runs it is removed and a folder takes
+    its name. What it recorded is in no file now: the report must not claim a finished
+    file there (it did: exit 0, `finished: true`); it says the recording is lost, exit 1."""
+    path = tmp_path / "run.mcap"
+    out = tmp_path / "out"
+    demo = spawn("demo", "demo", "--record", str(path), "--speed", "5", "--no-figures",
+                 "--out", str(out))  # fmt: skip
+    demo.wait_for_output("brick 1 of 4", timeout=DEADLINE)
+    path.unlink()
+    path.mkdir()
+    assert demo.popen.wait(timeout=DEADLINE) == 1, demo.errors()
+    assert "Traceback" not in demo.errors()
+    report = _report(out)
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    recording = report["recording"]
+    assert recording["file"] == "" and recording["finished"] is False
+    assert (
+        recording["error"]
+        == f"{path} was removed or replaced during the run: the recording is lost"
+    )
+    (line,) = demo.errors().strip().splitlines()
+    assert "the recording is lost" in line and "no file holds it" in line
+    assert path.is_dir() and not any(path.iterdir())  # the folder someone made is left alone
+
+
 # -- bad input before the run: exit 2, nothing written ----------------------------------------
 
 

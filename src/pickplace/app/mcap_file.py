@@ -130,6 +130,15 @@ def _create(path: Path) -> tuple[Path, int]:
     raise FileExistsError(f"no free name for a partial recording beside {path}")
 
 
+def _still_named(path: Path, fd: int) -> bool:
+    """True if `path` still names the open file `fd` (same device and inode)."""
+    try:
+        named, opened = os.stat(path), os.fstat(fd)
+    except OSError:  # gone, or a folder on the way was replaced
+        return False
+    return (named.st_dev, named.st_ino) == (opened.st_dev, opened.st_ino)
+
+
 def _sync_folder(folder: Path) -> None:
     """fsync a folder: a file created or renamed in it keeps its name after a power cut.
     Best effort: some file systems cannot open or fsync a folder."""
@@ -160,6 +169,7 @@ class McapFile:
         self._failed = False
         self.finished = False  # summary, footer and end magic written and synced
         self.renamed = False  # the finished file was renamed onto `path`
+        self.lost = False  # its name was removed or given to another file during the run
         self._schemas: list[bytes] = []  # Schema records, for the summary
         self._channels: list[bytes] = []
         self._chunk = bytearray()
@@ -325,6 +335,12 @@ class McapFile:
             self._write(_record(Op.DATA_END, _U32.pack(self._data_crc)))
             self._write(self._summary(out.tell()))
             os.fsync(out.fileno())  # all of it on disk before the end that says "finished"
+            if not _still_named(self.writing, out.fileno()):
+                # someone removed or replaced it meanwhile: what it held is in no file now
+                self.lost = True
+                raise OSError(
+                    f"{self.writing} was removed or replaced during the run: the recording is lost"
+                )
             self._write(MAGIC)
             os.fsync(out.fileno())
             out.close()

@@ -395,7 +395,9 @@ class McapRecording:
         try:
             self._file.close()
         except OSError as exc:  # (after a failed write it only closes, and never raises)
-            if self._file.finished:  # every byte is there; only the rename failed
+            if self._file.lost:
+                self._error = str(exc)
+            elif self._file.finished:  # every byte is there; only the rename failed
                 self._error = f"cannot rename {self._file.writing} onto {self.path}: {_why(exc)}"
             else:
                 self._error = f"cannot write {self._file.writing}: {_why(exc)}"
@@ -404,8 +406,8 @@ class McapRecording:
     def outcome(self) -> RecordingOutcome:
         """Which file holds the recording, whether it is finished, up to when, and what
         failed (see RecordingOutcome); final once `close()` has run."""
-        if self._file is None:
-            return RecordingOutcome(str(self.path), "", False, None, self._error)
+        if self._file is None or self._file.lost:
+            return RecordingOutcome(str(self.path), "", False, None, self._error, self._failed_at)
         kept = self._file.kept_until
         return RecordingOutcome(
             str(self.path),

@@ -17,7 +17,8 @@ class RecordingOutcome:
 
     path: str  # the file asked for (--record)
     # the file that holds the recording: `path`, or the partial file beside an existing
-    # `path` when the run could not finish it or rename it; "" when no file was written
+    # `path` when the run could not finish it or rename it; "" when no file holds it (none
+    # was written, or it was removed or replaced during the run)
     file: str
     finished: bool  # summary, footer and end magic written: replay reads it whole
     recorded_until_s: float | None  # [s] simulated, its last message read whole; None: none
@@ -34,7 +35,7 @@ class RecordingOutcome:
         holds the whole recording, to t = 25.46 s" or "run.mcap is partial: ...\""""
         until = self.recorded_until_s
         if not self.file:
-            return "no file was written"
+            return "no file holds it"
         if self.finished:
             to = "" if until is None else f", to t = {until:.2f} s"
             return f"{self.file} is finished: it holds the whole recording{to}"
