@@ -942,3 +942,25 @@ def test_the_second_attacks_arms_are_refused(
             continue
         diverged += 1
     assert diverged >= 1, why
+
+
+def test_the_kick_rules_coriolis_torques_are_pinocchios() -> None:
+    """The Christoffel symbols from the grid's forward-difference slopes of M give C(q, qd) qd
+    as Pinocchio's RNEA does (seeded velocities of up to ~3 rad/s; the slopes' step of 1e-6
+    rad leaves a relative error of ~1e-6, the tolerance 1e-5)."""
+    import pinocchio as pin
+
+    from pickplace.model.arm import GridDynamics, _coriolis
+
+    grid = GridDynamics.of(SEED)
+    arm = Arm(SEED)
+    arm.set_payload(SEED.payload_mass)
+    velocities = np.random.default_rng(7).normal(size=(4, 6))  # [rad/s]
+    torques = _coriolis(grid, velocities)  # [N m] (N, 4, 6)
+    for n in range(0, len(grid.poses), 37):
+        q = grid.poses[n]
+        gravity = pin.computeGeneralizedGravity(arm.model, arm.data, q).copy()
+        for s, qd in enumerate(velocities):
+            expected = pin.nonLinearEffects(arm.model, arm.data, q, qd) - gravity
+            scale = max(float(np.abs(expected).max()), 1e-9)
+            assert np.abs(torques[n, s] - expected).max() <= 1e-5 * scale
