@@ -40,9 +40,11 @@ def one_line(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
     return flat if len(flat) <= limit else flat[: limit - 3] + "..."
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int, folder: str = "a directory") -> str:
+    """What a file that is not a regular one is (from its st_mode), for a message; a
+    folder is called `folder`."""
     if stat.S_ISDIR(mode):
-        return "a directory"
+        return folder
     if stat.S_ISFIFO(mode):
         return "a FIFO"
     if stat.S_ISCHR(mode):
@@ -96,7 +98,9 @@ def read_text(
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
-            raise error(f"{path}: cannot read {what}: {_kind(info.st_mode)}, not a regular file")
+            raise error(
+                f"{path}: cannot read {what}: {file_kind(info.st_mode)}, not a regular file"
+            )
         if info.st_size > max_bytes:
             raise error(
                 f"{path}: cannot read {what}: {info.st_size} bytes, more than the "

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from pickplace.files import file_kind
+
 MAGIC = b"\x89MCAP0\r\n"  # at the start and the end of every finished MCAP file
 _RECORD = struct.Struct("<BQ")  # opcode, content length
 _FOOTER = 0x02
@@ -185,21 +187,6 @@ def _seek(handle: IO[bytes], topics: list[str]) -> Iterator[tuple[Any, Any, Any]
     yield from SeekingReader(handle, validate_crcs=True).iter_messages(topics=topics)
 
 
-def _kind(mode: int) -> str:
-    """What a file that is not a regular one is, for a message."""
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO"
-    if stat.S_ISCHR(mode):
-        return "a character device"
-    if stat.S_ISBLK(mode):
-        return "a block device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
 def _open_regular(path: Path) -> IO[bytes]:
     """`path` open for reading if it is a regular file; McapReadError saying what it is if
     not. Opened non-blocking (a FIFO must not hang the open) and checked on the open
@@ -209,7 +196,7 @@ def _open_regular(path: Path) -> IO[bytes]:
     try:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
-            raise McapReadError(f"is {_kind(mode)}, not a regular file")
+            raise McapReadError(f"is {file_kind(mode, folder='a folder')}, not a regular file")
         if hasattr(os, "set_blocking"):
             os.set_blocking(fd, True)
         return os.fdopen(fd, "rb")
