@@ -10,34 +10,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
 import pytest
+from recording_helpers import record_joint_states
 
 from pickplace.app.mcap_file import PARTIAL, partial_name
 from pickplace.app.mcap_reading import Ending
-from pickplace.app.mcap_recording import McapRecording
 from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.comm.messages import JointState
 from pickplace.model.arm import Arm
 
-TICK = 0.02  # [s] the recording's tick
 NAME_MAX = 255  # [bytes] the longest file name of the test's file system (ext4, tmpfs)
-
-
-def _record(path: Path, ticks: int) -> McapRecording:
-    """A recording of `ticks` joint states (seeded), left open."""
-    arm = Arm.default()
-    rng = np.random.default_rng(3)
-    rest = np.array(arm.description.rest_q)
-    recording = McapRecording(path, arm.description)
-    for k in range(ticks):
-        q = tuple(rest + rng.normal(scale=0.05, size=6))
-        zeros = (0.0,) * 6
-        recording.write_joint_state(
-            JointState(t=(k + 1) * TICK, q=q, qd=zeros, q_ref=q, tau=zeros, saturated=(False,) * 6)
-        )
-    return recording
 
 
 def test_an_empty_record_path_is_refused_as_empty(tmp_path: Path, capsys) -> None:
@@ -69,7 +51,7 @@ def test_a_long_existing_record_target_gets_a_partial_name_that_fits(
     path = tmp_path / f"{stem}.mcap"
     assert len(os.fsencode(path.name)) == 245
     path.write_bytes(b"earlier")
-    recording = _record(path, 60)
+    recording = record_joint_states(path, 60)
     partial = recording.writing
     assert partial is not None and partial.parent == tmp_path
     assert len(os.fsencode(partial.name)) <= NAME_MAX

@@ -22,37 +22,19 @@ from importlib import resources
 from pathlib import Path
 
 import jsonschema
-import numpy as np
 import pytest
 from nodes_helpers import loopback_endpoint
 from process_helpers import Process, run_cli, spawner
+from recording_helpers import TICK, record_joint_states
 
 from pickplace.app.mcap_file import PARTIAL
 from pickplace.app.mcap_reading import Ending
-from pickplace.app.mcap_recording import McapRecording
 from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.comm.messages import JointState
 from pickplace.model.arm import Arm
 
-TICK = 0.02  # [s] the recording's tick
 DEADLINE = 120.0  # [s] wall, for a process to reach a state or to end
-
-
-def _record(path: Path, ticks: int) -> McapRecording:
-    """A recording of `ticks` joint states (seeded), left open."""
-    arm = Arm.default()
-    rng = np.random.default_rng(3)
-    rest = np.array(arm.description.rest_q)
-    recording = McapRecording(path, arm.description)
-    for k in range(ticks):
-        q = tuple(rest + rng.normal(scale=0.05, size=6))
-        zeros = (0.0,) * 6
-        recording.write_joint_state(
-            JointState(t=(k + 1) * TICK, q=q, qd=zeros, q_ref=q, tau=zeros, saturated=(False,) * 6)
-        )
-    return recording
 
 
 def _schema() -> dict:
@@ -92,7 +74,7 @@ def test_a_recording_that_goes_well_is_in_the_report_as_finished(tmp_path: Path,
 def test_a_failed_rename_leaves_the_finished_file_beside_and_says_so(tmp_path: Path) -> None:
     path = tmp_path / "swap.mcap"
     path.write_bytes(b"earlier")
-    recording = _record(path, 120)
+    recording = record_joint_states(path, 120)
     partial = recording.writing
     assert partial is not None and partial != path
     path.unlink()  # meanwhile someone puts a folder where the file was
@@ -188,7 +170,7 @@ def test_a_demo_whose_final_rename_fails_writes_its_report_and_exits_1(
     by a folder, so the finished recording cannot be renamed onto it: the report is still
     written and names the finished partial file, stderr says it is finished, exit 1."""
     path = tmp_path / "swap.mcap"
-    _record(path, 50).close()  # an earlier, finished recording
+    record_joint_states(path, 50).close()  # an earlier, finished recording
     out = tmp_path / "out"
     demo = spawn("demo", "demo", "--record", str(path), "--speed", "5", "--no-figures",
                  "--out", str(out))  # fmt: skip

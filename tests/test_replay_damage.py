@@ -14,36 +14,16 @@ import sys
 import zlib
 from pathlib import Path
 
-import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader
 from process_helpers import run_cli
+from recording_helpers import record_joint_states
 
 from pickplace.app.mcap_file import MAGIC
 from pickplace.app.mcap_reading import Ending
-from pickplace.app.mcap_recording import McapRecording
 from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.comm.messages import JointState
 from pickplace.model.arm import Arm
-
-TICK = 0.02  # [s] the recording's tick
-
-
-def _record(path: Path, ticks: int) -> McapRecording:
-    """A recording of `ticks` joint states (seeded), left open."""
-    arm = Arm.default()
-    rng = np.random.default_rng(3)
-    rest = np.array(arm.description.rest_q)
-    recording = McapRecording(path, arm.description)
-    for k in range(ticks):
-        q = tuple(rest + rng.normal(scale=0.05, size=6))
-        zeros = (0.0,) * 6
-        recording.write_joint_state(
-            JointState(t=(k + 1) * TICK, q=q, qd=zeros, q_ref=q, tau=zeros, saturated=(False,) * 6)
-        )
-    return recording
-
 
 # -- replay of what is not a regular file ---------------------------------------------------
 
@@ -76,7 +56,7 @@ def test_replay_of_what_is_not_a_regular_file_says_what_it_is(tmp_path: Path, ki
 def finished(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     """The bytes of a finished recording of 150 ticks (three chunks)."""
     path = tmp_path_factory.mktemp("crc") / "good.mcap"
-    _record(path, 150).close()
+    record_joint_states(path, 150).close()
     return path.read_bytes()
 
 
