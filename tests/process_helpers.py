@@ -81,9 +81,20 @@ CLI_DEADLINE = 60.0  # [s] wall: a hang (a FIFO, /dev/zero, rate_hz = 1e300) fai
 
 
 def run_cli(
-    *args: str, timeout: float = CLI_DEADLINE, cwd: Path | None = None
+    *args: str,
+    timeout: float = CLI_DEADLINE,
+    cwd: Path | None = None,
+    preexec_fn: Callable[[], None] | None = None,
 ) -> subprocess.CompletedProcess[str]:
-    """The installed `pickplace` command run to completion (in `cwd`), with a deadline."""
+    """The installed `pickplace` command run to completion (in `cwd`), with a deadline;
+    `preexec_fn` runs in the child first (its output goes to pipes, which no file size
+    limit set there touches)."""
     return subprocess.run(
-        [PICKPLACE, *args], capture_output=True, text=True, timeout=timeout, check=False, cwd=cwd
+        [PICKPLACE, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        cwd=cwd,
+        preexec_fn=preexec_fn,
     )

@@ -182,7 +182,11 @@ class McapFile:
         self._closed = False
         self._data_crc = 0  # CRC-32 of the data section written so far
         self._synced = time.monotonic()  # [s] of the last fsync
-        self._write(MAGIC + _record(Op.HEADER, _string(profile) + _string(library)))
+        try:
+            self._write(MAGIC + _record(Op.HEADER, _string(profile) + _string(library)))
+        except BaseException:
+            self.discard()  # a full disk at once: leave no empty file behind
+            raise
 
     @property
     def replaces(self) -> bool:
@@ -362,7 +366,8 @@ class McapFile:
         self._closed = self._failed = True
         with contextlib.suppress(OSError):
             self._out.close()
-        self.writing.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # the error that led here is the one to report
+            self.writing.unlink(missing_ok=True)
 
     def _summary(self, summary_start: int) -> bytes:
         """The summary section, the summary offsets and the footer, for a summary that
