@@ -179,6 +179,22 @@ def test_a_disk_full_from_the_first_byte_leaves_no_file_and_the_old_one_as_it_wa
     assert old.read_bytes() == before
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits and signals")
+def test_figures_that_fail_after_the_recording_did_are_said_with_it_in_one_line(
+    tmp_path: Path,
+) -> None:
+    """A file size limit stops the recording a second into the task and then the first
+    figure: the one error line names both, and the exit code is 1 (a fault, not input)."""
+    path, out = tmp_path / "r.mcap", tmp_path / "out"
+    demo = run_cli("demo", "--record", str(path), "--out", str(out),
+                   preexec_fn=_no_bigger_than(30_000))  # fmt: skip
+    assert demo.returncode == 1, demo.stderr
+    (line,) = demo.stderr.strip().splitlines()
+    assert line.startswith(f"pickplace: error: cannot write {out / 'joints.png'}: "), line
+    assert "; recording failed at t = " in line and f"{path} is partial" in line, line
+
+
 # -- the final rename fails under a real demo ------------------------------------------------
 
 

@@ -40,7 +40,7 @@ from pickplace.comm.messages import (
     WorldRequest,
     WorldState,
 )
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import Arm, description_of
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
@@ -161,7 +161,12 @@ def run_demo(
     if recording is not None:  # closed now: its outcome is final
         report = dataclasses.replace(report, recording=recording.outcome())
     if out is not None:
-        write_outputs(report, out, options.figures, animation)
+        try:
+            write_outputs(report, out, options.figures, animation)
+        except OutputError as exc:
+            if report.recording is not None and report.recording.failed:  # both, in one line
+                raise OutputError(f"{exc}; {report.recording.line()}") from None
+            raise
     return report
 
 
