@@ -27,7 +27,7 @@ from nodes_helpers import loopback_endpoint, record_results, zenoh_peer
 from process_helpers import Process, spawner
 
 from pickplace.comm.bus import Keys
-from pickplace.comm.messages import ErrorCode, JointState
+from pickplace.comm.messages import ErrorCode, JointState, WorldRequest, WorldState
 from pickplace.errors import RobotInUseError
 from pickplace.nodes.lease import LEASE_TERM
 from pickplace.nodes.motion_client import MotionClient
@@ -208,11 +208,12 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
     robot ends its lease and aborts its goal (LEASE_ENDED). After SIGCONT the demo takes the
     lease again and finishes if nobody had the robot meanwhile; if another planner holds it,
     or held it and gave it back (the bricks may have moved), every unplaced brick ends with
-    the reason, exit 1. `interruptions` says what happened either way."""
+    the reason, and the one the robot still carries says so; exit 1. `interruptions` says
+    what happened either way. Stopped while carrying b2, on its way to place it."""
     endpoint = loopback_endpoint()
     start_robot(spawn, endpoint)
     demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=5.0)
-    demo.wait_for_output("brick 2 of 4")
+    demo.wait_for_output("PICK -> PLACE    brick 2 of 4 (b2)")
     demo.popen.send_signal(signal.SIGSTOP)
     keys = Keys("crane")
     with zenoh_peer(loopback_endpoint(), (endpoint,)) as bus, MotionClient(bus, keys) as other:
@@ -232,6 +233,9 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
                     time.sleep(0.2)
             if meanwhile == "another had it":
                 other.release_lease()
+        # the robot aborted the stopped planner's goal and holds on to what it carries
+        world = bus.request(keys.world, WorldRequest(), WorldState, 10.0)
+        assert world.held == "b2", world
         demo.popen.send_signal(signal.SIGCONT)
         code, report = finish(demo)
     unplaced = [b for b in report["bricks"] if b["status"] != "placed"]
@@ -252,6 +256,9 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
     )
     for brick in unplaced:
         assert brick["reason"].startswith(why), brick
+    (b2,) = (b for b in report["bricks"] if b["name"] == "b2")
+    assert b2["status"] == "failed" and b2["reason"].endswith("; the robot still holds it"), b2
+    assert all("holds" not in b["reason"] for b in unplaced if b["name"] != "b2")
     assert why in report["interruptions"]
     assert f"task ended early: {why}" in demo.output()
 

@@ -33,6 +33,7 @@ from pickplace.app.state_recorder import Recorder
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
+    ErrorCode,
     JointState,
     MessageError,
     TaskCancelRequest,
@@ -50,7 +51,7 @@ from pickplace.nodes.motion_client import MotionClient, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
-from pickplace.task.client_port import LEASE_LOST, RECONNECT, ClientPort
+from pickplace.task.client_port import RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
 from pickplace.task.runner import BrickStatus, MotionSettings, TaskRunner, Transition
 from pickplace.task.statechart import TaskState
@@ -321,7 +322,7 @@ def run_task(
         final: WorldState | None = last_world[0] if last_world else None
         if runner.abandoned:
             say(f"  task ended early: {runner.abandoned}")
-            if runner.abandoned.startswith(LEASE_LOST):
+            if runner.abandoned_code is ErrorCode.IN_USE:  # the robot is another's now
                 _note_held_brick(bus, keys, runner)
         else:
             try:

@@ -80,6 +80,7 @@ class ClientPort:
         self._t = state.t if state is not None else 0.0  # [s] its last simulated time
         self.reconnects = 0  # times the robot came back as the same instance
         self.grant = client.lease_grant  # the robot's number of our lease (0: none yet)
+        self.lease_lost = False  # another planner took the robot, or had it, while we were away
 
     def start(self, motion: Motion) -> PortGoal:
         """Send the motion's goal; returns its token."""
@@ -128,6 +129,7 @@ class ClientPort:
                 grant = self.client.acquire_lease()
                 break
             except RobotInUseError as exc:
+                self.lease_lost = True
                 self._say(f"{LEASE_LOST} while away: {exc}")
                 return f"{LEASE_LOST} while away: {exc}"
             except BusError:
@@ -138,6 +140,7 @@ class ClientPort:
         if self.instance and self.client.lease_instance != self.instance:
             return ROBOT_RESTARTED  # a new robot run: the world it simulated is gone
         if grant > self.grant + 1:
+            self.lease_lost = True
             why = f"{LEASE_LOST} while away: another planner had the robot meanwhile"
             self._say(why)
             return why
@@ -152,7 +155,8 @@ class ClientPort:
 
     def _gone(self, why: str, handle: GoalHandle) -> Outcome:
         detail = handle.result.message if handle.result is not None else handle.reason
-        return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.SERVER_LOST, f"{why} ({detail})")
+        code = ErrorCode.IN_USE if self.lease_lost else ErrorCode.SERVER_LOST
+        return Outcome(OutcomeStatus.ROBOT_GONE, code, f"{why} ({detail})")
 
     def poll(self, token: PortGoal, timeout: float) -> Outcome | None:
         """The outcome if the goal ended within `timeout` [s] wall, else None."""

@@ -220,6 +220,8 @@ class TaskRunner:
         self.canceled = False
         self.rest_failed = ""
         self.abandoned = ""  # why the task ended early without the robot ("robot lost", ...)
+        # and its code: IN_USE when another planner has, or had, the robot (SERVER_LOST: gone)
+        self.abandoned_code: ErrorCode | None = None
         self._cancel_requested = False
         self._retries_left = 0
         self._phase: _Phase | None = None
@@ -350,6 +352,7 @@ class TaskRunner:
             return
         phase.token = None
         if outcome.status is OutcomeStatus.ROBOT_GONE:
+            self.abandoned_code = outcome.code
             self._abandon(state, outcome.message)
             return
         if outcome.status is OutcomeStatus.CANCELED and state in _BRICK_PHASES:
