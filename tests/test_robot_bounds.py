@@ -28,6 +28,7 @@ from pickplace.model import arm as arm_module
 from pickplace.model import stability
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
+    JOINT_SCALARS,
     PHYSICAL_RANGES,
     PhysicalRange,
     default_description_path,
@@ -210,18 +211,8 @@ def test_well_behaved_integral_gain_is_accepted() -> None:
 # -- hypothesis over description values -------------------------------------------------------
 
 # a joint's single-number fields, which the property tests draw near their bounds
-_SCALARS = (
-    "d",
-    "a",
-    "mass",
-    "kp",
-    "kd",
-    "ki",
-    "torque_limit",
-    "velocity_limit",
-    "acceleration_limit",
-    "stop_acceleration",
-)
+# alpha stays the seed's: the closed-form IK needs the crane's twists
+_SCALARS = tuple(k for k in JOINT_SCALARS if k != "alpha")
 _FIELDS = [
     ("control", "rate_hz"),
     ("control", "reach_threshold"),

@@ -30,6 +30,7 @@ import numpy as np
 from pickplace.errors import DescriptionError, SimulationDivergedError
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
+    JOINT_SCALARS,
     PHYSICAL_RANGES,
     RobotDescription,
     default_description_path,
@@ -42,18 +43,8 @@ with default_description_path().open("rb") as _f:
     SEED_RAW: dict[str, Any] = tomllib.load(_f)
 
 DURATION = 2.0  # [s] as the issue's `step --duration 2`
-SCALAR_JOINT_KEYS = (
-    "d",
-    "a",
-    "mass",
-    "kp",
-    "kd",
-    "ki",
-    "torque_limit",
-    "velocity_limit",
-    "acceleration_limit",
-    "stop_acceleration",
-)
+# alpha stays the seed's: the closed-form IK needs the crane's twists
+SCALAR_JOINT_KEYS = tuple(k for k in JOINT_SCALARS if k != "alpha")
 
 
 def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:

@@ -49,6 +49,8 @@ _JOINT_REQUIRED = (
     "stop_acceleration",
 )
 _JOINT_OPTIONAL = ("lower", "upper")
+# the joint fields that hold one number each, in file order (the optional limits aside)
+JOINT_SCALARS = tuple(k for k in _JOINT_REQUIRED if k not in ("name", "com", "inertia"))
 MAX_NAME = 64  # [characters] robot and joint names: they go into key expressions and URDF
 
 
