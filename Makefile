@@ -21,12 +21,15 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
+# one worker per core, each taking whole modules (their shared fixtures are then built once)
+PARALLEL := -n auto --dist loadscope
+
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PARALLEL)
 
 # the inner loop: no Zenoh sessions or networked processes, nothing slow
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not zenoh and not slow"
+	$(BIN)/python -m pytest $(PARALLEL) -m "not zenoh and not slow"
 
 # each benchmark prints PASS or FAIL; the leading - runs the rest after a FAIL
 bench: $(STAMP)
