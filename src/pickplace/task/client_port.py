@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pickplace.comm.bus import BusError
 from pickplace.comm.messages import ErrorCode, GoalStatus
 from pickplace.errors import RobotInUseError
-from pickplace.nodes.motion_client import GoalHandle, MotionClient
+from pickplace.nodes.motion_client import REQUEST_TIMEOUT, GoalHandle, MotionClient
 from pickplace.task.runner import Motion, Outcome, OutcomeStatus
 
 LOST_CANCEL_TIMEOUT = 0.5  # [s] wall: how long a lost goal's best-effort cancel may wait
@@ -181,9 +181,13 @@ class ClientPort:
                 why = self._await_robot(time.monotonic())
                 if why:
                     return self._gone(why, handle)
-                if self.client.resume(handle):
+                # the robot is back and ticking, but one just woken (SIGCONT) may answer
+                # late while it catches up: its answer gets the whole window, not the 2 s of
+                # a request (given up, the goal would still run there and a retry be BUSY)
+                if self.client.resume(handle, timeout=max(REQUEST_TIMEOUT, self.reconnect)):
                     return self._outcome(handle)  # None while it still runs
-                # the server forgot it: cancel it, best effort, so a retry is not BUSY
+                # the server forgot it (or never answered): cancel it, best effort, so a
+                # retry is not BUSY
                 self.client.cancel(handle, timeout=LOST_CANCEL_TIMEOUT)
         if handle.result is not None and handle.result.code is ErrorCode.LEASE_ENDED:
             return self._after_lease_end(token)
