@@ -16,6 +16,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from importlib import resources
@@ -99,6 +100,48 @@ def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path)
     # that may come first), instead of burning its retries in milliseconds
     assert 1.0 <= waited < 30.0
     assert "task ended early: robot lost" in demo.output()
+
+
+@pytest.mark.parametrize("fault", ["killed", "stopped for 6 s"])
+def test_a_robot_lost_while_the_demo_takes_it_is_a_fault_not_bad_input(
+    spawn, tmp_path: Path, fault: str
+) -> None:
+    """The robot goes the moment it grants the demo its lease, before the bricks are set
+    up. Killed: the demo waits out `--reconnect`, every brick is skipped `robot lost`,
+    report.json is written, exit 1 (not 2: nothing the user gave was wrong). Stopped past
+    the world request's 5 s deadline and continued within the 10 s window: the demo takes
+    it again and the whole task runs."""
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    keys = Keys("crane")
+    taken = threading.Event()
+
+    def on_token(key: str, alive: bool) -> None:  # the demo's lease-holder token is up
+        if alive and not taken.is_set():
+            taken.set()
+            robot.popen.send_signal(signal.SIGKILL if fault == "killed" else signal.SIGSTOP)
+
+    with zenoh_peer(loopback_endpoint(), (endpoint,)) as bus:
+        watch = bus.watch_tokens(keys.lease_holders, on_token)
+        demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=10.0)
+        assert taken.wait(60.0), "the demo never took the lease"
+        watch.close()
+    if fault == "killed":
+        code, report = finish(demo)
+        assert code == 1, demo.errors()
+        assert [(b["status"], b["reason"]) for b in report["bricks"]] == [
+            ("skipped", "robot lost")
+        ] * 4
+        assert any("while being taken" in line for line in report["interruptions"])
+        assert "task ended early: robot lost" in demo.output()
+        return
+    time.sleep(6.0)
+    robot.popen.send_signal(signal.SIGCONT)
+    code, report = finish(demo)
+    assert code == 0, (demo.output(), demo.errors())
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    assert any("while being taken" in line for line in report["interruptions"])
+    assert "robot back: taken, the task begins" in report["interruptions"]
 
 
 def test_robot_restarted_within_the_window_is_robot_restarted(spawn, tmp_path: Path) -> None:

@@ -171,15 +171,23 @@ def run_demo(
     return report
 
 
-def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
+def _ask_world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
+    """The robot's world after `request`: ConfigError if it refuses the request or answers
+    nonsense, BusError (a fault, not bad input) if it does not answer."""
     try:
         return bus.request(keys.world, request, WorldState, WORLD_TIMEOUT)
     except RequestRefusedError as exc:
         raise ConfigError(f"the robot refused the bricks: {exc}") from None
-    except BusError as exc:
-        raise ConfigError(f"the robot did not answer the world request: {exc}") from None
     except MessageError as exc:
         raise ConfigError(f"bad world reply from the robot: {exc}") from None
+
+
+def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
+    """`_ask_world`, with no answer a ConfigError too."""
+    try:
+        return _ask_world(bus, keys, request)
+    except BusError as exc:
+        raise ConfigError(f"the robot did not answer the world request: {exc}") from None
 
 
 @contextmanager
@@ -234,9 +242,17 @@ def run_task(
     with MotionClient(bus, keys, credential=ClientCredential.new("demo")) as client:
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(unreached_message(keys.robot, SERVER_WAIT, bus))
-        client.acquire_lease()  # one planner at a time; RobotInUseError names the holder
+        interruptions: list[str] = []
+
+        def on_port_event(line: str) -> None:
+            interruptions.append(line)
+            say(f"  {line}")
+
+        port = ClientPort(client, options.reconnect, on_port_event)
         setup = WorldRequest(pattern.start_bricks(), client.client_id, client.credential.secret)
-        _world(bus, keys, setup)
+        # one planner at a time (RobotInUseError names the holder); a robot lost meanwhile
+        # is waited for, and if it stays away the task ends before it began
+        lost = port.take_robot(lambda: _ask_world(bus, keys, setup))
         goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
         t_now = client.last_state.t if client.last_state is not None else 0.0
         for observer in observers:
@@ -275,20 +291,16 @@ def run_task(
                 for observer in observers:
                     observer.task_state(transition.t, transition.target.value, handled, statuses)
 
-        interruptions: list[str] = []
-
-        def on_port_event(line: str) -> None:
-            interruptions.append(line)
-            say(f"  {line}")
-
         runner = TaskRunner(
             pattern,
-            ClientPort(client, options.reconnect, on_port_event),
+            port,
             MotionSettings(reference=options.reference),
             max_retries=options.max_retries,
             on_transition=progress,
         )
         say(f"pattern {pattern.name!r}: {count} bricks, robot {keys.robot!r}")
+        if lost:
+            runner.abandon(lost, ErrorCode.SERVER_LOST)
 
         def on_cancel_request(request: TaskCancelRequest) -> TaskCancelResponse:
             running = not (runner.finished or runner.canceled)

@@ -273,8 +273,9 @@ class MotionClient:
         number (asking while holding it returns the same number; one that grew by more
         than one means another planner held the robot in between).
 
-        Raises RobotInUseError naming the holder if another planner has it, BusError if the
-        robot does not answer or does not grant it (the reason is in the message).
+        Raises RobotInUseError naming the holder if another planner has it,
+        RequestRefusedError if the robot answers but does not grant it (the reason is in the
+        message), BusError if it does not answer.
         """
         request = LeaseRequest(self.client_id, LeaseAction.ACQUIRE, self.credential.secret)
         grace = time.monotonic() + TOKEN_GRACE
@@ -288,7 +289,7 @@ class MotionClient:
             if reply.holder and reply.holder != self.client_id:
                 raise RobotInUseError(in_use_message(reply.holder))
             why = f": {reply.reason}" if reply.reason else ""
-            raise BusError(f"the robot did not grant its lease to {self.client_id}{why}")
+            raise RequestRefusedError(f"the robot did not grant its lease to {self.client_id}{why}")
         fresh = (reply.grant, reply.instance) != (self.lease_grant, self.lease_instance)
         self.lease_grant, self.lease_instance, self.lease_lost = reply.grant, reply.instance, ""
         if fresh or self._renewer is None or not self._renewer.is_alive():

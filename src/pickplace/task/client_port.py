@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pickplace.comm.bus import BusError
+from pickplace.comm.bus import BusError, RequestRefusedError
 from pickplace.comm.messages import ErrorCode, GoalStatus
 from pickplace.errors import RobotInUseError
 from pickplace.nodes.motion_client import REQUEST_TIMEOUT, GoalHandle, MotionClient
@@ -94,6 +94,47 @@ class ClientPort:
         if result is None:
             return None
         return Outcome(OutcomeStatus.of(result.status), result.code, result.message)
+
+    def take_robot(self, set_up: Callable[[], object]) -> str:
+        """A task's first contact: take the lease, then `set_up` the robot's world (which
+        raises BusError when the robot does not answer). A robot that stops answering
+        meanwhile is waited for as in a task (up to `reconnect` [s] in all, with back-off)
+        and asked again; one that comes back as a new instance is simply taken, since
+        nothing of its world was used yet. "" once both are done, else ROBOT_LOST.
+        RobotInUseError (another planner has it) and refusals (RequestRefusedError) pass.
+        """
+        delays = iter(backoff_delays(self.reconnect))  # one window for the whole set-up
+        deadline: float | None = None  # [s] monotonic: the window's end, from the first loss
+        while True:
+            try:
+                self.grant = self.client.acquire_lease()
+                set_up()
+                break
+            except RequestRefusedError:
+                raise
+            except BusError as exc:
+                lost = time.monotonic()
+                if deadline is None:
+                    deadline = lost + self.reconnect
+                    self._say(
+                        f"robot gone while being taken ({exc}): waiting up to "
+                        f"{self.reconnect:g} s for it"
+                    )
+                back = lost < deadline and any(
+                    self.client.wait_for_robot_since(lost, d) for d in delays
+                )
+                if not back:  # (a robot that ticks but never answers ends here too)
+                    self._say(f"robot not back within {self.reconnect:g} s: lost")
+                    return ROBOT_LOST
+        instance = self.client.lease_instance
+        if instance and instance != self.instance:
+            if self.instance:
+                self._say("the robot came back as a new instance before the task began")
+            self.instance = instance
+        if deadline is not None:
+            self.reconnects += 1
+            self._say("robot back: taken, the task begins")
+        return ""
 
     def _await_robot(self, since: float) -> str:
         """Wait for the robot after losing it at `since` (monotonic): "" when it is back as

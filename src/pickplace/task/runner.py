@@ -243,6 +243,13 @@ class TaskRunner:
         """Ask the task to stop: handled at the next step (safe to call from a handler)."""
         self._cancel_requested = True
 
+    def abandon(self, reason: str, code: ErrorCode) -> None:
+        """End the task without the robot (lost before the task began, say): every brick
+        not placed ends failed or skipped with `reason`; `code` says why (IN_USE: another
+        planner has the robot; SERVER_LOST: it is gone)."""
+        self.abandoned_code = code
+        self._abandon(self.state, reason)
+
     def stop_now(self, reason: str) -> None:
         """End the task at once, moving nothing more (a second Ctrl-C): canceled, with the
         brick in hand failed and every pending one skipped with `reason`."""
