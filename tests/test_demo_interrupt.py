@@ -56,3 +56,24 @@ def test_kill_or_hangup_stops_at_once_and_still_writes_report_and_recording(
     data = recording.read_bytes()
     assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file
+    # it says what it got: this was the only signal, not a second Ctrl-C
+    assert f"{signal.Signals(signum).name} received: stopping now" in demo.output()
+    assert "again" not in demo.output()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_figures_are_drawn_leaves_the_report_and_no_temp_file(
+    spawn, tmp_path: Path, signum: int
+) -> None:
+    """The task has finished and the figures take seconds to draw: a signal then ends the
+    command (exit 130, one line) with report.json already written, whole, and no
+    temporary file of a half-written figure left in the folder."""
+    out = tmp_path / "out"
+    demo = spawn("demo", "demo", "--out", str(out))
+    demo.wait_for_output("-> FINISHED")
+    demo.popen.send_signal(signum)
+    code, report = finish(demo)
+    assert code == 130, demo.errors()
+    assert demo.errors().strip() == "pickplace: interrupted"
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]

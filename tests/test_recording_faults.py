@@ -185,7 +185,8 @@ def test_figures_that_fail_after_the_recording_did_are_said_with_it_in_one_line(
     tmp_path: Path,
 ) -> None:
     """A file size limit stops the recording a second into the task and then the first
-    figure: the one error line names both, and the exit code is 1 (a fault, not input)."""
+    figure: the one error line names both, the exit code is 1 (a fault, not input), and
+    report.json, written before the figures, says what became of the recording."""
     path, out = tmp_path / "r.mcap", tmp_path / "out"
     demo = run_cli("demo", "--record", str(path), "--out", str(out),
                    preexec_fn=_no_bigger_than(30_000))  # fmt: skip
@@ -193,6 +194,9 @@ def test_figures_that_fail_after_the_recording_did_are_said_with_it_in_one_line(
     (line,) = demo.stderr.strip().splitlines()
     assert line.startswith(f"pickplace: error: cannot write {out / 'joints.png'}: "), line
     assert "; recording failed at t = " in line and f"{path} is partial" in line, line
+    report = _report(out)
+    assert [b["status"] for b in report["bricks"]] == ["placed"] * 4
+    assert report["recording"]["finished"] is False and report["recording"]["file"] == str(path)
 
 
 # -- the final rename fails under a real demo ------------------------------------------------

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -120,11 +120,30 @@ def run_demo(
     Raises `ConfigError` when the robot cannot be reached or refuses the bricks, or the
     recording cannot be created. A recording that fails later (a full disk, the final
     rename) does not stop the task: `progress` says so at once, the report at the end
-    (`Report.recording`, exit code 1).
+    (`Report.recording`, exit code 1). With `handle_sigint`, Ctrl-C, SIGTERM and SIGHUP
+    from the task's end are held until report.json is written, and then raise.
     """
     options = options or DemoOptions()
     description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
+    ending = _HeldSignals() if options.handle_sigint else None
+    try:
+        report = _run(pattern, options, bus_factory, description, out, ending)
+    finally:
+        if ending is not None:
+            ending.restore()
+    return report
+
+
+def _run(
+    pattern: Pattern,
+    options: DemoOptions,
+    bus_factory: BusFactory | None,
+    description: RobotDescription,
+    out: Path | None,
+    ending: _HeldSignals | None,
+) -> Report:
+    """`run_demo` inside; `ending` holds the signals from the task's end to its report."""
     recording: McapRecording | None = None
     with ExitStack() as stack:
         observers = list(options.observers)
@@ -158,16 +177,21 @@ def run_demo(
             bus, keys = system.bus, system.keys
         else:
             bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
-        report = run_task(bus, keys, pattern, description, options, observers)
+        report = run_task(bus, keys, pattern, description, options, observers, ending)
     if recording is not None:  # closed now: its outcome is final
         report = dataclasses.replace(report, recording=recording.outcome())
-    if out is not None:
-        try:
-            write_outputs(report, out, options.figures, animation)
-        except OutputError as exc:
-            if report.recording is not None and report.recording.failed:  # both, in one line
-                raise OutputError(f"{exc}; {report.recording.line()}") from None
-            raise
+    if out is None:
+        if ending is not None:
+            ending.release()
+        return report
+    try:
+        # report.json first; then a signal held since the task ended takes effect, and one
+        # while the figures are drawn stops them (no half-written file is left)
+        write_outputs(report, out, options.figures, animation, ending)
+    except OutputError as exc:
+        if report.recording is not None and report.recording.failed:  # both, in one line
+            raise OutputError(f"{exc}; {report.recording.line()}") from None
+        raise
     return report
 
 
@@ -190,6 +214,70 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
         raise ConfigError(f"the robot did not answer the world request: {exc}") from None
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP (a `kill`, a closed terminal): stop at once, as a second Ctrl-C."""
+
+
+def _on_terminate(signum: int, frame: object) -> None:
+    raise _Terminated(signal.Signals(signum).name)
+
+
+_ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class _HeldSignals:
+    """From the end of the task until its report is written, Ctrl-C, SIGTERM and SIGHUP are
+    held rather than lost to, or losing, the report of a task that ran; `release` then
+    raises the first one held (KeyboardInterrupt, or `_Terminated`) and lets later ones
+    raise at once. Only the main thread can set handlers: elsewhere it does nothing."""
+
+    def __init__(self) -> None:
+        self._previous: dict[int, Any] = {}
+        self._held: int | None = None
+
+    def hold(self) -> None:
+        """Hold the signals from now (the task loop has ended)."""
+        if threading.current_thread() is threading.main_thread() and not self._previous:
+            self._previous = {s: signal.signal(s, self._keep) for s in _ENDING_SIGNALS}
+
+    def _keep(self, signum: int, frame: object) -> None:
+        self._held = self._held or signum
+
+    def release(self) -> None:
+        """The report is written: raise a held signal now; later ones raise when they come."""
+        if not self._previous:
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for signum in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(signum, _on_terminate)
+        held, self._held = self._held, None
+        if held == signal.SIGINT:
+            raise KeyboardInterrupt
+        if held is not None:
+            _on_terminate(held, None)
+
+    def restore(self) -> None:
+        """Put back the handlers there were before `hold`."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
+
+
+@contextmanager
+def _terminate_interrupts() -> Iterator[None]:
+    """While inside, SIGTERM and SIGHUP raise as Ctrl-C does (`_Terminated`), so a file being
+    written is cleaned up rather than left half-done by the default handler's exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    previous = {s: signal.signal(s, _on_terminate) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
 @contextmanager
 def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[None]:
     """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual);
@@ -208,19 +296,12 @@ def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[
         signal.signal(signal.SIGINT, signal.default_int_handler)
         runner.request_cancel()
 
-    def on_terminate(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # handled where the task loop stops at once
-
-    previous = {
-        signal.SIGINT: signal.signal(signal.SIGINT, on_interrupt),
-        signal.SIGTERM: signal.signal(signal.SIGTERM, on_terminate),
-        signal.SIGHUP: signal.signal(signal.SIGHUP, on_terminate),
-    }
+    previous = signal.signal(signal.SIGINT, on_interrupt)
     try:
-        yield
+        with _terminate_interrupts():  # handled where the task loop stops at once
+            yield
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_task(
@@ -230,11 +311,12 @@ def run_task(
     description: RobotDescription,
     options: DemoOptions,
     observers: Sequence[RunObserver] = (),
+    ending: _HeldSignals | None = None,
 ) -> Report:
     """Run `pattern` against the robot on `bus` and build the report (nothing is written).
 
     `observers` (besides `options.observers`) see the bricks, every joint state of the log
-    and every transition.
+    and every transition; `ending`, if given, holds the signals once the task loop ends.
     """
     recorder = Recorder()
     wall_start = time.perf_counter()
@@ -316,6 +398,9 @@ def run_task(
             running.callback(
                 bus.serve(keys.task_cancel, TaskCancelRequest, on_cancel_request).close
             )
+            if ending is not None:
+                # held from the loop's end: the task's handlers put these back when it ends
+                ending.hold()
             if options.handle_sigint:
                 running.enter_context(_sigint_cancels(runner, say))
             try:
@@ -323,10 +408,11 @@ def run_task(
                     if options.cancel is not None and options.cancel.is_set():
                         runner.request_cancel()  # a flag: handled at this step
                     runner.step()
-            except KeyboardInterrupt:
-                # the second Ctrl-C: stop at once, but still report what was done (the robot
-                # aborts our running goal and holds when our client goes)
-                say("  interrupted again: stopping now")
+            except KeyboardInterrupt as exc:
+                # the second Ctrl-C, SIGTERM or SIGHUP: stop at once, but still report what
+                # was done (the robot aborts our running goal and holds when our client goes)
+                what = f"{exc} received" if isinstance(exc, _Terminated) else "interrupted again"
+                say(f"  {what}: stopping now")
                 runner.stop_now("interrupted")
         t_end = runner.port.now()
         # without the robot at the end, the bricks are reported where they were after the
@@ -424,14 +510,22 @@ def build_report(
 
 
 def write_outputs(
-    report: Report, out: Path, figures: bool = True, animation: AnimationFrames | None = None
+    report: Report,
+    out: Path,
+    figures: bool = True,
+    animation: AnimationFrames | None = None,
+    ending: _HeldSignals | None = None,
 ) -> list[Path]:
-    """Write the figures (if asked; task.gif with `animation`) and then report.json into
+    """Write report.json and then the figures (if asked; task.gif with `animation`) into
     `out`; the paths written.
 
-    report.json comes last: its presence means the run's outputs are complete.
+    report.json comes first, and at once: a run that ends while the figures are drawn (a
+    signal, a full disk refusing a figure) still leaves its report. `ending` (held
+    signals) is released once it is written.
     """
-    written = []
+    written = [write_json(out / "report.json", report.to_json())]
+    if ending is not None:
+        ending.release()
     if figures:
         from pickplace.app.figures import joint_figure, scene_figure, torque_figure
         from pickplace.task.statechart import statechart_figure
@@ -462,5 +556,4 @@ def write_outputs(
             written.append(
                 write_animation(animation.frames, animation.goals, arm, path, report.pattern)
             )
-    written.append(write_json(out / "report.json", report.to_json()))
     return written
