@@ -69,9 +69,12 @@ ENUM_VALUES = sorted({member.value for e in ENUMS for member in e})
 # -- strategies ---------------------------------------------------------------------------
 
 
-def _strategy(kind, length: int | None) -> st.SearchStrategy:
-    """Valid values of one field type (finite floats, bounded strings, right lengths)."""
+def _strategy(kind, length: int | None, bound: float | None = None) -> st.SearchStrategy:
+    """Valid values of one field type (finite floats within the field's bound if it has
+    one, bounded strings, right lengths)."""
     if kind is float:
+        if bound is not None:
+            return st.floats(min_value=-bound, max_value=bound)
         return st.floats(allow_nan=False, allow_infinity=False)
     if kind is bool:
         return st.booleans()
@@ -86,10 +89,13 @@ def _strategy(kind, length: int | None) -> st.SearchStrategy:
     origin = typing.get_origin(kind)
     if origin in (typing.Union, types.UnionType):
         return st.one_of(
-            [st.none() if a is type(None) else _strategy(a, length) for a in typing.get_args(kind)]
+            [
+                st.none() if a is type(None) else _strategy(a, length, bound)
+                for a in typing.get_args(kind)
+            ]
         )
     if origin is tuple:
-        item = _strategy(typing.get_args(kind)[0], None)
+        item = _strategy(typing.get_args(kind)[0], None, bound)
         if length is not None:
             return st.tuples(*[item] * length)
         return st.lists(item, max_size=3).map(tuple)
@@ -103,7 +109,7 @@ def valid_messages(cls: type) -> st.SearchStrategy:
     return st.builds(
         cls,
         **{
-            f.name: _strategy(hints[f.name], f.metadata.get("length"))
+            f.name: _strategy(hints[f.name], f.metadata.get("length"), f.metadata.get("bound"))
             for f in dataclasses.fields(cls)
         },
     )
@@ -215,6 +221,24 @@ def test_a_valid_message_with_one_field_corrupted_is_valid_or_refused(data) -> N
 
 
 # -- specific packets ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("t", 1e300), ("q", 1e308), ("qd", -2e4), ("q_ref", 1001.0), ("tau", 1e7)],
+)
+def test_a_joint_state_beyond_any_arm_is_refused_as_it_is_decoded(field: str, value) -> None:
+    """A peer's well-formed but absurd joint state (finite, yet 1e308) is refused at the
+    boundary, naming the field and its bound, rather than reaching figures and recordings
+    (where 1e308 overflows); values at the bounds pass."""
+    zero = (0.0,) * 6
+    body = json.loads(encode(JointState(0.0, zero, zero, zero, zero, (False,) * 6)))
+    body[field] = value if field == "t" else [value] + [0.0] * 5
+    with pytest.raises(MessageError, match=rf"JointState\.{field}: beyond \+-"):
+        decode(json.dumps(body).encode(), JointState)
+    edge = {"t": 1e9, "q": 1e3, "qd": -1e4, "q_ref": -1e3, "tau": 1e6}[field]
+    body[field] = edge if field == "t" else [edge] + [0.0] * 5
+    assert decode(json.dumps(body).encode(), JointState) is not None
 
 
 def test_message_error_is_the_project_error() -> None:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from pickplace.app.mcap_reading import Ending, McapReadError, read_mcap
+from pickplace.comm.messages import MAX_ANGLE, MAX_SPEED, MAX_TORQUE
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
@@ -166,7 +167,7 @@ def _read(path: Path) -> tuple[dict[str, list[tuple[int, Any]]], Ending]:
 
 
 # [rad], [rad/s], [N m]: beyond these a recording is not of an arm (and cannot be plotted)
-PLAUSIBLE = {"position": 1e3, "velocity": 1e4, "effort": 1e6}
+PLAUSIBLE = {"position": MAX_ANGLE, "velocity": MAX_SPEED, "effort": MAX_TORQUE}  # a joint state's
 
 
 def load_recording(path: str | Path, arm: Arm) -> Replay:

@@ -261,7 +261,15 @@ def _message_decoder(cls: type) -> Decoder:
     specs = []
     for f in dataclasses.fields(cls):
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        specs.append((f.name, _decoder(hints[f.name]), required, f.metadata.get("length")))
+        specs.append(
+            (
+                f.name,
+                _decoder(hints[f.name]),
+                required,
+                f.metadata.get("length"),
+                f.metadata.get("bound"),
+            )
+        )
     allowed = {name for name, *_ in specs} | {"type"}
     type_name = cls.__name__
 
@@ -273,7 +281,7 @@ def _message_decoder(cls: type) -> Decoder:
         if len(value) > len(allowed) or not allowed.issuperset(value):
             raise MessageError(f"{where}: unknown field(s) {sorted(set(value) - allowed)}")
         kwargs = {}
-        for name, field_decoder, required, length in specs:
+        for name, field_decoder, required, length, bound in specs:
             if name not in value:
                 if required:
                     raise MessageError(f"{where}.{name}: missing")
@@ -281,6 +289,10 @@ def _message_decoder(cls: type) -> Decoder:
             decoded = field_decoder(value[name], f"{where}.{name}")
             if length is not None and decoded is not None and len(decoded) != length:
                 raise MessageError(f"{where}.{name}: expected {length} values, got {len(decoded)}")
+            if bound is not None and decoded is not None:
+                values = decoded if isinstance(decoded, tuple) else (decoded,)
+                if any(abs(x) > bound for x in values):
+                    raise MessageError(f"{where}.{name}: beyond +-{bound:g}")
             kwargs[name] = decoded
         return cls(**kwargs)
 

@@ -24,9 +24,24 @@ class MessageError(PickPlaceError):
     """A packet that is not a valid message of the expected type."""
 
 
-def vector(length: int) -> Any:
-    """Field metadata for a tuple of `length` finite floats."""
-    return field(metadata={"length": length})
+# [rad], [rad/s], [N m], [s] the most a joint state may say (checked as it is decoded):
+# far beyond any arm (1000 rad is 160 turns), but a peer's 1e308 would overflow the figures
+# and the recording's nanosecond stamps
+MAX_ANGLE = 1e3
+MAX_SPEED = 1e4
+MAX_TORQUE = 1e6
+MAX_TIME = 1e9  # 31 years simulated
+
+
+def vector(length: int, bound: float | None = None) -> Any:
+    """Field metadata for a tuple of `length` finite floats (each within +-`bound` when
+    decoded, if given)."""
+    return field(metadata={"length": length, "bound": bound})
+
+
+def bounded(bound: float) -> Any:
+    """Field metadata for a float within +-`bound` when decoded."""
+    return field(metadata={"bound": bound})
 
 
 def optional_vector(length: int) -> Any:
@@ -123,11 +138,11 @@ class LeaseAction(enum.Enum):
 class JointState:
     """Published by the robot every tick."""
 
-    t: float  # [s] simulated time
-    q: tuple[float, ...] = vector(6)  # [rad]
-    qd: tuple[float, ...] = vector(6)  # [rad/s]
-    q_ref: tuple[float, ...] = vector(6)  # [rad] the controller's reference this tick
-    tau: tuple[float, ...] = vector(6)  # [N m] torque commanded over the tick that ended
+    t: float = bounded(MAX_TIME)  # [s] simulated time
+    q: tuple[float, ...] = vector(6, MAX_ANGLE)  # [rad]
+    qd: tuple[float, ...] = vector(6, MAX_SPEED)  # [rad/s]
+    q_ref: tuple[float, ...] = vector(6, MAX_ANGLE)  # [rad] the controller's reference this tick
+    tau: tuple[float, ...] = vector(6, MAX_TORQUE)  # [N m] torque commanded over the tick
     saturated: tuple[bool, ...] = vector(6)  # joints clipped during that tick
     held: str = ""  # name of the brick in the gripper, "" for none
     grip_seq: int = 0  # sequence number of the last gripper command carried out
