@@ -13,8 +13,10 @@ import copy
 import dataclasses
 import json
 import math
+import os
 import queue
 import signal
+import stat
 import struct
 import subprocess
 import sys
@@ -579,3 +581,20 @@ def test_demo_options_take_an_arm_and_refuse_what_is_not_an_option(arm: Arm) -> 
     for bad in ({"reference": "smooth"}, {"max_retries": -1}, {"max_retries": 1.5}, {"speed": 0}):
         with pytest.raises(ConfigError):
             DemoOptions(**bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX file modes")
+def test_every_output_file_is_created_as_the_umask_says(tmp_path: Path) -> None:
+    """Written through a temporary file and renamed, every output still gets the mode any
+    new file would (0666 less the umask, here 027: 0640), not the temporary file's 0600."""
+    from process_helpers import run_cli
+
+    out, recording = tmp_path / "out", tmp_path / "run.mcap"
+    done = run_cli("demo", "--out", str(out), "--record", str(recording),
+                   preexec_fn=lambda: os.umask(0o027))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    files = [*sorted(out.iterdir()), recording]
+    assert {p.name for p in files} >= {"report.json", "joints.png", "task.gif", "run.mcap"}
+    modes = {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in files}
+    assert set(modes.values()) == {oct(0o640)}, modes

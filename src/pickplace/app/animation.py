@@ -11,7 +11,6 @@ a few dozen frames of 360 x 300 pixels, the artists made once and only moved per
 from __future__ import annotations
 
 import os
-import tempfile
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pickplace.app.brick_tracker import BrickTracker
+from pickplace.app.output import temporary_beside
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import Arm
@@ -141,7 +141,10 @@ def write_animation(
         cubes.append(cube)
     heading = ax.set_title("", fontsize=7)
     ee_path = np.array([arm_points(arm, np.array(f.q))[-1] for f in shown])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".gif")
+    try:
+        fd, tmp = temporary_beside(path, ".gif")
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     os.close(fd)
     try:
         writer = PillowWriter(fps=FPS)

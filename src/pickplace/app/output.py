@@ -6,6 +6,7 @@ import contextlib
 import io
 import json
 import os
+import secrets
 import stat
 import tempfile
 from pathlib import Path
@@ -69,13 +70,25 @@ def prepare_dir(path: str | Path) -> Path:
     return path
 
 
+def temporary_beside(path: Path, suffix: str = ".tmp") -> tuple[int, Path]:
+    """A new hidden file `.<name>.<random><suffix>` beside `path`, open for writing: its file
+    descriptor and path. Created like any file (mode 0666 less the umask), unlike
+    `tempfile.mkstemp`'s 0600, since it is renamed onto `path` for others to read."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    for _ in range(16):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}{suffix}")
+        with contextlib.suppress(FileExistsError):
+            return os.open(tmp, flags, 0o666), tmp
+    raise FileExistsError(f"no free temporary name beside {path}")
+
+
 def write_atomic(path: str | Path, data: bytes) -> Path:
     """Write `data` to a temporary file beside `path`, then rename it into place."""
     path = Path(path)
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp = temporary_beside(path)
     except OSError as exc:
-        raise OutputError(f"cannot write {path}: {exc.strerror}") from None
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
