@@ -7,6 +7,9 @@ and every session is closed by its context manager.
 from __future__ import annotations
 
 import contextlib
+import resource
+import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -398,6 +401,24 @@ def test_zenoh_options_default_to_no_multicast_and_check_the_config_file(tmp_pat
     assert ZenohOptions().multicast_scouting is False
     with pytest.raises(ConfigError, match="cannot read Zenoh config: No such file or directory"):
         ZenohBus(ZenohOptions(config_file=str(tmp_path / "missing.json5")))
+
+
+@pytest.mark.zenoh
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX resource limits")
+def test_a_session_needs_no_shared_memory(tmp_path) -> None:
+    """Where no file may grow past 1 kB (as where /dev/shm is tiny), a session still opens:
+    `status` gets as far as finding nobody at the address, instead of failing to create
+    Zenoh's shared-memory pool (it was exit 2 naming a Rust source file)."""
+    from process_helpers import run_cli
+
+    def limit() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))
+
+    address = loopback_endpoint()  # a free port: nothing listens there
+    done = run_cli("status", "--connect", address, "--wait", "0.5", preexec_fn=limit)
+    assert "shm" not in done.stderr and "Zenoh session" not in done.stderr, done.stderr
+    assert f"nothing listens at {address}" in done.stderr
 
 
 @pytest.mark.zenoh

@@ -94,6 +94,10 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        if not _has_own(config, "transport/shared_memory/enabled"):
+            # our messages are small JSON: Zenoh's shared-memory pool (16 MiB of /dev/shm by
+            # default) would only add a way to fail, where /dev/shm is small or files limited
+            config.insert_json5("transport/shared_memory/enabled", "false")
         if not _has_own(config, "transport/unicast/open_timeout"):
             # a TLS handshake a plain TCP robot never answers would hold the session's close
             # for Zenoh's 10 s default, whatever the command's --wait
