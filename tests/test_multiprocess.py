@@ -10,6 +10,7 @@ liveliness token and a joint state), never slept for.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -215,3 +216,36 @@ def test_sigkill_of_the_client_mid_goal_aborts_it_and_the_robot_holds(spawn) -> 
     robot.popen.send_signal(signal.SIGTERM)
     assert robot.popen.wait(timeout=20) == 0, robot.errors()
     assert "robot stopped" in robot.output()
+
+
+SIGNAL_GAP = 0.005  # [s] wall between two of the signals that follow the first
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_more_signals_during_the_robots_shutdown_do_not_cut_it_short(
+    spawn, tmp_path: Path, signum: int
+) -> None:
+    """Ctrl-C pressed again (or SIGTERM sent again) while the robot shuts down: the shutdown
+    runs to its end as if the first had come alone. Exit 0, the code of a robot stopped once
+    whose recording finished; the recording closed and named on the last line. The signal
+    is sent every 5 ms from the first until the process ends, so one lands in every phase
+    of the shutdown, the interpreter's own exit too (where one once killed it: exit -2)."""
+    from pickplace.app.mcap_reading import Ending
+    from pickplace.app.replay import load_recording
+
+    path = tmp_path / "robot.mcap"
+    endpoint = loopback_endpoint()
+    robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "5", "--record", str(path))
+    robot.wait_for_output("Ctrl-C stops")
+    deadline = time.monotonic() + WAIT
+    while robot.popen.poll() is None:
+        assert time.monotonic() < deadline, f"the robot did not stop within {WAIT} s"
+        robot.popen.send_signal(signum)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            robot.popen.wait(timeout=SIGNAL_GAP)
+    assert robot.popen.returncode == 0, (robot.output(), robot.errors())
+    assert robot.errors() == ""
+    assert robot.output().strip().splitlines()[-1] == f"robot stopped; recorded {path}"
+    data = path.read_bytes()
+    assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
+    assert load_recording(path, Arm.default()).ending is Ending.FINISHED

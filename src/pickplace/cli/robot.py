@@ -85,8 +85,18 @@ def cmd_robot(args: argparse.Namespace) -> int:
     # the config file's endpoints count too: the rule holds however they were given
     check_listen(list(listen_endpoints(zenoh_options(args))), args.tls is not None, args.insecure)
     stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C too, even if started in background
-        signal.signal(signum, lambda *_: stop.set())
+    stop_signals = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C too, even if started in background
+
+    def on_stop(signum: int, frame: object) -> None:
+        # the first one stops the robot; the shutdown then runs to its end (the recording
+        # closed, the line printed, the exit code): later ones are ignored, since once the
+        # interpreter's exit has put back the default handlers one would kill it half-way
+        for other in stop_signals:
+            signal.signal(other, signal.SIG_IGN)
+        stop.set()
+
+    for signum in stop_signals:
+        signal.signal(signum, on_stop)
     recording: McapRecording | None = None
     with ExitStack() as stack:
         on_tick: Callable[[JointState], None] | None = None
