@@ -105,6 +105,51 @@ def test_replay_command_writes_the_figures(recorded, tmp_path: Path, capsys) -> 
     assert f"{len(seen.recorder.states)} joint states" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("spelling", ["same path", "dot in the path", "symbolic link", "hard link"])
+def test_a_recording_among_the_replays_own_outputs_is_refused_untouched(
+    recorded, tmp_path: Path, capsys, spelling: str
+) -> None:
+    """The recording is (another name of) one of the figures replay writes in --out: it
+    would be read and then overwritten. One line naming it, exit 2, nothing written, the
+    recording as it was, however the path is spelled."""
+    path, _, _ = recorded
+    out = tmp_path / "out"
+    out.mkdir()
+    figure = out / ("torques.png" if spelling == "hard link" else "scene.png")
+    figure.write_bytes(path.read_bytes())
+    given = {
+        "same path": figure,
+        "dot in the path": Path(f"{out}/./{figure.name}"),
+        "symbolic link": tmp_path / "link.mcap",
+        "hard link": tmp_path / "hard.mcap",
+    }[spelling]
+    if spelling == "symbolic link":
+        given.symlink_to(figure)
+    elif spelling == "hard link":
+        given.hardlink_to(figure)
+    assert main(["replay", str(given), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.strip().splitlines()
+    assert line == (
+        f"pickplace: error: {given}: is one of the replay's own output files "
+        f"({out / figure.name})"
+    )
+    assert figure.read_bytes() == path.read_bytes()
+    assert sorted(p.name for p in out.iterdir()) == [figure.name]
+
+
+def test_the_own_output_check_comes_before_the_recording_is_read(tmp_path: Path, capsys) -> None:
+    """Not even an MCAP file: refused as replay's own output, not for what it holds."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "joints.png").write_bytes(b"not an MCAP file")
+    assert main(["replay", str(out / "joints.png"), "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.endswith(f"is one of the replay's own output files ({out / 'joints.png'})")
+    assert (out / "joints.png").read_bytes() == b"not an MCAP file"
+
+
 @pytest.mark.parametrize("damage", ["cut-in-magic", "garbage", "empty", "scrambled"])
 def test_unreadable_files_are_refused_with_exit_2(
     recorded, tmp_path: Path, capsys, damage: str

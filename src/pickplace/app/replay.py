@@ -279,17 +279,21 @@ def _bricks(arrays: Sequence[Any]) -> tuple[tuple[Brick, ...], tuple[Brick, ...]
     return tuple(bricks), tuple(goals)
 
 
+FIGURES = ("joints.png", "torques.png", "scene.png")  # what `write_figures` writes in its folder
+
+
 def write_figures(replay: Replay, arm: Arm, out: Path, title: str) -> list[Path]:
     """joints.png, torques.png and scene.png of the replay in `out`; the paths written."""
     from pickplace.app.figures import joint_figure, scene_figure, torque_figure
     from pickplace.app.output import write_png
 
+    joints, torques, scene = FIGURES
     events = replay.events()
     return [
-        write_png(out / "joints.png", joint_figure(replay.log, events, f"Joint angles: {title}")),
-        write_png(out / "torques.png", torque_figure(replay.log, events, f"Torques: {title}")),
+        write_png(out / joints, joint_figure(replay.log, events, f"Joint angles: {title}")),
+        write_png(out / torques, torque_figure(replay.log, events, f"Torques: {title}")),
         write_png(
-            out / "scene.png",
+            out / scene,
             scene_figure(
                 arm, replay.log.q[-1], replay.bricks, replay.goals, f"{title}: end of the recording"
             ),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -20,9 +21,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     arm = load_arm(args.robot)
     path = Path(args.file)
     # what it is, if it is not a regular file, the reader says; a name too long, here
-    if path_status(path, ConfigError) is None:
+    info = path_status(path, ConfigError)
+    if info is None:
         raise ConfigError(f"{path}: no such file")
     path_status(args.out, ConfigError, "--out")  # refused before the recording is read
+    _refuse_own_output(path, info, Path(args.out))
     replay = load_recording(path, arm)
     out = prepare_dir(args.out)
     written = write_figures(replay, arm, out, f"replay of {path.name}")
@@ -53,6 +56,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
         finally:
             view.close()
     return ExitCode.OK if note is None else ExitCode.FAILED
+
+
+def _refuse_own_output(path: Path, info: os.stat_result, out: Path) -> None:
+    """ConfigError if the recording is one of the figures the replay writes in `out`: it
+    would be read, then overwritten. Told by the file itself (device and inode), so another
+    spelling of the path or a link to the figure does not slip past."""
+    from pickplace.app.replay import FIGURES
+
+    for name in FIGURES:
+        figure = path_status(out / name, ConfigError, "--out")
+        if figure is not None and (figure.st_dev, figure.st_ino) == (info.st_dev, info.st_ino):
+            raise ConfigError(f"{path}: is one of the replay's own output files ({out / name})")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
