@@ -132,8 +132,7 @@ def test_a_recording_among_the_replays_own_outputs_is_refused_untouched(
     assert captured.out == ""
     (line,) = captured.err.strip().splitlines()
     assert line == (
-        f"pickplace: error: {given}: is one of the replay's own output files "
-        f"({out / figure.name})"
+        f"pickplace: error: {given}: is one of the replay's own output files ({out / figure.name})"
     )
     assert figure.read_bytes() == path.read_bytes()
     assert sorted(p.name for p in out.iterdir()) == [figure.name]
