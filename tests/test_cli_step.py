@@ -3,12 +3,18 @@ and bad input as exit code 2 with one line on stderr and nothing written."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from process_helpers import START_TIMEOUT, spawner
 
 from pickplace.cli.main import main
 from pickplace.errors import ExitCode
@@ -124,3 +130,49 @@ def test_out_pointing_at_a_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFi
     assert len(lines) == 1 and str(taken) in lines[0] and "not a folder" in lines[0]
     assert [p.name for p in tmp_path.iterdir()] == ["taken"]
     assert taken.read_text() == "keep me\n"
+
+
+DIVERGES = ["--to", "0,1,-1,0,0,0", "--motor-lag", "1"]  # 1 s motor lag: the loop blows up
+
+
+@pytest.mark.parametrize("where", ["new", "new/and/nested", "existing"])
+def test_a_diverging_step_leaves_no_folder_of_its_own(
+    tmp_path: Path, capsys: pytest.CaptureFixture, where: str
+) -> None:
+    """The step diverges (a fault: one line, exit 1): the folders it made for --out are gone
+    again, a folder that was there is left as it was."""
+    out = tmp_path / where
+    if where == "existing":
+        out.mkdir()
+        (out / "joints.png").write_bytes(b"an older figure")
+    code = main(["step", *DIVERGES, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == ExitCode.FAILED
+    (line,) = captured.err.splitlines()
+    assert line.startswith("pickplace: error: simulation diverged at t = ")
+    if where == "existing":
+        assert [p.name for p in out.iterdir()] == ["joints.png"]
+        assert (out / "joints.png").read_bytes() == b"an older figure"
+    else:
+        assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_ctrl_c_during_the_step_leaves_no_folder_of_its_own(tmp_path: Path) -> None:
+    """A real `pickplace step` of 600 s simulated (seconds of wall time) gets SIGINT once its
+    --out folder is there, mid-simulation: exit 130, one line, the folder gone again."""
+    out = tmp_path / "work" / "out"
+    (tmp_path / "logs").mkdir()
+    with spawner(tmp_path / "logs") as spawn:
+        step = spawn("step", "step", "--to", TARGET, "--duration", "600", "--out", str(out))
+        deadline = time.monotonic() + START_TIMEOUT
+        while not out.is_dir():
+            assert step.popen.poll() is None, (step.output(), step.errors())
+            assert time.monotonic() < deadline, f"no {out} within {START_TIMEOUT} s"
+            with contextlib.suppress(subprocess.TimeoutExpired):  # a bounded wait between looks
+                step.popen.wait(timeout=0.01)
+        step.popen.send_signal(signal.SIGINT)
+        assert step.popen.wait(timeout=START_TIMEOUT) == ExitCode.INTERRUPTED
+        assert step.errors().splitlines() == ["pickplace: interrupted"]
+        assert step.output() == ""
+    assert list(tmp_path.iterdir()) == [tmp_path / "logs"]

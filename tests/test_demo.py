@@ -30,7 +30,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from nodes_helpers import free_port
+from nodes_helpers import free_port, loopback_endpoint
 
 from pickplace.app.demo import DemoOptions, run_demo
 from pickplace.app.output import write_json
@@ -279,6 +279,21 @@ def robot_process(speed: float, stderr_path: Path) -> Iterator[RobotProcess]:
         if process.stdout is not None:
             process.stdout.close()
         robot.drain()
+
+
+@pytest.mark.zenoh
+def test_a_demo_refused_after_making_its_out_folders_removes_every_one(
+    tmp_path: Path, capsys
+) -> None:
+    """No robot answers (found only after --out was made, nested here): one line, exit 2,
+    and neither folder the demo made is left."""
+    out = tmp_path / "new" / "out"
+    args = ["demo", "--no-figures", "--out", str(out)]
+    code = main([*args, "--connect", loopback_endpoint(), "--listen", loopback_endpoint()])
+    assert code == ExitCode.BAD_INPUT
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("pickplace: error: no robot 'crane' answered within 5 s"), line
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.zenoh

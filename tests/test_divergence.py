@@ -108,4 +108,4 @@ def test_cli_step_with_diverging_plant_exits_1_without_outputs(tmp_path: Path) -
     assert re.match(
         r"pickplace: error: simulation diverged at t = 0\.\d\d s \(joint \d\)", lines[0]
     )
-    assert list(out.iterdir()) == []  # no figure, no step.json
+    assert not out.exists()  # no figure, no step.json, not even the folder it made

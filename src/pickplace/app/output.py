@@ -9,6 +9,7 @@ import os
 import secrets
 import stat
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -57,6 +58,12 @@ def remove_folders(created: list[Path]) -> None:
 def prepare_dir(path: str | Path) -> Path:
     """Create the output folder if needed; a clear error if it cannot be one."""
     path = Path(path)
+    _prepare(path)
+    return path
+
+
+def _prepare(path: Path) -> list[Path]:
+    """`prepare_dir`'s work; the folders it created, outermost first."""
     info = path_status(path, ConfigError, "output folder")
     if info is not None and not stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"output folder {path} exists and is not a folder")
@@ -67,7 +74,25 @@ def prepare_dir(path: str | Path) -> Path:
     except OSError as exc:
         remove_folders(created)
         raise ConfigError(f"output folder {path} is not writable: {exc.strerror}") from None
-    return path
+    return created
+
+
+@contextlib.contextmanager
+def output_folder(path: str | Path) -> Iterator[Path]:
+    """The output folder, made ready as by `prepare_dir`, for a command's whole run.
+
+    If the run fails (an error, a divergence, Ctrl-C), the folders this made are removed
+    again while nothing was written in them: a command that fails leaves no folder of its
+    own behind, and one that was there stays as it was. Once a file is written there, the
+    folder stays with it.
+    """
+    path = Path(path)
+    created = _prepare(path)
+    try:
+        yield path
+    except BaseException:
+        remove_folders(created)
+        raise
 
 
 def temporary_beside(path: Path, suffix: str = ".tmp") -> tuple[int, Path]:
@@ -108,8 +133,13 @@ def write_json(path: str | Path, document: object) -> Path:
     return write_atomic(path, text.encode("utf-8"))
 
 
-def write_png(path: str | Path, fig: Figure) -> Path:
-    """`fig` rendered as PNG, written atomically."""
+def png_bytes(fig: Figure) -> bytes:
+    """`fig` rendered as PNG."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png")
-    return write_atomic(path, buffer.getvalue())
+    return buffer.getvalue()
+
+
+def write_png(path: str | Path, fig: Figure) -> Path:
+    """`fig` rendered as PNG, written atomically."""
+    return write_atomic(path, png_bytes(fig))

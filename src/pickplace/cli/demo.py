@@ -21,7 +21,7 @@ from pickplace.cli.options import (
 )
 from pickplace.cli.security import require_operator
 from pickplace.cli.text import one_line
-from pickplace.errors import ConfigError, ExitCode, PickPlaceError
+from pickplace.errors import ConfigError, ExitCode
 from pickplace.files import path_status
 from pickplace.model.reference_kind import ReferenceKind
 
@@ -51,7 +51,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run a pattern through the task; write report.json and the figures."""
-    from pickplace.app.output import prepare_dir
+    from pickplace.app.output import output_folder
     from pickplace.task.pattern import load_pattern
 
     require_operator(args, "pickplace demo")
@@ -72,14 +72,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         from pickplace.app.mcap_recording import check_record_path
 
         check_record_path(Path(args.record))
-    fresh = path_status(args.out, ConfigError, "--out") is None
-    out = prepare_dir(args.out)  # before the run: a bad folder is refused at once
-    try:
+    path_status(args.out, ConfigError, "--out")  # a path that cannot be looked up, named so
+    # made before the run, so a bad folder is refused at once; a run refused or stopped
+    # before anything was written leaves no empty folder
+    with output_folder(args.out) as out:
         return _run_with_view(args, arm, pattern, out)
-    except PickPlaceError:
-        if fresh and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()  # refused before anything was written: leave no empty folder
-        raise
 
 
 def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Path) -> int:

@@ -51,7 +51,7 @@ def _check_limits(arm: Arm, q: np.ndarray, option: str) -> None:
 def cmd_step(args: argparse.Namespace) -> int:
     """Simulate one step of all joints; write figures and metrics; print the metrics."""
     from pickplace.app.figures import joint_figure, torque_figure
-    from pickplace.app.output import prepare_dir, write_json, write_png
+    from pickplace.app.output import output_folder, png_bytes, write_atomic, write_json
     from pickplace.sim.closed_loop import ClosedLoop, simulate
     from pickplace.sim.metrics import step_metrics
     from pickplace.sim.plant import PlantOptions
@@ -62,29 +62,33 @@ def cmd_step(args: argparse.Namespace) -> int:
     target = _joint_vector(args.to, "--to")
     _check_limits(arm, start, "--from")
     _check_limits(arm, target, "--to")
-    out = prepare_dir(args.out)
     options = PlantOptions(
         mass_scale=args.mass_scale,
         unknown_payload=args.unknown_payload,
         motor_time_constant=args.motor_lag,
     )
-    loop = ClosedLoop(desc, start, plant_options=options)
-    reference = ReferenceKind(args.reference)
-    log = simulate(loop, [target], reference=reference, hold=math.inf, timeout=args.duration)
-    metrics = step_metrics(log, tuple(j.name for j in desc.joints))
-
-    title = f"{reference.value} reference, {desc.name}"
-    write_png(out / "joints.png", joint_figure(log, title=f"Joint angles ({title})"))
-    write_png(out / "torques.png", torque_figure(log, title=f"Joint torques ({title})"))
-    document = {
-        "robot": desc.source,
-        "reference": reference.value,
-        "from": start.tolist(),
-        "to": target.tolist(),
-        "duration_s": args.duration,
-        **metrics.to_json(),
-    }
-    write_json(out / "step.json", document)
+    # made before the run, so a bad folder is refused at once; a step that fails (it
+    # diverges, Ctrl-C) leaves no folder of its own behind
+    with output_folder(args.out) as out:
+        loop = ClosedLoop(desc, start, plant_options=options)
+        reference = ReferenceKind(args.reference)
+        log = simulate(loop, [target], reference=reference, hold=math.inf, timeout=args.duration)
+        metrics = step_metrics(log, tuple(j.name for j in desc.joints))
+        title = f"{reference.value} reference, {desc.name}"
+        # every file drawn before the first is written: a failure while drawing writes none
+        joints = png_bytes(joint_figure(log, title=f"Joint angles ({title})"))
+        torques = png_bytes(torque_figure(log, title=f"Joint torques ({title})"))
+        document = {
+            "robot": desc.source,
+            "reference": reference.value,
+            "from": start.tolist(),
+            "to": target.tolist(),
+            "duration_s": args.duration,
+            **metrics.to_json(),
+        }
+        write_atomic(out / "joints.png", joints)
+        write_atomic(out / "torques.png", torques)
+        write_json(out / "step.json", document)  # last: its presence means a complete step
 
     def show(value: float, fmt: str) -> str:
         return "-" if math.isnan(value) else format(value, fmt)
