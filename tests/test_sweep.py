@@ -7,10 +7,17 @@ Dask tests start worker processes and are marked slow.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
+import os
+import signal
 import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -18,6 +25,7 @@ import pytest
 from pickplace.app.sweep import Variation
 from pickplace.cli import main
 from pickplace.cli.main import build_parser
+from pickplace.errors import ExitCode
 
 VARY = [
     "--vary",
@@ -373,3 +381,109 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
         os.close(leader)
     assert b"2/2" in seen and b"run/s" in seen
     assert (out / "runs.csv").is_file()
+
+
+STOP_DEADLINE = 60.0  # [s] wall: for the pool to come up, and for everything to be gone
+
+
+def _session(sid: int) -> dict[int, tuple[str, int]]:
+    """The processes of session `sid` still running (zombies left out): pid -> (command
+    line, the mask of signals it ignores), from /proc."""
+    found = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            status = Path(f"/proc/{entry}/status").read_text()
+            command = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:  # gone meanwhile
+            continue
+        state, _, _, session = stat.rsplit(")", 1)[1].split()[:4]
+        if int(session) == sid and state != "Z":
+            ignored = next(line.split()[1] for line in status.splitlines() if "SigIgn" in line)
+            found[int(entry)] = (command.decode(errors="replace"), int(ignored, 16))
+    return found
+
+
+@contextlib.contextmanager
+def _running_sweep(out: Path) -> Iterator[tuple[subprocess.Popen, list[int]]]:
+    """`pickplace sweep --jobs 2` in a session of its own, once its two workers run chunks
+    (they ignore SIGINT: their initializer ran); (it, the workers' pids). Its whole process
+    group is killed at exit."""
+    command = [sys.executable, "-m", "pickplace", "sweep", "--runs", "400", "--chunk", "5"]
+    sweep = subprocess.Popen(
+        [*command, "--jobs", "2", "--out", str(out)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,  # its own session and process group, which it leads
+    )
+    sigint = 1 << (signal.SIGINT - 1)
+    try:
+        deadline = time.monotonic() + STOP_DEADLINE
+        while True:
+            found = _session(sweep.pid).items()
+            workers = [pid for pid, (c, ignored) in found if "spawn_main" in c and ignored & sigint]
+            if len(workers) == 2:
+                break
+            assert sweep.poll() is None, sweep.communicate()
+            assert time.monotonic() < deadline, f"no two workers within {STOP_DEADLINE} s"
+            with contextlib.suppress(subprocess.TimeoutExpired):  # a bounded wait between looks
+                sweep.wait(timeout=0.05)
+        yield sweep, workers
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(sweep.pid, signal.SIGKILL)  # whatever of its group is left
+        sweep.wait(timeout=STOP_DEADLINE)
+
+
+def _ended(sweep: subprocess.Popen) -> tuple[int, str, str]:
+    """(exit code, stderr, stdout) of the sweep once no process of its session runs and its
+    pipes have reached their end (no process holds them any more)."""
+    try:
+        stdout, stderr = sweep.communicate(timeout=STOP_DEADLINE)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the sweep's pipes still open after {STOP_DEADLINE} s: {_session(sweep.pid)}")
+    deadline = time.monotonic() + STOP_DEADLINE
+    while _session(sweep.pid):
+        assert time.monotonic() < deadline, f"still running: {_session(sweep.pid)}"
+        time.sleep(0.05)  # a bounded poll of /proc: no event says a process is gone
+    return sweep.returncode, stderr.decode(), stdout.decode()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads processes from /proc")
+@pytest.mark.parametrize("to_group", [False, True], ids=["the sweep", "its process group"])
+@pytest.mark.parametrize(
+    "signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"]
+)
+def test_a_signal_stops_the_pool_and_leaves_nothing_behind(
+    tmp_path: Path, signum: int, to_group: bool
+) -> None:
+    """Ctrl-C, `kill` (SIGTERM) or a closed terminal (SIGHUP), sent to the sweep or to its
+    whole process group (as a terminal or a service manager does) while its two workers run
+    chunks: the workers and the resource tracker end with it (the caller's pipes reach their
+    end; nothing of its session keeps running), one line on stderr, exit 130 as for Ctrl-C,
+    and nothing written, not even the folder."""
+    with _running_sweep(tmp_path / "out") as (sweep, _):
+        if to_group:
+            os.killpg(sweep.pid, signum)
+        else:
+            sweep.send_signal(signum)
+        assert _ended(sweep) == (ExitCode.INTERRUPTED, "pickplace: interrupted\n", "")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads processes from /proc")
+def test_a_worker_killed_fails_the_sweep_and_leaves_nothing_behind(tmp_path: Path) -> None:
+    """One worker SIGKILLed mid-chunk: the sweep fails (one line, exit 1), the other worker
+    and the resource tracker end too, and nothing is written, not even the folder."""
+    with _running_sweep(tmp_path / "out") as (sweep, workers):
+        os.kill(workers[0], signal.SIGKILL)
+        code, stderr, stdout = _ended(sweep)
+    assert (code, stdout) == (ExitCode.FAILED, "")
+    (line,) = stderr.splitlines()
+    assert line.startswith("pickplace: sweep failed, nothing written: a worker process died")
+    assert list(tmp_path.iterdir()) == []

@@ -30,6 +30,13 @@ if TYPE_CHECKING:  # matplotlib and the animation load only when figures are dra
 from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
+from pickplace.app.termination import (
+    STOP_SIGNALS,
+    TERMINATION_SIGNALS,
+    Terminated,
+    raise_terminated,
+    terminate_as_interrupt,
+)
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
@@ -214,21 +221,10 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
         raise ConfigError(f"the robot did not answer the world request: {exc}") from None
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM or SIGHUP (a `kill`, a closed terminal): stop at once, as a second Ctrl-C."""
-
-
-def _on_terminate(signum: int, frame: object) -> None:
-    raise _Terminated(signal.Signals(signum).name)
-
-
-_ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
 class _HeldSignals:
     """From the end of the task until its report is written, Ctrl-C, SIGTERM and SIGHUP are
     held rather than lost to, or losing, the report of a task that ran; `release` then
-    raises the first one held (KeyboardInterrupt, or `_Terminated`) and lets later ones
+    raises the first one held (KeyboardInterrupt, or `Terminated`) and lets later ones
     raise at once. Only the main thread can set handlers: elsewhere it does nothing."""
 
     def __init__(self) -> None:
@@ -238,7 +234,7 @@ class _HeldSignals:
     def hold(self) -> None:
         """Hold the signals from now (the task loop has ended)."""
         if threading.current_thread() is threading.main_thread() and not self._previous:
-            self._previous = {s: signal.signal(s, self._keep) for s in _ENDING_SIGNALS}
+            self._previous = {s: signal.signal(s, self._keep) for s in STOP_SIGNALS}
 
     def _keep(self, signum: int, frame: object) -> None:
         self._held = self._held or signum
@@ -248,34 +244,19 @@ class _HeldSignals:
         if not self._previous:
             return
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        for signum in (signal.SIGTERM, signal.SIGHUP):
-            signal.signal(signum, _on_terminate)
+        for signum in TERMINATION_SIGNALS:
+            signal.signal(signum, raise_terminated)
         held, self._held = self._held, None
         if held == signal.SIGINT:
             raise KeyboardInterrupt
         if held is not None:
-            _on_terminate(held, None)
+            raise_terminated(held, None)
 
     def restore(self) -> None:
         """Put back the handlers there were before `hold`."""
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous = {}
-
-
-@contextmanager
-def _terminate_interrupts() -> Iterator[None]:
-    """While inside, SIGTERM and SIGHUP raise as Ctrl-C does (`_Terminated`), so a file being
-    written is cleaned up rather than left half-done by the default handler's exit."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread
-        return
-    previous = {s: signal.signal(s, _on_terminate) for s in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
 
 
 @contextmanager
@@ -298,7 +279,7 @@ def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[
 
     previous = signal.signal(signal.SIGINT, on_interrupt)
     try:
-        with _terminate_interrupts():  # handled where the task loop stops at once
+        with terminate_as_interrupt():  # handled where the task loop stops at once
             yield
     finally:
         signal.signal(signal.SIGINT, previous)
@@ -411,7 +392,7 @@ def run_task(
             except KeyboardInterrupt as exc:
                 # the second Ctrl-C, SIGTERM or SIGHUP: stop at once, but still report what
                 # was done (the robot aborts our running goal and holds when our client goes)
-                what = f"{exc} received" if isinstance(exc, _Terminated) else "interrupted again"
+                what = f"{exc} received" if isinstance(exc, Terminated) else "interrupted again"
                 say(f"  {what}: stopping now")
                 runner.stop_now("interrupted")
         t_end = runner.port.now()

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
-import signal
 from typing import Any
 
 from pickplace.app.sweep import Progress, SweepConfig, run_chunk
+from pickplace.app.termination import ignore_stop_signals, stop_signals_held
 from pickplace.comm.endpoint import check_scheduler
 from pickplace.errors import ConfigError, PickPlaceError
 
@@ -50,22 +50,24 @@ class ProcessPool:
             return serial(config, chunks, progress)
         rows: Rows = []
         context = multiprocessing.get_context("spawn")
-        pool = concurrent.futures.ProcessPoolExecutor(
-            self.jobs, mp_context=context, initializer=_ignore_sigint
-        )
-        futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
+        pool: concurrent.futures.ProcessPoolExecutor | None = None
         try:
+            # the pool starts its resource tracker and its workers here, with the signals a
+            # user stops a sweep with held back until the workers ignore them (an interrupt
+            # meanwhile comes on leaving, and stops them below)
+            with stop_signals_held():
+                pool = concurrent.futures.ProcessPoolExecutor(
+                    self.jobs, mp_context=context, initializer=ignore_stop_signals
+                )
+                futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
             for future in concurrent.futures.as_completed(futures):
                 rows += future.result()
                 progress(len(futures[future]))
         except concurrent.futures.process.BrokenProcessPool as exc:
             raise SweepFailedError(f"a worker process died: {exc}") from None
-        except BaseException:  # Ctrl-C, or anything else: stop now, not after the chunks
-            # the executor has no public way to stop a running chunk: end its workers
-            workers = list((getattr(pool, "_processes", None) or {}).values())
-            for process in workers:
-                process.terminate()
-            pool.shutdown(wait=True, cancel_futures=True)
+        except BaseException:  # Ctrl-C, a kill, or anything else: stop now, not after the chunks
+            if pool is not None:
+                _stop(pool)
             raise
         pool.shutdown()
         return rows
@@ -108,6 +110,14 @@ class DaskCluster:
         return rows
 
 
-def _ignore_sigint() -> None:
-    """In a worker: Ctrl-C is the parent's to handle (it stops the workers itself)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _stop(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """End the pool's workers now, mid-chunk, and wait for them to be gone.
+
+    The executor has no public way to stop a running chunk. The workers ignore Ctrl-C,
+    SIGTERM and SIGHUP (the parent's to handle, also when they reach the whole process
+    group: a terminal's Ctrl-C or hang-up, a service manager's stop), so SIGKILL it is;
+    they hold nothing that needs closing."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    for process in workers:
+        process.kill()
+    pool.shutdown(wait=True, cancel_futures=True)

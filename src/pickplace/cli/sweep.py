@@ -104,13 +104,15 @@ def _chunk_size(runs: int, workers: int) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """Run the sweep and write its three files (nothing on bad input or interruption)."""
+    """Run the sweep and write its three files (nothing, not even the folder, on bad input,
+    a failure or an interruption)."""
     from tqdm import tqdm
 
-    from pickplace.app.output import prepare_dir, write_atomic, write_json, write_png
+    from pickplace.app.output import output_folder, write_atomic, write_json, write_png
     from pickplace.app.sweep import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
     from pickplace.app.sweep_backends import DaskCluster, ProcessPool, SweepFailedError
     from pickplace.app.sweep_figures import sweep_figure
+    from pickplace.app.termination import terminate_as_interrupt
     from pickplace.task.pattern import PatternError, parse_pattern, resolve_pattern
 
     ranges = tuple(parse_vary(text) for text in args.vary)
@@ -146,18 +148,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         backend = ProcessPool(jobs)
         workers = jobs
     size = args.chunk or _chunk_size(config.runs, workers)
-    out = prepare_dir(args.out)  # after every check: bad input leaves no folder behind
     quiet = not sys.stderr.isatty()
     try:
-        with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
-            rows = run_sweep(config, backend, size, bar.update)
+        # SIGTERM and SIGHUP end the sweep as Ctrl-C does: the workers stopped, nothing
+        # written, `pickplace: interrupted`, exit 130. The folder is made after every check
+        # (bad input leaves none behind); a sweep that fails or is stopped removes it again
+        with terminate_as_interrupt(), output_folder(args.out) as out:
+            with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
+                rows = run_sweep(config, backend, size, bar.update)
+            summary = summarize(config, rows)
+            write_atomic(out / "runs.csv", runs_csv(rows))
+            write_png(out / "sweep.png", sweep_figure(summary, rows))
+            write_json(out / "summary.json", summary)  # last: its presence means a complete sweep
     except SweepFailedError as exc:
         print(f"pickplace: sweep failed, nothing written: {exc}", file=sys.stderr)
         return ExitCode.FAILED
-    summary = summarize(config, rows)
-    write_atomic(out / "runs.csv", runs_csv(rows))
-    write_png(out / "sweep.png", sweep_figure(summary, rows))
-    write_json(out / "summary.json", summary)  # last: its presence means a complete sweep
     bricks, tasks = summary["brick_success"], summary["task_success"]
     print(
         f"{config.runs} runs of {raw['name']!r}, {controller.value} controller: bricks "

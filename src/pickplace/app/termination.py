@@ -1,0 +1,76 @@
+"""SIGTERM and SIGHUP (a `kill`, a closed terminal) handled as Ctrl-C, and worker processes
+that leave all three to their parent.
+
+By default either signal ends a Python process on the spot: no `finally` runs, so worker
+processes are left running and files half-made. Inside `terminate_as_interrupt()` they
+raise `Terminated`, a KeyboardInterrupt, in the main thread instead, so whatever a command
+does on Ctrl-C (stop its workers, close its files, `pickplace: interrupted`, exit 130) it
+does on these too.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+STOP_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)  # all that a user stops a command with
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP (a `kill`, a closed terminal): stop at once, as a second Ctrl-C.
+    Its text is the signal's name."""
+
+
+def raise_terminated(signum: int, frame: object) -> None:
+    """The handler of SIGTERM and SIGHUP: raise `Terminated`."""
+    raise Terminated(signal.Signals(signum).name)
+
+
+@contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM and SIGHUP raise `Terminated` as Ctrl-C raises
+    KeyboardInterrupt, so a file being written is cleaned up and workers are stopped rather
+    than left by the default handler's exit; the handlers before are put back on leaving.
+    Off the main thread (where no handler can be set) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, raise_terminated) for s in TERMINATION_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+@contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """While inside, this thread holds back (blocks) Ctrl-C, SIGTERM and SIGHUP; what
+    arrives meanwhile is delivered on leaving.
+
+    Processes started meanwhile inherit them blocked, so none dies of one that reaches the
+    whole process group (a terminal's hang-up) before it has set handlers of its own: the
+    worker processes of a pool, and multiprocessing's resource tracker, which ignores
+    Ctrl-C and SIGTERM but not SIGHUP (killed by one, it is started again with warnings
+    and tracebacks on stderr).
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # not POSIX: nothing to hold back
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def ignore_stop_signals() -> None:
+    """Ignore Ctrl-C, SIGTERM and SIGHUP in this process from now on (and let them through
+    again, if a parent held them back): for a worker whose parent stops it itself."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
