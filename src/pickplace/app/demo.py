@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,13 +30,7 @@ if TYPE_CHECKING:  # matplotlib and the animation load only when figures are dra
 from pickplace.app.output import prepare_dir, write_json, write_png
 from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.app.state_recorder import Recorder
-from pickplace.app.termination import (
-    STOP_SIGNALS,
-    TERMINATION_SIGNALS,
-    Terminated,
-    raise_terminated,
-    terminate_as_interrupt,
-)
+from pickplace.app.termination import HeldSignals, Terminated, terminate_as_interrupt
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
@@ -133,7 +127,7 @@ def run_demo(
     options = options or DemoOptions()
     description = description_of(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
-    ending = _HeldSignals() if options.handle_sigint else None
+    ending = HeldSignals() if options.handle_sigint else None
     try:
         report = _run(pattern, options, bus_factory, description, out, ending)
     finally:
@@ -148,7 +142,7 @@ def _run(
     bus_factory: BusFactory | None,
     description: RobotDescription,
     out: Path | None,
-    ending: _HeldSignals | None,
+    ending: HeldSignals | None,
 ) -> Report:
     """`run_demo` inside; `ending` holds the signals from the task's end to its report."""
     recording: McapRecording | None = None
@@ -221,44 +215,6 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
         raise ConfigError(f"the robot did not answer the world request: {exc}") from None
 
 
-class _HeldSignals:
-    """From the end of the task until its report is written, Ctrl-C, SIGTERM and SIGHUP are
-    held rather than lost to, or losing, the report of a task that ran; `release` then
-    raises the first one held (KeyboardInterrupt, or `Terminated`) and lets later ones
-    raise at once. Only the main thread can set handlers: elsewhere it does nothing."""
-
-    def __init__(self) -> None:
-        self._previous: dict[int, Any] = {}
-        self._held: int | None = None
-
-    def hold(self) -> None:
-        """Hold the signals from now (the task loop has ended)."""
-        if threading.current_thread() is threading.main_thread() and not self._previous:
-            self._previous = {s: signal.signal(s, self._keep) for s in STOP_SIGNALS}
-
-    def _keep(self, signum: int, frame: object) -> None:
-        self._held = self._held or signum
-
-    def release(self) -> None:
-        """The report is written: raise a held signal now; later ones raise when they come."""
-        if not self._previous:
-            return
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        for signum in TERMINATION_SIGNALS:
-            signal.signal(signum, raise_terminated)
-        held, self._held = self._held, None
-        if held == signal.SIGINT:
-            raise KeyboardInterrupt
-        if held is not None:
-            raise_terminated(held, None)
-
-    def restore(self) -> None:
-        """Put back the handlers there were before `hold`."""
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._previous = {}
-
-
 @contextmanager
 def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[None]:
     """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual);
@@ -292,7 +248,7 @@ def run_task(
     description: RobotDescription,
     options: DemoOptions,
     observers: Sequence[RunObserver] = (),
-    ending: _HeldSignals | None = None,
+    ending: HeldSignals | None = None,
 ) -> Report:
     """Run `pattern` against the robot on `bus` and build the report (nothing is written).
 
@@ -495,7 +451,7 @@ def write_outputs(
     out: Path,
     figures: bool = True,
     animation: AnimationFrames | None = None,
-    ending: _HeldSignals | None = None,
+    ending: HeldSignals | None = None,
 ) -> list[Path]:
     """Write report.json and then the figures (if asked; task.gif with `animation`) into
     `out`; the paths written.

@@ -5,7 +5,8 @@ By default either signal ends a Python process on the spot: no `finally` runs, s
 processes are left running and files half-made. Inside `terminate_as_interrupt()` they
 raise `Terminated`, a KeyboardInterrupt, in the main thread instead, so whatever a command
 does on Ctrl-C (stop its workers, close its files, `pickplace: interrupted`, exit 130) it
-does on these too.
+does on these too. `HeldSignals` holds all three for a while (from a task's end until its
+report is written) and lets them take effect after.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 STOP_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)  # all that a user stops a command with
@@ -27,6 +29,44 @@ class Terminated(KeyboardInterrupt):
 def raise_terminated(signum: int, frame: object) -> None:
     """The handler of SIGTERM and SIGHUP: raise `Terminated`."""
     raise Terminated(signal.Signals(signum).name)
+
+
+class HeldSignals:
+    """From the end of the task until its report is written, Ctrl-C, SIGTERM and SIGHUP are
+    held rather than lost to, or losing, the report of a task that ran; `release` then
+    raises the first one held (KeyboardInterrupt, or `Terminated`) and lets later ones
+    raise at once. Only the main thread can set handlers: elsewhere it does nothing."""
+
+    def __init__(self) -> None:
+        self._previous: dict[int, Any] = {}
+        self._held: int | None = None
+
+    def hold(self) -> None:
+        """Hold the signals from now (the task loop has ended)."""
+        if threading.current_thread() is threading.main_thread() and not self._previous:
+            self._previous = {s: signal.signal(s, self._keep) for s in STOP_SIGNALS}
+
+    def _keep(self, signum: int, frame: object) -> None:
+        self._held = self._held or signum
+
+    def release(self) -> None:
+        """The report is written: raise a held signal now; later ones raise when they come."""
+        if not self._previous:
+            return
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for signum in TERMINATION_SIGNALS:
+            signal.signal(signum, raise_terminated)
+        held, self._held = self._held, None
+        if held == signal.SIGINT:
+            raise KeyboardInterrupt
+        if held is not None:
+            raise_terminated(held, None)
+
+    def restore(self) -> None:
+        """Put back the handlers there were before `hold`."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
 
 
 @contextmanager
