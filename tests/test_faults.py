@@ -292,11 +292,17 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
         return
     assert code == 1
     assert unplaced
-    why = (
-        f"lease lost: robot in use by {other.client_id}"
+    # another holds it: told by the refusal of its next goal, or, if the aborted goal is
+    # what it finds first on waking, when it asks for the lease again
+    whys = (
+        (
+            f"lease lost: robot in use by {other.client_id}",
+            f"lease lost while away: robot in use by {other.client_id}",
+        )
         if meanwhile == "another holds it"
-        else "lease lost while away: another planner had the robot meanwhile"
+        else ("lease lost while away: another planner had the robot meanwhile",)
     )
+    (why,) = {w for w in whys for b in unplaced if b["reason"].startswith(w)}
     for brick in unplaced:
         assert brick["reason"].startswith(why), brick
     (b2,) = (b for b in report["bricks"] if b["name"] == "b2")

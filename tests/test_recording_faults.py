@@ -162,8 +162,9 @@ def test_a_full_disk_under_the_robot_keeps_it_serving_and_ends_with_exit_1(
 def test_a_disk_full_from_the_first_byte_leaves_no_file_and_the_old_one_as_it_was(
     tmp_path: Path,
 ) -> None:
-    """Not even the header can be written: one line naming the file, exit 2 before any
-    motion, no empty file left behind, and an existing recording at the path untouched."""
+    """Not even the header can be written: one line naming the file, exit 1 (a full disk
+    is a fault, not bad input) before any motion, no empty file left behind, and an
+    existing recording at the path untouched."""
     old = tmp_path / "old.mcap"
     record_joint_states(old, 5).close()
     before = old.read_bytes()
@@ -171,7 +172,7 @@ def test_a_disk_full_from_the_first_byte_leaves_no_file_and_the_old_one_as_it_wa
         out = tmp_path / f"out-{path.stem}"
         demo = run_cli("demo", "--record", str(path), "--no-figures", "--out", str(out),
                        preexec_fn=_no_bigger_than(0))  # fmt: skip
-        assert demo.returncode == 2, demo.stderr
+        assert demo.returncode == 1, demo.stderr
         (line,) = demo.stderr.strip().splitlines()
         assert line.startswith("pickplace: error: cannot write ") and "File too large" in line
         assert not out.exists()

@@ -148,16 +148,19 @@ def write_animation(
     os.close(fd)
     try:
         writer = PillowWriter(fps=FPS)
-        with writer.saving(fig, tmp, DPI):
-            for k, frame in enumerate(shown):
-                points = arm_points(arm, np.array(frame.q))
-                arm_line.set_data_3d(points[:, 0], points[:, 1], points[:, 2])
-                trail.set_data_3d(ee_path[: k + 1, 0], ee_path[: k + 1, 1], ee_path[: k + 1, 2])
-                for cube, brick, status in zip(cubes, frame.bricks, frame.statuses, strict=True):
-                    cube.set_verts(cube_faces(brick))
-                    cube.set_facecolor(STATUS_COLOURS.get(status, "tab:orange"))
-                heading.set_text(f"{title}   t = {frame.t:5.1f} s   {frame.state}")
-                writer.grab_frame()
+        # setup and finish by hand, not `saving()`: its finish also runs on an interrupt,
+        # encodes the frames so far (or fails on none with an IndexError that hides it)
+        writer.setup(fig, tmp, DPI)
+        for k, frame in enumerate(shown):
+            points = arm_points(arm, np.array(frame.q))
+            arm_line.set_data_3d(points[:, 0], points[:, 1], points[:, 2])
+            trail.set_data_3d(ee_path[: k + 1, 0], ee_path[: k + 1, 1], ee_path[: k + 1, 2])
+            for cube, brick, status in zip(cubes, frame.bricks, frame.statuses, strict=True):
+                cube.set_verts(cube_faces(brick))
+                cube.set_facecolor(STATUS_COLOURS.get(status, "tab:orange"))
+            heading.set_text(f"{title}   t = {frame.t:5.1f} s   {frame.state}")
+            writer.grab_frame()
+        writer.finish()
         os.replace(tmp, path)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror}") from None

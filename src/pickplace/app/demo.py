@@ -130,9 +130,12 @@ def run_demo(
     ending = HeldSignals() if options.handle_sigint else None
     try:
         report = _run(pattern, options, bus_factory, description, out, ending)
-    finally:
+    except BaseException:
         if ending is not None:
-            ending.restore()
+            ending.restore()  # the error that ends it is the one to report
+        raise
+    if ending is not None:
+        ending.release()
     return report
 
 
@@ -182,12 +185,10 @@ def _run(
     if recording is not None:  # closed now: its outcome is final
         report = dataclasses.replace(report, recording=recording.outcome())
     if out is None:
-        if ending is not None:
-            ending.release()
         return report
     try:
-        # report.json first; then a signal held since the task ended takes effect, and one
-        # while the figures are drawn stops them (no half-written file is left)
+        # report.json first; a signal held since the task ended, or one that comes while
+        # the figures are drawn, stops them before the next file (none is left half-made)
         write_outputs(report, out, options.figures, animation, ending)
     except OutputError as exc:
         if report.recording is not None and report.recording.failed:  # both, in one line
@@ -197,14 +198,14 @@ def _run(
 
 
 def _ask_world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
-    """The robot's world after `request`: ConfigError if it refuses the request or answers
-    nonsense, BusError (a fault, not bad input) if it does not answer."""
+    """The robot's world after `request`: ConfigError if it refuses the request,
+    BusError (a fault, not bad input) if it does not answer or answers nonsense."""
     try:
         return bus.request(keys.world, request, WorldState, WORLD_TIMEOUT)
     except RequestRefusedError as exc:
         raise ConfigError(f"the robot refused the bricks: {exc}") from None
-    except MessageError as exc:
-        raise ConfigError(f"bad world reply from the robot: {exc}") from None
+    except MessageError as exc:  # nonsense from the robot is its fault, as no answer is
+        raise BusError(f"bad world reply from the robot: {exc}") from None
 
 
 def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
@@ -271,7 +272,13 @@ def run_task(
         setup = WorldRequest(pattern.start_bricks(), client.client_id, client.credential.secret)
         # one planner at a time (RobotInUseError names the holder); a robot lost meanwhile
         # is waited for, and if it stays away the task ends before it began
-        lost = port.take_robot(lambda: _ask_world(bus, keys, setup))
+        try:
+            lost = port.take_robot(lambda: _ask_world(bus, keys, setup))
+            interrupted = ""
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM or SIGHUP while taking it
+            lost = ""
+            interrupted = f"{exc} received" if isinstance(exc, Terminated) else "interrupted"
+            say(f"  {interrupted} while taking the robot: stopping")
         goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
         t_now = client.last_state.t if client.last_state is not None else 0.0
         for observer in observers:
@@ -318,7 +325,9 @@ def run_task(
             on_transition=progress,
         )
         say(f"pattern {pattern.name!r}: {count} bricks, robot {keys.robot!r}")
-        if lost:
+        if interrupted:
+            runner.stop_now("interrupted")
+        elif lost:
             runner.abandon(lost, ErrorCode.SERVER_LOST)
 
         def on_cancel_request(request: TaskCancelRequest) -> TaskCancelResponse:
@@ -457,12 +466,16 @@ def write_outputs(
     `out`; the paths written.
 
     report.json comes first, and at once: a run that ends while the figures are drawn (a
-    signal, a full disk refusing a figure) still leaves its report. `ending` (held
-    signals) is released once it is written.
+    signal, a full disk refusing a figure) still leaves its report. With `ending`, a signal
+    held is raised after each file, so none is left half-made.
     """
+
+    def stop_if_asked() -> None:
+        if ending is not None:
+            ending.check()
+
     written = [write_json(out / "report.json", report.to_json())]
-    if ending is not None:
-        ending.release()
+    stop_if_asked()
     if figures:
         from pickplace.app.figures import joint_figure, scene_figure, torque_figure
         from pickplace.task.statechart import statechart_figure
@@ -479,12 +492,15 @@ def write_outputs(
             report.goal_bricks,
             f"{name}: end of the task",
         )
-        written += [
-            write_png(out / "joints.png", joint_figure(log, events, f"Joint angles: {name}")),
-            write_png(out / "torques.png", torque_figure(log, events, f"Torques: {name}")),
-            write_png(out / "scene.png", scene),
-            write_png(out / "statechart.png", statechart_figure()),
-        ]
+        drawn = (
+            ("joints.png", lambda: joint_figure(log, events, f"Joint angles: {name}")),
+            ("torques.png", lambda: torque_figure(log, events, f"Torques: {name}")),
+            ("scene.png", lambda: scene),
+            ("statechart.png", statechart_figure),
+        )
+        for file_name, figure in drawn:
+            written.append(write_png(out / file_name, figure()))
+            stop_if_asked()
         if animation is not None:
             from pickplace.app.animation import write_animation
 

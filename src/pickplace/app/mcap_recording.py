@@ -49,7 +49,7 @@ from pickplace.app.cdr import CdrTemplate, CdrWriter
 from pickplace.app.mcap_file import McapFile, name_max
 from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.comm.messages import JointState
-from pickplace.errors import ConfigError
+from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import EE_FRAME, Arm
 from pickplace.model.brick import Brick, cube_edges
 from pickplace.model.description import RobotDescription
@@ -297,11 +297,11 @@ class McapRecording:
     at a time).
 
     `path` is where the file goes; errors about it are raised here, before anything is
-    written, and by the first message (ConfigError: the file cannot be created; nothing is
-    left). It is written in place and stays readable up to its last complete chunk
-    whatever ends the process (pickplace.app.mcap_file); an existing file at `path` is
-    replaced only by a finished recording. A recording closed before any message was
-    written leaves no file.
+    written, and by the first message (OutputError, a fault of the run: the file cannot
+    be created; nothing is left). It is written in place and stays readable up to its
+    last complete chunk whatever ends the process (pickplace.app.mcap_file); an existing
+    file at `path` is replaced only by a finished recording. A recording closed before any
+    message was written leaves no file.
 
     A write that fails later (a full disk) is a fault of the run, not bad input: nothing is
     raised, the recording stops (later messages are dropped), `on_failure` is told the
@@ -347,10 +347,12 @@ class McapRecording:
         self.counts: dict[Topic, int] = dict.fromkeys(Topic, 0)
 
     def _open(self) -> McapFile:
+        # opened at the run's first message: a file that cannot be made now (a full disk,
+        # a folder gone since the path was checked) is a fault of the run, not bad input
         try:
             mcap = McapFile(self.path, "ros2", f"pickplace {__version__}")
         except OSError as exc:
-            raise ConfigError(f"cannot write {self.path}: {_why(exc)}") from None
+            raise OutputError(f"cannot write {self.path}: {_why(exc)}") from None
         try:
             definitions = type_definitions()
             schemas = {
@@ -364,7 +366,7 @@ class McapRecording:
             mcap.flush()  # the header, schemas and channels on disk before the first chunk
         except OSError as exc:
             mcap.discard()  # nothing of the run in it yet
-            raise ConfigError(f"cannot write {mcap.writing}: {_why(exc)}") from None
+            raise OutputError(f"cannot write {mcap.writing}: {_why(exc)}") from None
         return mcap
 
     @property

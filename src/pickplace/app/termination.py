@@ -5,8 +5,9 @@ By default either signal ends a Python process on the spot: no `finally` runs, s
 processes are left running and files half-made. Inside `terminate_as_interrupt()` they
 raise `Terminated`, a KeyboardInterrupt, in the main thread instead, so whatever a command
 does on Ctrl-C (stop its workers, close its files, `pickplace: interrupted`, exit 130) it
-does on these too. `HeldSignals` holds all three for a while (from a task's end until its
-report is written) and lets them take effect after.
+does on these too; `stop_on_termination` does so for a whole command. `HeldSignals` holds
+all three for a while (from a task's end until its outputs are written), to take effect at
+safe points.
 """
 
 from __future__ import annotations
@@ -26,16 +27,30 @@ class Terminated(KeyboardInterrupt):
     Its text is the signal's name."""
 
 
-def raise_terminated(signum: int, frame: object) -> None:
-    """The handler of SIGTERM and SIGHUP: raise `Terminated`."""
+def raise_stop(signum: int, frame: object) -> None:
+    """A stop signal's handler: KeyboardInterrupt for Ctrl-C, `Terminated` for the others.
+    It stays the handler, so a second signal while the first unwinds raises again rather
+    than killing the process (the default handler's way) half-way through its clean-up."""
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Terminated(signal.Signals(signum).name)
 
 
+def stop_on_termination() -> None:
+    """For the rest of the process, SIGTERM and SIGHUP raise as Ctrl-C does (`raise_stop`):
+    a command's clean-up runs (its workers stopped, no half-made file, no folder of its own
+    left) and it ends as interrupted. Off the main thread nothing changes."""
+    if threading.current_thread() is threading.main_thread():
+        for signum in TERMINATION_SIGNALS:
+            signal.signal(signum, raise_stop)
+
+
 class HeldSignals:
-    """From the end of the task until its report is written, Ctrl-C, SIGTERM and SIGHUP are
-    held rather than lost to, or losing, the report of a task that ran; `release` then
-    raises the first one held (KeyboardInterrupt, or `Terminated`) and lets later ones
-    raise at once. Only the main thread can set handlers: elsewhere it does nothing."""
+    """From the end of the task until its outputs are written, Ctrl-C, SIGTERM and SIGHUP
+    are held rather than lost to, or losing, the report of a task that ran: `check` (at a
+    safe point, between two files) and `release` raise the first one held (KeyboardInterrupt,
+    or `Terminated`). Raised from a handler, it could land anywhere, even in a `__del__`,
+    which swallows it. Only the main thread can set handlers: elsewhere it does nothing."""
 
     def __init__(self) -> None:
         self._previous: dict[int, Any] = {}
@@ -49,36 +64,36 @@ class HeldSignals:
     def _keep(self, signum: int, frame: object) -> None:
         self._held = self._held or signum
 
-    def release(self) -> None:
-        """The report is written: raise a held signal now; later ones raise when they come."""
-        if not self._previous:
-            return
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        for signum in TERMINATION_SIGNALS:
-            signal.signal(signum, raise_terminated)
+    def check(self) -> None:
+        """Raise the signal held, if any (the handlers keep holding)."""
         held, self._held = self._held, None
-        if held == signal.SIGINT:
-            raise KeyboardInterrupt
         if held is not None:
-            raise_terminated(held, None)
+            raise_stop(held, None)
 
     def restore(self) -> None:
-        """Put back the handlers there were before `hold`."""
+        """Put back the handlers there were before `hold` (a signal held is dropped)."""
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous = {}
+
+    def release(self) -> None:
+        """`restore`, then raise the signal held, if any."""
+        held = self._held
+        self.restore()
+        self._held = held
+        self.check()
 
 
 @contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
     """While inside, SIGTERM and SIGHUP raise `Terminated` as Ctrl-C raises
-    KeyboardInterrupt, so a file being written is cleaned up and workers are stopped rather
-    than left by the default handler's exit; the handlers before are put back on leaving.
-    Off the main thread (where no handler can be set) nothing changes."""
+    KeyboardInterrupt (`raise_stop`), so a file being written is cleaned up and workers are
+    stopped rather than left by the default handler's exit; the handlers before are put
+    back on leaving. Off the main thread (where no handler can be set) nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.signal(s, raise_terminated) for s in TERMINATION_SIGNALS}
+    previous = {s: signal.signal(s, raise_stop) for s in TERMINATION_SIGNALS}
     try:
         yield
     finally:
@@ -109,7 +124,8 @@ def stop_signals_held() -> Iterator[None]:
 
 def ignore_stop_signals() -> None:
     """Ignore Ctrl-C, SIGTERM and SIGHUP in this process from now on (and let them through
-    again, if a parent held them back): for a worker whose parent stops it itself."""
+    again, if a parent held them back): for a worker whose parent stops it itself, and
+    for a command that has stopped and only exits now. Main thread only."""
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):

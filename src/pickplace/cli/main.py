@@ -16,6 +16,7 @@ from typing import NoReturn
 
 import numpy as np
 
+from pickplace.app.termination import ignore_stop_signals, stop_on_termination
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
 from pickplace.cli.text import one_line
 from pickplace.errors import (
@@ -116,6 +117,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     gave caused) into one line and exit code 2."""
     args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
     np.set_printoptions(precision=4, suppress=True)
+    # SIGTERM and SIGHUP end every command as Ctrl-C does: its clean-up runs (no folder of
+    # its own, no temporary file left), `pickplace: interrupted`, exit 130
+    stop_on_termination()
     try:
         return args.run(args)
     except SimulationDivergedError as exc:  # a fault of the run, not bad input
@@ -131,6 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"pickplace: error: {one_line(str(exc))}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
+        ignore_stop_signals()  # stopped: one more must not kill it on its way out
         print("pickplace: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
     except BrokenPipeError:  # `pickplace arm | head`: the reader left, nothing to report

@@ -31,6 +31,7 @@ MAX_ANGLE = 1e3
 MAX_SPEED = 1e4
 MAX_TORQUE = 1e6
 MAX_TIME = 1e9  # 31 years simulated
+MAX_LEASE_TERM = 86400.0  # [s] wall
 
 
 def vector(length: int, bound: float | None = None) -> Any:
@@ -323,7 +324,9 @@ class LeaseResponse:
 
     granted: bool
     holder: str
-    term: float = 0.0  # [s] wall: the lease ends unless renewed within this
+    # [s] wall: the lease ends unless renewed within this (a day at most: a peer's 1e308
+    # overflowed the renewal thread's wait)
+    term: float = field(default=0.0, metadata={"bound": MAX_LEASE_TERM})
     reason: str = ""  # why not granted, when it is not someone else's
     grant: int = 0  # this robot's count of leases granted, this one included (0: none)
     instance: str = ""  # the robot process that granted it (JointState.instance)

@@ -87,6 +87,10 @@ def _config(options: ZenohOptions) -> zenoh.Config:
         else:
             config = zenoh.Config()
             config.insert_json5("mode", json.dumps("peer"))
+            # our messages are small JSON: Zenoh's shared-memory pool (16 MiB of /dev/shm by
+            # default) would only add a way to fail, where /dev/shm is small or files limited.
+            # A config file keeps Zenoh's default, or says otherwise
+            config.insert_json5("transport/shared_memory/enabled", "false")
         config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
         if options.listen or not _has_own(config, "listen/endpoints"):
             # a peer without listen endpoints would listen on every interface by default;
@@ -94,10 +98,6 @@ def _config(options: ZenohOptions) -> zenoh.Config:
             config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
         if options.connect:
             config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
-        if not _has_own(config, "transport/shared_memory/enabled"):
-            # our messages are small JSON: Zenoh's shared-memory pool (16 MiB of /dev/shm by
-            # default) would only add a way to fail, where /dev/shm is small or files limited
-            config.insert_json5("transport/shared_memory/enabled", "false")
         if not _has_own(config, "transport/unicast/open_timeout"):
             # a TLS handshake a plain TCP robot never answers would hold the session's close
             # for Zenoh's 10 s default, whatever the command's --wait

@@ -329,11 +329,11 @@ class MotionClient:
         another planner took the robot) is not taken again here: `lease_lost` says why, and
         whoever calls `acquire_lease` again learns from the grant number what happened."""
         request = LeaseRequest(self.client_id, LeaseAction.RENEW, self.credential.secret)
-        while not self._closing.wait(max(term / 3.0, MIN_RENEW_PERIOD)):
+        while not self._closing.wait(period := max(term / 3.0, MIN_RENEW_PERIOD)):
             if generation != self._renewals:
                 return  # a newer grant has its own renewer
             try:
-                reply = self._ask_lease(request, min(term / 3.0, REQUEST_TIMEOUT))
+                reply = self._ask_lease(request, min(period, REQUEST_TIMEOUT))
             except BusError:
                 continue  # away: next period
             if generation != self._renewals:

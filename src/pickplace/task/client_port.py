@@ -46,6 +46,8 @@ class PortGoal:
 
     motion: Motion
     handle: GoalHandle
+    # [s] monotonic: since when its goal has gone unanswered (None: it was answered)
+    unanswered_since: float | None = None
 
 
 def backoff_delays(window: float) -> list[float]:
@@ -103,7 +105,7 @@ class ClientPort:
         nothing of its world was used yet. "" once both are done, else ROBOT_LOST.
         RobotInUseError (another planner has it) and refusals (RequestRefusedError) pass.
         """
-        delays = iter(backoff_delays(self.reconnect))  # one window for the whole set-up
+        delays = iter(backoff_delays(self.reconnect))  # then MAX_BACKOFF to the deadline
         deadline: float | None = None  # [s] monotonic: the window's end, from the first loss
         while True:
             try:
@@ -120,12 +122,18 @@ class ClientPort:
                         f"robot gone while being taken ({exc}): waiting up to "
                         f"{self.reconnect:g} s for it"
                     )
-                back = lost < deadline and any(
-                    self.client.wait_for_robot_since(lost, d) for d in delays
-                )
-                if not back:  # (a robot that ticks but never answers ends here too)
-                    self._say(f"robot not back within {self.reconnect:g} s: lost")
-                    return ROBOT_LOST
+                # wait for it to tick again, then ask again: paced by the back-off even
+                # when it ticks all along (it may tick and not answer), until the deadline
+                while True:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        self._say(f"robot did not answer within {self.reconnect:g} s: lost")
+                        return ROBOT_LOST
+                    pause = min(next(delays, MAX_BACKOFF), remaining)
+                    start = time.monotonic()
+                    if self.client.wait_for_robot_since(lost, pause):
+                        time.sleep(max(0.0, pause - (time.monotonic() - start)))
+                        break
         instance = self.client.lease_instance
         if instance and instance != self.instance:
             if self.instance:
@@ -210,12 +218,21 @@ class ClientPort:
             self._say(why)
             return Outcome(OutcomeStatus.ROBOT_GONE, ErrorCode.IN_USE, why)
         if not handle.accepted and handle.code is ErrorCode.SERVER_LOST:
-            # no answer to the goal: the robot is gone, or going; wait for it, then re-send
-            why = self._await_robot(time.monotonic())
+            # no answer to the goal: the robot is gone, or going; wait for it, then re-send.
+            # One window in all: a robot that ticks but never answers goals is lost too
+            now = time.monotonic()
+            if token.unanswered_since is None:
+                token.unanswered_since = now
+            elif now - token.unanswered_since > self.reconnect:
+                self._say(f"robot answered no goal within {self.reconnect:g} s: lost")
+                return self._gone(ROBOT_LOST, handle)
+            why = self._await_robot(now)
             if why:
                 return self._gone(why, handle)
             token.handle = self.client.send(token.motion.action, token.motion.goal)
             return None
+        if handle.accepted:
+            token.unanswered_since = None
         if handle.accepted and handle.result is None:
             self.client.wait(handle, timeout)
             if handle.result is not None and handle.result.status is GoalStatus.LOST:
