@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -62,16 +63,26 @@ def test_kill_or_hangup_stops_at_once_and_still_writes_report_and_recording(
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("moment", ["task ended", "task.gif begun", "twice"])
 def test_a_signal_while_the_figures_are_drawn_leaves_the_report_and_no_temp_file(
-    spawn, tmp_path: Path, signum: int
+    spawn, tmp_path: Path, signum: int, moment: str
 ) -> None:
-    """The task has finished and the figures take seconds to draw: a signal then ends the
-    command (exit 130, one line) with report.json already written, whole, and no
-    temporary file of a half-written figure left in the folder."""
+    """The task has finished and the figures take seconds to draw: a signal then (or as
+    task.gif's temporary file appears, or two 1 ms apart) ends the command (exit 130, one
+    line) with report.json already written, whole, and no temporary file of a
+    half-written figure left in the folder."""
     out = tmp_path / "out"
     demo = spawn("demo", "demo", "--out", str(out))
     demo.wait_for_output("-> FINISHED")
+    if moment == "task.gif begun":
+        deadline = time.monotonic() + 60.0
+        while not list(out.glob(".task.gif.*")):
+            assert demo.popen.poll() is None and time.monotonic() < deadline, "no task.gif"
+            time.sleep(0.001)
     demo.popen.send_signal(signum)
+    if moment == "twice":
+        time.sleep(0.001)
+        demo.popen.send_signal(signum)
     code, report = finish(demo)
     assert code == 130, demo.errors()
     assert demo.errors().strip() == "pickplace: interrupted"
