@@ -6,9 +6,11 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -176,3 +178,25 @@ def test_ctrl_c_during_the_step_leaves_no_folder_of_its_own(tmp_path: Path) -> N
         assert step.errors().splitlines() == ["pickplace: interrupted"]
         assert step.output() == ""
     assert list(tmp_path.iterdir()) == [tmp_path / "logs"]
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_main_in_process_stops_on_sigterm_and_leaves_the_handlers_as_they_were(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`main()` called in a program of one's own stops on SIGTERM as the command does (exit
+    130, no folder of its own left), and then gives the program its own handlers back: it
+    once left SIGINT ignored, which every process started afterwards inherited."""
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    before = {s: signal.getsignal(s) for s in stops}
+    out = tmp_path / "out"
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:
+        code = main(["step", "--to", TARGET, "--duration", "600", "--out", str(out)])
+    finally:
+        timer.cancel()
+    assert code == ExitCode.INTERRUPTED
+    assert capsys.readouterr().err == "pickplace: interrupted\n"
+    assert not out.exists()
+    assert {s: signal.getsignal(s) for s in stops} == before

@@ -1,7 +1,5 @@
 """`python -m pickplace`: the same as the `pickplace` command."""
 
-import sys
+from pickplace.cli.main import entry
 
-from pickplace.cli.main import main
-
-sys.exit(main())
+entry()

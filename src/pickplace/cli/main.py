@@ -10,13 +10,14 @@ import argparse
 import errno
 import os
 import re
+import signal
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
 import numpy as np
 
-from pickplace.app.termination import ignore_stop_signals, stop_on_termination
+from pickplace.app.termination import STOP_SIGNALS, ignore_stop_signals, stop_on_termination
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
 from pickplace.cli.text import one_line
 from pickplace.errors import (
@@ -112,14 +113,35 @@ def user_path_error(exc: OSError, args: argparse.Namespace) -> str | None:
     return None
 
 
+def entry() -> NoReturn:
+    """The `pickplace` command (and `python -m pickplace`): `main` for the whole process.
+    SIGTERM and SIGHUP end every command as Ctrl-C does (its clean-up runs: no folder of its
+    own or temporary file is left; `pickplace: interrupted`, exit 130), and once it is done
+    no stop signal cuts its exit short."""
+    stop_on_termination()
+    code = _main(None)
+    ignore_stop_signals()
+    sys.exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point: parse, run, and turn a `PickPlaceError` (or an OSError a path the user
-    gave caused) into one line and exit code 2."""
+    """Parse `argv` (None: the process's arguments), run, and turn a `PickPlaceError` (or an
+    OSError a path the user gave caused) into one line and exit code 2; the exit code. As
+    the command does (`entry`), SIGTERM and SIGHUP stop it as Ctrl-C does; the signal
+    handlers there were before are put back on return."""
+    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    stop_on_termination()
+    try:
+        return _main(argv)
+    finally:
+        for signum, handler in previous.items():
+            if handler is not None:  # (None: set outside Python, which cannot be put back)
+                signal.signal(signum, handler)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
     np.set_printoptions(precision=4, suppress=True)
-    # SIGTERM and SIGHUP end every command as Ctrl-C does: its clean-up runs (no folder of
-    # its own, no temporary file left), `pickplace: interrupted`, exit 130
-    stop_on_termination()
     try:
         return args.run(args)
     except SimulationDivergedError as exc:  # a fault of the run, not bad input
@@ -151,4 +173,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
