@@ -45,6 +45,9 @@ def make_folders(path: Path, error: type[PickPlaceError], what: str) -> list[Pat
     except OSError as exc:
         remove_folders(created)
         raise error(f"cannot create {what} {path}: {exc.strerror}") from None
+    except BaseException:  # Ctrl-C half-way: the folders made so far go again
+        remove_folders(created)
+        raise
     return created
 
 
@@ -74,6 +77,9 @@ def _prepare(path: Path) -> list[Path]:
     except OSError as exc:
         remove_folders(created)
         raise ConfigError(f"output folder {path} is not writable: {exc.strerror}") from None
+    except BaseException:  # Ctrl-C right after the folders were made: not left behind
+        remove_folders(created)
+        raise
     return created
 
 
