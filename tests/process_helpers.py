@@ -44,6 +44,20 @@ class Process:
                 self.popen.wait(timeout=0.05)
 
 
+def as_from_a_terminal(then: Callable[[], None] | None = None) -> Callable[[], None]:
+    """A child's preexec: Ctrl-C handled as a command started from a terminal would (then
+    `then`, if given). A test run started in the background (`nohup`, `&`) has SIGINT
+    ignored, every child inherits that, and Python then never turns it into
+    KeyboardInterrupt: the tests of Ctrl-C would pass or fail by how pytest was started."""
+
+    def preexec() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if then is not None:
+            then()
+
+    return preexec
+
+
 @contextlib.contextmanager
 def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
     """start(name, *cli_args, preexec_fn=None) runs `python -m pickplace *cli_args`; all
@@ -59,7 +73,8 @@ def spawner(directory: Path) -> Iterator[Callable[..., Process]]:
                 stderr=stderr,
                 stdin=subprocess.DEVNULL,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                preexec_fn=preexec_fn,  # in the child before it runs (e.g. a file size limit)
+                # in the child before it runs (e.g. a file size limit)
+                preexec_fn=as_from_a_terminal(preexec_fn),
             )
         process = Process(popen, out, err)
         started.append(process)

@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from process_helpers import as_from_a_terminal
 
 from pickplace.app.sweep import Variation
 from pickplace.cli import main
@@ -418,6 +419,7 @@ def _running_sweep(out: Path) -> Iterator[tuple[subprocess.Popen, list[int]]]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,  # its own session and process group, which it leads
+        preexec_fn=as_from_a_terminal(),
     )
     sigint = 1 << (signal.SIGINT - 1)
     try:
