@@ -8,6 +8,7 @@ raw Zenoh peer.
 from __future__ import annotations
 
 import copy
+import time
 import tomllib
 import uuid
 
@@ -121,10 +122,17 @@ def test_a_raw_peer_cannot_keep_a_robot_process_busy(tmp_path) -> None:
             assert reply.code is ErrorCode.NOT_ALIVE
             # with a token, the lease, but still the huge timeout: refused by the cap
             token = raw.liveliness().declare_token(keys.client_alive(intruder.client_id))
-            request = GoalRequest(
-                uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
-            )
-            assert ask(send_goal, request, GoalResponse).code is ErrorCode.NO_LEASE
+            deadline = time.monotonic() + START_TIMEOUT
+            while True:  # asked again while the robot has not seen the token yet, as a client is
+                request = GoalRequest(
+                    uuid.uuid4().hex, intruder.client_id, _move(1e300), intruder.secret
+                )
+                code = ask(send_goal, request, GoalResponse).code
+                if code is not ErrorCode.NOT_ALIVE:
+                    break
+                assert time.monotonic() < deadline, "the robot never saw the token"
+                time.sleep(0.05)
+            assert code is ErrorCode.NO_LEASE
             lease = LeaseRequest(intruder.client_id, LeaseAction.ACQUIRE, intruder.secret)
             assert ask(keys.lease, lease, LeaseResponse).granted
             request = GoalRequest(
