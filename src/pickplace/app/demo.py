@@ -122,7 +122,8 @@ def run_demo(
     recording cannot be created. A recording that fails later (a full disk, the final
     rename) does not stop the task: `progress` says so at once, the report at the end
     (`Report.recording`, exit code 1). With `handle_sigint`, Ctrl-C, SIGTERM and SIGHUP
-    from the task's end are held until report.json is written, and then raise.
+    from the task's end are held, and take effect once report.json is written, between
+    two output files.
     """
     options = options or DemoOptions()
     description = description_of(options.robot) if options.robot else load_description()
@@ -147,7 +148,7 @@ def _run(
     out: Path | None,
     ending: HeldSignals | None,
 ) -> Report:
-    """`run_demo` inside; `ending` holds the signals from the task's end to its report."""
+    """`run_demo` inside; `ending` holds the signals from the task's end to its outputs."""
     recording: McapRecording | None = None
     with ExitStack() as stack:
         observers = list(options.observers)
