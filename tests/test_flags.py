@@ -102,6 +102,14 @@ def test_a_reader_that_leaves_early_is_no_error() -> None:
     assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
 
 
+def _refused_at_parse(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """Parse `args`: the parser must exit 2; what it said on stderr."""
+    with pytest.raises(SystemExit) as info:
+        build_parser().parse_args(args)
+    assert info.value.code == 2
+    return capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("command", "flag", "value"),
     [(c, f, v) for c, f, values in OUT_OF_BOUNDS for v in values],
@@ -109,10 +117,7 @@ def test_a_reader_that_leaves_early_is_no_error() -> None:
 def test_flag_out_of_bounds_is_refused_at_parse_time(
     command: str, flag: str, value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with pytest.raises(SystemExit) as info:
-        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
-    assert info.value.code == 2
-    err = capsys.readouterr().err
+    err = _refused_at_parse([*_BASE[command], f"{flag}={value}"], capsys)
     assert err.count("\n") == 1 and f"argument {flag}: " in err, err
 
 
@@ -138,10 +143,7 @@ HUGE = ["99999999999999999999999", "-99999999999999999999999", "9" * 5000, "2" +
 def test_an_integer_too_large_is_out_of_range_not_a_non_integer(
     command: str, flag: str, bound: str, value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with pytest.raises(SystemExit) as info:
-        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
-    assert info.value.code == 2
-    err = capsys.readouterr().err
+    err = _refused_at_parse([*_BASE[command], f"{flag}={value}"], capsys)
     assert err.count("\n") == 1 and len(err) < 300, err
     assert f"argument {flag}: must be {bound}, got {value[:20]}" in err, err
 
@@ -152,10 +154,8 @@ def test_what_is_not_a_whole_number_is_not_an_integer(
     command: str, flag: str, bound: str, value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Only ASCII digits: int() would also take "1_0" and the Arabic-Indic digit one."""
-    with pytest.raises(SystemExit) as info:
-        build_parser().parse_args([*_BASE[command], f"{flag}={value}"])
-    assert info.value.code == 2
-    assert f"argument {flag}: not an integer" in capsys.readouterr().err
+    err = _refused_at_parse([*_BASE[command], f"{flag}={value}"], capsys)
+    assert f"argument {flag}: not an integer" in err
 
 
 def test_the_seed_s_bound_is_exact() -> None:
@@ -167,10 +167,8 @@ def test_the_seed_s_bound_is_exact() -> None:
 
 @pytest.mark.parametrize("position", ["1e300", "-11", "nan", "inf"])
 def test_move_target_out_of_bounds_is_refused(position: str, capsys) -> None:
-    with pytest.raises(SystemExit) as info:
-        build_parser().parse_args(["move", "0.3", "0", f"{position}"])
-    assert info.value.code == 2
-    assert "argument z: must be -10 to 10 m" in capsys.readouterr().err
+    err = _refused_at_parse(["move", "0.3", "0", f"{position}"], capsys)
+    assert "argument z: must be -10 to 10 m" in err
 
 
 # targets inside the flags' bounds that the arm cannot reach: the robot's IK refuses them,
