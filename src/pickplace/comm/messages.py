@@ -40,9 +40,12 @@ def vector(length: int, bound: float | None = None) -> Any:
     return field(metadata={"length": length, "bound": bound})
 
 
-def bounded(bound: float) -> Any:
-    """Field metadata for a float within +-`bound` when decoded."""
-    return field(metadata={"bound": bound})
+def bounded(bound: float, default: float | None = None) -> Any:
+    """Field metadata for a float within +-`bound` when decoded (required unless it has a
+    `default`)."""
+    if default is None:
+        return field(metadata={"bound": bound})
+    return field(default=default, metadata={"bound": bound})
 
 
 def optional_vector(length: int) -> Any:
@@ -326,7 +329,7 @@ class LeaseResponse:
     holder: str
     # [s] wall: the lease ends unless renewed within this (a day at most: a peer's 1e308
     # overflowed the renewal thread's wait)
-    term: float = field(default=0.0, metadata={"bound": MAX_LEASE_TERM})
+    term: float = bounded(MAX_LEASE_TERM, default=0.0)
     reason: str = ""  # why not granted, when it is not someone else's
     grant: int = 0  # this robot's count of leases granted, this one included (0: none)
     instance: str = ""  # the robot process that granted it (JointState.instance)
