@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 from common import free_port, timed
 
-from pickplace.app.keys import create_key_set
 from pickplace.comm.bus import Bus, Keys
+from pickplace.comm.certificates import create_key_set
 from pickplace.comm.messages import (
     ActionName,
     CancelCode,
@@ -62,6 +62,7 @@ from pickplace.comm.messages import (
 from pickplace.comm.security import Identity, TlsOptions
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 
@@ -374,7 +375,7 @@ def main() -> int:
     )
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"load average {load} (tails grow when other processes compete for the CPUs)")
-    arm = Arm.default()
+    arm = load_arm()
     keys = Keys(DEFAULT_ROBOT_NAME)
     zenoh_stats, throughput = timed("zenoh loopback", lambda: run_zenoh(arm, keys))
     with tempfile.TemporaryDirectory() as folder:

@@ -23,7 +23,7 @@ import timeit
 
 import numpy as np
 
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.sim.closed_loop import ClosedLoop
 from pickplace.sim.plant import DIVERGED_SPEED
 

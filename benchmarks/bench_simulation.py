@@ -61,7 +61,8 @@ except Exception as exc:  # e.g. a build made for another numpy
 
 from pickplace.model.angles import nearest_equivalent
 from pickplace.model.arm import Arm
-from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.description import RobotDescription
+from pickplace.model.loader import load_description
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.controller import Gains
 from pickplace.sim.plant import RK_A, RK_B, RK_C, PlantOptions

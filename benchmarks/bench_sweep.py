@@ -28,12 +28,13 @@ import tomllib
 import numpy as np
 import pinocchio as pin
 
-from pickplace.app.demo import DemoOptions, run_demo
-from pickplace.app.sweep import SweepConfig, parse_vary, run_chunk, run_sweep
-from pickplace.app.sweep_backends import ProcessPool
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
+from pickplace.model.loader import load_arm
+from pickplace.run.demo import DemoOptions, run_demo
 from pickplace.sim.plant import PlantOptions
+from pickplace.sweep.backends import ProcessPool
+from pickplace.sweep.runs import SweepConfig, parse_vary, run_chunk, run_sweep
 from pickplace.task.pattern import load_pattern, resolve_pattern
 
 SINGLE_RUNS = 40
@@ -51,7 +52,7 @@ PER_RUN_MODELS = 16  # runs (and threads) in the one-model-per-run measurement
 
 
 def _config(runs: int) -> SweepConfig:
-    arm = Arm.default()
+    arm = load_arm()
     path = resolve_pattern("row")
     return SweepConfig(
         description=arm.description,
@@ -72,7 +73,7 @@ def _single(config: SweepConfig) -> float:
 
 
 def _demo() -> float:
-    arm = Arm.default()
+    arm = load_arm()
     pattern = load_pattern("row", arm)
     demo = DemoOptions(
         robot=arm.description,
@@ -99,7 +100,7 @@ def _dynamics() -> tuple[float, float, float, float]:
     """[us] per configuration: abaInParallel on one shared model with 1 and 2 threads; with
     one model per run (threads = runs, the only way its models[thread_id] gives each column
     its own masses); one pin.aba call from Python."""
-    description = Arm.default().description
+    description = load_arm().description
     arm = Arm(description)
     rng = np.random.default_rng(0)
     q = rng.uniform(-1, 1, (6, BATCH))

@@ -12,13 +12,14 @@ import argparse
 import numpy as np
 
 from pickplace import Arm, ClosedLoop, PlantOptions, simulate
+from pickplace.model.loader import load_arm
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--payload", type=float, default=0.5, help="unknown payload [kg]")
 parser.add_argument("--duration", type=float, default=4.0, help="simulated seconds [s]")
 args = parser.parse_args()
 
-arm = Arm.default()
+arm = load_arm()
 target = np.array([0.0, 1.0, -1.2, 0.0, 0.0, 0.0])  # [rad] an outstretched pose: large lever arm
 options = PlantOptions(
     unknown_payload=args.payload

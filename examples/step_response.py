@@ -10,16 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
-from pickplace import Arm, ClosedLoop, simulate, step_metrics
-from pickplace.app.figures import joint_figure
-from pickplace.app.output import prepare_dir, write_png
+from pickplace import ClosedLoop, simulate, step_metrics
+from pickplace.model.loader import load_arm
+from pickplace.output import prepare_dir, write_png
+from pickplace.view.figures import joint_figure
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds [s]")
 parser.add_argument("--out", type=Path, default=Path("out/step"), help="output folder")
 args = parser.parse_args()
 
-arm = Arm.default()  # the seed's crane arm, from the shipped robot description
+arm = load_arm()  # the seed's crane arm, from the shipped robot description
 start = arm.description.rest_q  # [rad] (6,)
 target = np.array([0.5, 1.2, -1.2, 0.3, -0.3, 0.2])  # [rad] (6,), inside the joint limits
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from pickplace.model.arm import Arm
-from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.description import RobotDescription
+from pickplace.model.loader import load_description
 
 
 @pytest.fixture(scope="session")

@@ -6,16 +6,16 @@ from pathlib import Path
 
 import numpy as np
 
-from pickplace.app.mcap_recording import McapRecording
 from pickplace.comm.messages import JointState
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.recording.mcap_recording import McapRecording
 
 TICK = 0.02  # [s] the recording's tick
 
 
 def record_joint_states(path: Path, ticks: int) -> McapRecording:
     """A recording of `ticks` joint states (seeded), left open."""
-    arm = Arm.default()
+    arm = load_arm()
     rng = np.random.default_rng(3)
     rest = np.array(arm.description.rest_q)
     recording = McapRecording(path, arm.description)

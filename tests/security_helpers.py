@@ -16,7 +16,13 @@ from pathlib import Path
 
 import zenoh
 
-from pickplace.app.keys import Authority, certificate_pem, issue, new_authority, write_identity
+from pickplace.comm.certificates import (
+    Authority,
+    certificate_pem,
+    issue,
+    new_authority,
+    write_identity,
+)
 
 WAIT = 15.0  # [s] wall, any other wait
 

@@ -36,7 +36,7 @@ from pickplace.comm.messages import (
 )
 from pickplace.errors import UnreachableReason
 from pickplace.model.angles import wrap_to_pi
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.nodes.motion_client import GoalHandle, MotionClient
 from pickplace.nodes.motion_server import MotionServer
 from pickplace.nodes.robot_node import RobotNode
@@ -170,7 +170,7 @@ def raw_request(goal_json: str) -> bytes:
 @pytest.mark.zenoh
 def test_a_malformed_goal_packet_gets_an_error_reply(packet) -> None:
     # raw packets exist only where messages are encoded: at the Zenoh boundary
-    with open_harness("zenoh", Arm.default().description) as harness:
+    with open_harness("zenoh", load_arm().description) as harness:
         reply = harness.raw_goal(ActionName.MOVE_TO, packet)
         assert isinstance(reply, ErrorReply) and reply.message
         # the server is unharmed: a good goal right after is accepted

@@ -34,11 +34,8 @@ from pickplace.comm.messages import (
 )
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import DescriptionError
-from pickplace.model.description import (
-    DEFAULT_MAX_GOAL_TIMEOUT,
-    default_description_path,
-    parse_description,
-)
+from pickplace.model.description import DEFAULT_MAX_GOAL_TIMEOUT, default_description_path
+from pickplace.model.loader import description_from
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
 
@@ -83,14 +80,14 @@ def test_the_cap_comes_from_the_description(description) -> None:
         raw = tomllib.load(f)
     changed = copy.deepcopy(raw)
     changed["control"]["max_goal_timeout"] = 30.0
-    assert parse_description(changed).max_goal_timeout == 30.0
+    assert description_from(changed).max_goal_timeout == 30.0
     del changed["control"]["max_goal_timeout"]
-    assert parse_description(changed).max_goal_timeout == DEFAULT_MAX_GOAL_TIMEOUT
+    assert description_from(changed).max_goal_timeout == DEFAULT_MAX_GOAL_TIMEOUT
     changed["control"]["max_goal_timeout"] = -1.0
     with pytest.raises(
         DescriptionError, match=r"control\.max_goal_timeout: -1 s is outside \[0.1, 3600\] s"
     ):
-        parse_description(changed)
+        description_from(changed)
 
 
 @pytest.mark.zenoh

@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pickplace.app.animation import FRAME_PERIOD, MAX_FRAMES, AnimationFrames
-from pickplace.app.demo import DemoOptions, run_demo
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.run.demo import DemoOptions, run_demo
 from pickplace.task.pattern import load_pattern
+from pickplace.view.animation import FRAME_PERIOD, MAX_FRAMES, AnimationFrames
 
 
 @pytest.fixture(scope="module")
 def demo_with_figures(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("anim")
-    frames = AnimationFrames(Arm.default())
+    frames = AnimationFrames(load_arm())
     report = run_demo(load_pattern("row"), DemoOptions(out=out, observers=[frames]))
     return out, frames, report
 

@@ -34,7 +34,7 @@ from pickplace.comm.messages import (
     ReferenceMode,
 )
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.boundary import NetworkBoundary
 from pickplace.nodes.motion_client import MotionClient

@@ -20,7 +20,7 @@ from process_helpers import START_TIMEOUT, spawner
 
 from pickplace.cli.main import main
 from pickplace.errors import ExitCode
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.metrics import step_metrics

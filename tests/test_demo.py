@@ -32,17 +32,17 @@ import numpy as np
 import pytest
 from nodes_helpers import free_port, loopback_endpoint
 
-from pickplace.app.demo import DemoOptions, run_demo
-from pickplace.app.output import write_json
-from pickplace.app.recording_outcome import RecordingOutcome
-from pickplace.app.report import BrickResult, Report
 from pickplace.cli.main import main
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_arm, load_description
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.output import write_json
+from pickplace.recording.outcome import RecordingOutcome
+from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.report import BrickResult, Report
 from pickplace.sim.log import SimulationLog
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.pattern import load_pattern
@@ -64,7 +64,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def arm() -> Arm:
-    return Arm.default()
+    return load_arm()
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def demo(demo_report) -> Callable[[str], dict]:
 
 @pytest.fixture(scope="module")
 def schema() -> dict:
-    text = (resources.files("pickplace.app") / "data" / "report.schema.json").read_text("utf-8")
+    text = (resources.files("pickplace.run") / "data" / "report.schema.json").read_text("utf-8")
     document = json.loads(text)
     jsonschema.Draft202012Validator.check_schema(document)
     return document
@@ -497,7 +497,6 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
     # A second node on the same (local) bus asks the planner to cancel once the robot's clock
     # passes 10 s, while the task is busy with the second brick. The demo must finish
     # cleanly: nothing held, nothing pending, the arm back at rest, exit code 1.
-    from pickplace.app.demo import run_task
     from pickplace.comm.bus import BusError
     from pickplace.comm.messages import (
         TaskCancelRequest,
@@ -506,8 +505,9 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
         WorldState,
     )
     from pickplace.nodes.system import InProcessSystem
+    from pickplace.run.demo import run_task
 
-    arm = Arm.default()
+    arm = load_arm()
     options = DemoOptions()
     answers: list[TaskCancelResponse] = []
     with InProcessSystem(arm.description) as system:
@@ -570,7 +570,7 @@ def test_speed_paces_the_in_process_robot() -> None:
     from pickplace.nodes.system import InProcessSystem
 
     speed = 8.0
-    arm = Arm.default()
+    arm = load_arm()
     with (
         InProcessSystem(arm.description, speed=speed) as system,
         MotionClient(system.bus, system.keys) as client,

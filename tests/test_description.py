@@ -18,11 +18,8 @@ import pytest
 import pickplace
 from pickplace import cli
 from pickplace.errors import DescriptionError
-from pickplace.model.description import (
-    default_description_path,
-    load_description,
-    parse_description,
-)
+from pickplace.model.description import default_description_path
+from pickplace.model.loader import description_from, load_description
 
 # -- a tiny TOML writer, enough for the description's shape -------------------------------
 
@@ -244,7 +241,7 @@ def test_bad_file_names_the_field(shipped_raw, write, change, field, problem):
 )
 def test_bad_dict_names_the_field(shipped_raw, change, field, problem):
     with pytest.raises(DescriptionError) as info:
-        parse_description(_mutated(shipped_raw, change), source="<test>")
+        description_from(_mutated(shipped_raw, change), source="<test>")
     assert str(info.value).startswith(f"<test>: {field}: ")
     assert problem in str(info.value)
 
@@ -254,7 +251,7 @@ def test_error_for_several_missing_keys_is_the_same_in_every_process(shipped_raw
     path = write(_mutated(shipped_raw, lambda raw: [raw.pop("payload"), raw.pop("control")]))
     script = (
         "import sys\n"
-        "from pickplace.model.description import load_description\n"
+        "from pickplace.model.loader import load_description\n"
         "try:\n"
         "    load_description(sys.argv[1])\n"
         "except Exception as exc:\n"

@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import pickplace.app.demo as demo_module
-from pickplace.app.demo import DemoOptions, run_demo
-from pickplace.app.direct_run import DirectRun, RunSpec
-from pickplace.app.report import Report
-from pickplace.app.state_recorder import Recorder
+import pickplace.run.demo as demo_module
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
+from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.direct_run import DirectRun, RunSpec
+from pickplace.run.report import Report
+from pickplace.run.state_recorder import Recorder
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.pattern import Pattern, load_pattern
 from pickplace.task.runner import BrickStatus

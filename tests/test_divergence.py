@@ -14,7 +14,7 @@ import pytest
 from process_helpers import PICKPLACE
 
 from pickplace.errors import PickPlaceError, SimulationDivergedError
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.plant import DIVERGED_SPEED, Plant, PlantOptions
 

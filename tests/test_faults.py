@@ -73,7 +73,7 @@ def finish(demo: Process) -> tuple[int, dict]:
     report_path = Path(demo.stdout.parent) / "out" / "report.json"
     assert report_path.exists(), f"no report.json: {demo.output()} {demo.errors()}"
     report = json.loads(report_path.read_text())
-    schema_text = (resources.files("pickplace.app") / "data" / "report.schema.json").read_text()
+    schema_text = (resources.files("pickplace.run") / "data" / "report.schema.json").read_text()
     jsonschema.Draft202012Validator(json.loads(schema_text)).validate(report)
     return code, report
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from pickplace.app.figures import joint_figure, torque_figure
-from pickplace.app.output import write_png
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
+from pickplace.output import write_png
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.log import SimulationLog
+from pickplace.view.figures import joint_figure, torque_figure
 
 DESC = load_description()
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

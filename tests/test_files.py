@@ -18,8 +18,8 @@ from process_helpers import run_cli
 from pickplace.comm.zenoh_bus import ZenohOptions, _config
 from pickplace.errors import ConfigError, DescriptionError
 from pickplace.files import MAX_FILE_BYTES, check_json5_nesting, read_text
-from pickplace.model.arm import Arm
-from pickplace.model.description import default_description_path, load_description
+from pickplace.model.description import default_description_path
+from pickplace.model.loader import load_arm, load_description
 from pickplace.task.pattern import PatternError, load_pattern, shipped_patterns
 
 
@@ -203,7 +203,7 @@ def test_fuzz_pattern_loader_raises_only_pattern_error(text: str, tmp_path_facto
         assert "\n" not in str(exc)
 
 
-ARM = Arm.default()
+ARM = load_arm()
 
 
 # -- a leading UTF-8 byte-order mark (Windows editors write one) is not part of the text ----

@@ -20,8 +20,8 @@ from pickplace.comm.endpoint import EndpointRole, check_endpoint
 from pickplace.comm.messages import MAX_TEXT, WorldState
 from pickplace.comm.zenoh_bus import ZenohOptions
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.model.loader import load_arm
 from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.task.pattern import MAX_NAME, PatternError, parse_pattern
 
@@ -325,7 +325,7 @@ def test_the_robot_s_brick_limit_keeps_every_world_within_one_message() -> None:
     """At the robot's limit (MAX_BRICKS bricks, the longest names), the biggest world state
     it can send (full-precision positions, a held brick) fits one message and decodes; one
     brick more is refused by the pattern check, as the robot would refuse it."""
-    arm = Arm.default()
+    arm = load_arm()
     parse_pattern(_toml(MAX_BRICKS, MAX_NAME), arm, "many")
     with pytest.raises(PatternError, match=f"the robot takes at most {MAX_BRICKS}"):
         parse_pattern(_toml(MAX_BRICKS + 1, MAX_NAME), arm, "many")
@@ -347,7 +347,7 @@ def _toml(count: int, name_length: int) -> dict:
 
 
 def test_names_longer_than_the_limit_are_refused() -> None:
-    arm = Arm.default()
+    arm = load_arm()
     raw = _toml(1, MAX_NAME + 1)
     with pytest.raises(PatternError, match=f"more than {MAX_NAME}"):
         parse_pattern(raw, arm, "long")

@@ -16,11 +16,11 @@ from cryptography.x509.oid import NameOID
 from nodes_helpers import free_port
 from process_helpers import START_TIMEOUT, run_cli, spawner
 
-from pickplace.app.keys import MAX_DAYS
 from pickplace.cli import bounds
 from pickplace.cli.main import main
 from pickplace.cli.security import is_loopback
 from pickplace.comm.bus import Keys
+from pickplace.comm.certificates import MAX_DAYS
 from pickplace.comm.security import Identity, access_control, tls_options
 from pickplace.comm.zenoh_bus import ZenohOptions, _config
 

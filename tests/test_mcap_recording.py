@@ -30,8 +30,12 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
 
-from pickplace.app.demo import DemoOptions, run_task
-from pickplace.app.mcap_recording import (
+from pickplace.cli.main import main
+from pickplace.comm.messages import JointState
+from pickplace.model.brick import Brick
+from pickplace.model.loader import load_arm
+from pickplace.nodes.system import InProcessSystem
+from pickplace.recording.mcap_recording import (
     STATUS_COLOURS,
     DemoRecorder,
     MarkerSpec,
@@ -43,11 +47,7 @@ from pickplace.app.mcap_recording import (
     goal_marker,
     type_definitions,
 )
-from pickplace.cli.main import main
-from pickplace.comm.messages import JointState
-from pickplace.model.arm import Arm
-from pickplace.model.brick import Brick
-from pickplace.nodes.system import InProcessSystem
+from pickplace.run.demo import DemoOptions, run_task
 from pickplace.task.pattern import load_pattern
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -215,7 +215,7 @@ class Collector:
 def recorded_row(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Collector, dict]:
     """The row demo in process, recorded, with what the planner saw."""
     tmp = tmp_path_factory.mktemp("rec")
-    arm = Arm.default()
+    arm = load_arm()
     pattern = load_pattern("row", arm)
     options = DemoOptions(robot=arm.description)
     collector = Collector()
@@ -310,7 +310,7 @@ def test_joint_states_equal_the_runs_log(recorded_row) -> None:
     messages, _, _ = read_mcap(path)
     states = messages["/joint_states"]
     refs = messages["/joint_reference"]
-    arm = Arm.default()
+    arm = load_arm()
     names = [j.name for j in arm.description.joints]
     for (log_time, msg), (_, ref), s in zip(states, refs, seen.states, strict=True):
         assert log_time == round(s.t * 1e9)
@@ -325,7 +325,7 @@ def test_joint_states_equal_the_runs_log(recorded_row) -> None:
 def test_tf_equals_forward_kinematics(recorded_row, dh_frames) -> None:
     path, seen, _ = recorded_row
     messages, _, _ = read_mcap(path)
-    arm = Arm.default()
+    arm = load_arm()
     chain = ["base_link", "link1", "link2", "link3", "link4", "link5", "link6", "ee"]
     for (_, tf), state in list(zip(messages["/tf"], seen.states, strict=True))[::25]:
         assert [(t.header.frame_id, t.child_frame_id) for t in tf.transforms] == list(
@@ -382,7 +382,7 @@ def test_task_states_and_bricks(recorded_row) -> None:
         assert (p.x, p.y, p.z) == final[m.text].position  # the robot's own final world
         assert (m.color.r, m.color.g, m.color.b) == pytest.approx(placed[:3], abs=1e-6)
     # while carried, a brick's marker follows the ee: its centre half an edge below it
-    arm = Arm.default()
+    arm = load_arm()
     by_time = {round(s.t * 1e9): s for s in seen.states}
     carried = 0
     for log_time, array in bricks:

@@ -33,7 +33,7 @@ from pickplace.comm.messages import (
     MoveToGoal,
     RestGoal,
 )
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient
 
@@ -74,7 +74,7 @@ class Observer:
         self.client = MotionClient(self.bus, KEYS)
         self.states: list[JointState] = []
         self.client.add_state_listener(self.states.append)
-        self.arm = Arm.default()
+        self.arm = load_arm()
 
     def wait(self, predicate: Callable[[], bool], what: str, timeout: float = WAIT) -> None:
         assert self.bus.wait_until(predicate, timeout), f"timed out waiting for {what}"
@@ -230,8 +230,8 @@ def test_more_signals_during_the_robots_shutdown_do_not_cut_it_short(
     whose recording finished; the recording closed and named on the last line. The signal
     is sent every 5 ms from the first until the process ends, so one lands in every phase
     of the shutdown, the interpreter's own exit too (where one once killed it: exit -2)."""
-    from pickplace.app.mcap_reading import Ending
-    from pickplace.app.replay import load_recording
+    from pickplace.recording.mcap_reading import Ending
+    from pickplace.recording.replay import load_recording
 
     path = tmp_path / "robot.mcap"
     endpoint = loopback_endpoint()
@@ -248,4 +248,4 @@ def test_more_signals_during_the_robots_shutdown_do_not_cut_it_short(
     assert robot.output().strip().splitlines()[-1] == f"robot stopped; recorded {path}"
     data = path.read_bytes()
     assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
-    assert load_recording(path, Arm.default()).ending is Ending.FINISHED
+    assert load_recording(path, load_arm()).ending is Ending.FINISHED

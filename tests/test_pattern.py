@@ -14,6 +14,7 @@ import pytest
 from pickplace.cli.main import main
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.task.pattern import (
     PatternError,
     load_pattern,
@@ -51,7 +52,7 @@ to   = [0.38,  0.10, 0.075, 0.0]
 
 @pytest.fixture(scope="module")
 def arm() -> Arm:
-    return Arm.default()
+    return load_arm()
 
 
 def variant(**bricks: dict) -> dict:

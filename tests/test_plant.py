@@ -10,7 +10,7 @@ import pytest
 
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.plant import RK_A, RK_B, RK_C, Plant, PlantOptions
 

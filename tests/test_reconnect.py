@@ -9,11 +9,11 @@ import math
 import pytest
 from test_task import OK, PATTERN, FakePort, pick_labels, place_labels
 
-from pickplace.app.demo import DemoOptions
 from pickplace.cli.main import build_parser
 from pickplace.comm.messages import ErrorCode
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.run.demo import DemoOptions
 from pickplace.task.client_port import (
     FIRST_BACKOFF,
     MAX_BACKOFF,
@@ -42,7 +42,7 @@ def test_backoff_doubles_up_to_its_cap_and_fills_the_window(window: float) -> No
 
 
 def _runner(script: list[Outcome | None]) -> tuple[TaskRunner, FakePort]:
-    arm = Arm.default()
+    arm = load_arm()
     pattern = parse_pattern(PATTERN, arm, "scripted")
     port = FakePort(script)
     settings = MotionSettings(travel_tolerance=arm.description.reach_threshold)

@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 from recording_helpers import record_joint_states
 
-from pickplace.app.mcap_file import PARTIAL, partial_name
-from pickplace.app.mcap_reading import Ending
-from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.recording.mcap_file import PARTIAL, partial_name
+from pickplace.recording.mcap_reading import Ending
+from pickplace.recording.replay import load_recording
 
 NAME_MAX = 255  # [bytes] the longest file name of the test's file system (ext4, tmpfs)
 
@@ -58,7 +58,7 @@ def test_a_long_existing_record_target_gets_a_partial_name_that_fits(
     assert partial.name.startswith(stem[:100]) and partial.suffix == ".mcap"
     assert PARTIAL in partial.name
     recording.close()
-    assert load_recording(path, Arm.default()).ending is Ending.FINISHED
+    assert load_recording(path, load_arm()).ending is Ending.FINISHED
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
 
 

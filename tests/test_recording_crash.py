@@ -36,15 +36,16 @@ from mcap.stream_reader import breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from process_helpers import run_cli, spawner
 
-from pickplace.app.mcap_file import CHUNK_SIZE, CHUNK_SPAN, MAGIC
-from pickplace.app.mcap_reading import Ending
-from pickplace.app.mcap_recording import McapRecording
-from pickplace.app.replay import Replay, load_recording
 from pickplace.cli.main import main
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.model.loader import load_arm
+from pickplace.recording.mcap_file import CHUNK_SIZE, CHUNK_SPAN, MAGIC
+from pickplace.recording.mcap_reading import Ending
+from pickplace.recording.mcap_recording import McapRecording
+from pickplace.recording.replay import Replay, load_recording
 
 TICK = 0.02  # [s] the recording's tick
 TICKS = 300  # 6 s: six chunks and a bit
@@ -88,8 +89,8 @@ def _record(path: Path, arm: Arm, ticks: int = TICKS) -> McapRecording:
 def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, Replay]:
     """The bytes of a finished recording and its replay."""
     path = tmp_path_factory.mktemp("finished") / "good.mcap"
-    _record(path, Arm.default()).close()
-    return path.read_bytes(), load_recording(path, Arm.default())
+    _record(path, load_arm()).close()
+    return path.read_bytes(), load_recording(path, load_arm())
 
 
 def _chunks(data: bytes) -> list[tuple[int, int, int]]:
@@ -176,7 +177,7 @@ def test_a_cut_at_any_byte_replays_up_to_the_last_whole_chunk_or_is_refused(
         path.write_bytes(data[:k])
         n = _expected(data, [end <= k for _, end, _ in chunks])
         try:
-            replay = load_recording(path, Arm.default())
+            replay = load_recording(path, load_arm())
         except ConfigError as exc:
             message = str(exc)
             assert "\n" not in message and str(path) in message, (k, message)
@@ -211,7 +212,7 @@ def test_zeros_after_a_cut_as_a_power_cut_leaves_replay_the_whole_chunks(
         path.write_bytes(data[:k] + bytes(len(data) - k))
         # a chunk is intact if it ends before the cut or its bytes after it were zeros
         intact = [end <= k or not any(data[k:end]) for _, end, _ in chunks]
-        replay = load_recording(path, Arm.default())
+        replay = load_recording(path, load_arm())
         _check_partial(replay, full, _expected(data, intact), path, Ending.UNREADABLE)
         assert "the rest of the file is unreadable" in str(replay.unfinished_note(path))
 
@@ -258,7 +259,7 @@ def test_a_new_recording_grows_in_place_and_never_looks_finished_before_close(
     tmp_path: Path,
 ) -> None:
     path = tmp_path / "new.mcap"
-    arm = Arm.default()
+    arm = load_arm()
     recording = _record(path, arm)
     assert recording.writing == path
     assert not path.read_bytes().endswith(MAGIC)  # what a kill now would leave
@@ -275,7 +276,7 @@ def test_a_new_recording_grows_in_place_and_never_looks_finished_before_close(
 def test_an_existing_file_is_replaced_only_by_a_finished_recording(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     path.write_bytes(b"the user's earlier recording")
-    arm = Arm.default()
+    arm = load_arm()
     recording = _record(path, arm)
     partial = recording.writing
     assert partial is not None and partial.parent == tmp_path
@@ -337,7 +338,7 @@ def _check_killed_recording(path: Path, tmp_path: Path) -> float:
     assert len(stamps) > 50
     # every tick from the first on, none missing, none cut
     np.testing.assert_allclose(np.diff(stamps), TICK, atol=1e-6)
-    replay = load_recording(path, Arm.default())
+    replay = load_recording(path, load_arm())
     np.testing.assert_array_equal(replay.log.t, stamps)
     np.testing.assert_array_equal(replay.log.q, [list(s.position) for _, s in states])
     done = run_cli("replay", str(path), "--out", str(tmp_path / "replayed"))
@@ -376,7 +377,7 @@ def test_sigkill_while_replacing_a_recording_keeps_the_old_one_and_the_partial(
     folder = tmp_path / "rec"
     folder.mkdir()
     path = folder / "run.mcap"
-    _record(path, Arm.default(), ticks=60).close()  # an earlier, finished recording
+    _record(path, load_arm(), ticks=60).close()  # an earlier, finished recording
     before = path.read_bytes()
     demo = spawn("demo", "demo", "--speed", "4", "--no-figures", "--out", str(tmp_path / "out"),
                  "--record", str(path))  # fmt: skip
@@ -425,10 +426,10 @@ def test_a_full_disk_mid_run_is_a_fault_the_task_goes_on_and_the_report_says_it(
     assert 0 < written.stat().st_size <= limit
     if existing:
         assert path.read_bytes() == b"earlier"
-    replay = load_recording(written, Arm.default())
+    replay = load_recording(written, load_arm())
     assert replay.ending is Ending.CUT and replay.log.t[-1] > 1.0
     report = json.loads((out / "report.json").read_text())
-    schema = json.loads((resources.files("pickplace.app") / "data/report.schema.json").read_text())
+    schema = json.loads((resources.files("pickplace.run") / "data/report.schema.json").read_text())
     jsonschema.Draft202012Validator(schema).validate(report)
     # the task went on to its end: every brick placed, to the end of REST
     assert [b["status"] for b in report["bricks"]] == ["placed"] * 4

@@ -27,18 +27,18 @@ from nodes_helpers import loopback_endpoint
 from process_helpers import Process, run_cli, spawner
 from recording_helpers import TICK, record_joint_states
 
-from pickplace.app.mcap_file import PARTIAL
-from pickplace.app.mcap_reading import Ending
-from pickplace.app.recording_outcome import RecordingOutcome
-from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.recording.mcap_file import PARTIAL
+from pickplace.recording.mcap_reading import Ending
+from pickplace.recording.outcome import RecordingOutcome
+from pickplace.recording.replay import load_recording
 
 DEADLINE = 120.0  # [s] wall, for a process to reach a state or to end
 
 
 def _schema() -> dict:
-    return json.loads((resources.files("pickplace.app") / "data/report.schema.json").read_text())
+    return json.loads((resources.files("pickplace.run") / "data/report.schema.json").read_text())
 
 
 def _report(out: Path) -> dict:
@@ -53,7 +53,7 @@ def test_a_recording_that_goes_well_is_in_the_report_as_finished(tmp_path: Path,
     assert main(["demo", "--no-figures", "--record", str(path), "--out", str(out)]) == 0
     assert capsys.readouterr().err == ""
     recording = _report(out)["recording"]
-    replay = load_recording(path, Arm.default())
+    replay = load_recording(path, load_arm())
     assert replay.ending is Ending.FINISHED
     assert recording == {
         "path": str(path),
@@ -84,7 +84,7 @@ def test_a_failed_rename_leaves_the_finished_file_beside_and_says_so(tmp_path: P
     assert outcome.failed and outcome.finished
     assert outcome.file == str(partial) and outcome.path == str(path)
     assert outcome.error.startswith(f"cannot rename {partial} onto {path}: ")
-    replay = load_recording(partial, Arm.default())
+    replay = load_recording(partial, load_arm())
     assert replay.ending is Ending.FINISHED and len(replay.log.t) == 120
     assert outcome.recorded_until_s == pytest.approx(replay.log.t[-1], abs=1e-9)
     line = outcome.line()
@@ -153,7 +153,7 @@ def test_a_full_disk_under_the_robot_keeps_it_serving_and_ends_with_exit_1(
     assert f"{path} is partial" in last
     assert robot.output().strip().splitlines()[-1] == "robot stopped"
     assert 0 < path.stat().st_size <= limit
-    replay = load_recording(path, Arm.default())
+    replay = load_recording(path, load_arm())
     assert replay.ending is Ending.CUT
     assert f"to t = {replay.log.t[-1]:.2f} s" in last  # the time it names is what replays
 
@@ -232,7 +232,7 @@ def test_a_demo_whose_final_rename_fails_writes_its_report_and_exits_1(
     assert f"{partial}," not in demo.output() and str(partial) in demo.output().splitlines()[-1]
     done = run_cli("replay", str(partial), "--out", str(tmp_path / "replayed"))
     assert done.returncode == 0 and done.stderr == "", done.stderr
-    replay = load_recording(partial, Arm.default())
+    replay = load_recording(partial, load_arm())
     assert recording["recorded_until_s"] == pytest.approx(replay.log.t[-1], abs=TICK + 1e-9)
     assert replay.transitions[-1][1] == "finished"  # the whole task is in it
 

@@ -8,17 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pickplace.app.demo import DemoOptions, run_task
-from pickplace.app.figures import joint_figure, torque_figure
-from pickplace.app.mcap_recording import DemoRecorder, McapRecording
-from pickplace.app.replay import load_recording
-from pickplace.app.state_recorder import Recorder
 from pickplace.cli.main import main
 from pickplace.comm.messages import JointState
-from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.model.loader import load_arm
 from pickplace.nodes.system import InProcessSystem
+from pickplace.recording.mcap_recording import DemoRecorder, McapRecording
+from pickplace.recording.replay import load_recording
+from pickplace.run.demo import DemoOptions, run_task
+from pickplace.run.state_recorder import Recorder
 from pickplace.task.pattern import load_pattern
+from pickplace.view.figures import joint_figure, torque_figure
 
 
 class Seen:
@@ -47,7 +47,7 @@ class Seen:
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Seen, dict]:
     tmp = tmp_path_factory.mktemp("replay")
-    arm = Arm.default()
+    arm = load_arm()
     pattern = load_pattern("tower", arm)
     options = DemoOptions(robot=arm.description)
     seen = Seen()
@@ -65,7 +65,7 @@ def _lines(fig) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def test_replay_reproduces_the_figures_data(recorded) -> None:
     path, seen, report = recorded
-    arm = Arm.default()
+    arm = load_arm()
     replay = load_recording(path, arm)
     original = seen.recorder.log(arm)
     np.testing.assert_allclose(replay.log.t, original.t, rtol=0, atol=1e-9)  # ns stamps
@@ -197,7 +197,7 @@ def test_missing_file_and_wrong_topics_are_refused(tmp_path: Path, capsys) -> No
     assert main(["replay", str(tmp_path / "none.mcap")]) == 2
     assert "no such file" in capsys.readouterr().err
     # a valid MCAP without joint states
-    from pickplace.app.mcap_file import McapFile
+    from pickplace.recording.mcap_file import McapFile
 
     other = tmp_path / "other.mcap"
     mcap = McapFile(other, "ros2", "test")
@@ -218,7 +218,7 @@ def test_replay_reads_another_writers_mcap(tmp_path: Path, capsys) -> None:
 
     store = get_typestore(Stores.ROS2_FOXY)  # its Marker has no texture or mesh_file fields
     T = store.types
-    arm = Arm.default()
+    arm = load_arm()
     names = [j.name for j in arm.description.joints]
     shuffled = [names[i] for i in (3, 0, 5, 1, 4, 2)]
     rng = np.random.default_rng(7)
@@ -313,8 +313,8 @@ def _joint_states_file(path: Path, rows: list[tuple[list[str], list[float]]]) ->
 def test_well_formed_files_with_odd_content_are_refused_in_one_line(
     tmp_path: Path, capsys, case: str
 ) -> None:
-    names = [j.name for j in Arm.default().description.joints]
-    rest = list(Arm.default().description.rest_q)
+    names = [j.name for j in load_arm().description.joints]
+    rest = list(load_arm().description.rest_q)
     if case == "joints-change":  # the second state has three joints, the first six
         rows = [(names, rest), (names[:3], rest[:3])]
     else:  # finite, but no arm turns 1e308 rad (and no figure can show it)

@@ -19,11 +19,11 @@ from mcap.reader import NonSeekingReader
 from process_helpers import run_cli
 from recording_helpers import record_joint_states
 
-from pickplace.app.mcap_file import MAGIC
-from pickplace.app.mcap_reading import Ending
-from pickplace.app.replay import load_recording
 from pickplace.cli.main import main
-from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
+from pickplace.recording.mcap_file import MAGIC
+from pickplace.recording.mcap_reading import Ending
+from pickplace.recording.replay import load_recording
 
 # -- replay of what is not a regular file ---------------------------------------------------
 
@@ -113,7 +113,7 @@ def test_an_unfinished_file_cut_after_its_data_end_checks_the_crc_too(
     data = bytearray(finished[: _summary_start(finished) + 10])
     good = tmp_path / "cut.mcap"
     good.write_bytes(bytes(data))
-    assert load_recording(good, Arm.default()).ending is Ending.NO_END  # intact: replayed
+    assert load_recording(good, load_arm()).ending is Ending.NO_END  # intact: replayed
     at = finished.index(b"pickplace")
     assert at < 100  # in the header
     data[at : at + 4] = b"XXXX"
@@ -132,5 +132,5 @@ def test_a_data_crc_of_zero_means_none_was_computed(finished: bytes, tmp_path: P
     data[8:108] = bytes(100)
     path = tmp_path / "no-crc.mcap"
     path.write_bytes(bytes(data))
-    replay = load_recording(path, Arm.default())
+    replay = load_recording(path, load_arm())
     assert replay.ending is Ending.FINISHED and len(replay.log.t) == 150

@@ -24,17 +24,15 @@ from process_helpers import run_cli
 
 from pickplace.cli.main import main as cli_main
 from pickplace.errors import DescriptionError, ExitCode, SimulationDivergedError
-from pickplace.model import arm as arm_module
-from pickplace.model import stability
+from pickplace.model import feasibility, stability
 from pickplace.model.arm import Arm
 from pickplace.model.description import (
     JOINT_SCALARS,
     PHYSICAL_RANGES,
     PhysicalRange,
     default_description_path,
-    load_description,
-    parse_description,
 )
+from pickplace.model.loader import description_from, load_description
 from pickplace.model.stability import MIN_DAMPING_RATIO, closed_loop_matrix, joint_poles
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.controller import Gains
@@ -167,7 +165,7 @@ def test_absurd_robot_file_is_refused_by_every_command(
 def test_unstable_pole_radius_is_named_with_its_value() -> None:
     """kd = 5e4 at 50 Hz: one real pole near 1 - Kd dt = -999 (plus Kp dt^2/2 corrections)."""
     with pytest.raises(DescriptionError) as info:
-        parse_description(with_changes(joint1__kd=5e4), "robot.toml")
+        description_from(with_changes(joint1__kd=5e4), "robot.toml")
     radius = float(str(info.value).split("pole radius ")[1].split()[0])
     assert radius == pytest.approx(5e4 * 0.02 - 1, rel=1e-3)
 
@@ -197,14 +195,14 @@ RANGE_CASES = [
 )
 def test_out_of_range_value_names_field_and_bound(changes: dict, field: str, problem: str) -> None:
     with pytest.raises(DescriptionError) as info:
-        parse_description(with_changes(**changes), "robot.toml")
+        description_from(with_changes(**changes), "robot.toml")
     message = str(info.value)
     assert message.startswith(f"robot.toml: {field}: "), message
     assert problem in message and "\n" not in message
 
 
 def test_well_behaved_integral_gain_is_accepted() -> None:
-    desc = parse_description(with_changes(joint0__ki=5.0), "robot.toml")
+    desc = description_from(with_changes(joint0__ki=5.0), "robot.toml")
     assert desc.joints[0].ki == 5.0
 
 
@@ -246,7 +244,7 @@ def descriptions(draw: st.DrawFn) -> dict[str, Any]:
 
 
 def _step_stays_finite(raw: dict[str, Any]) -> None:
-    desc = parse_description(raw, "generated.toml")
+    desc = description_from(raw, "generated.toml")
     lower = np.where(desc.limited, desc.lower, -np.pi)
     upper = np.where(desc.limited, desc.upper, np.pi)
     target = np.clip(desc.rest_q + 0.5, lower, upper)  # [rad] a step of every joint
@@ -267,7 +265,7 @@ def _refused_with_one_line(raw: dict[str, Any], path: Path, capsys) -> None:
 def _accepted_simulate_refused_exit_2(raw: dict[str, Any], tmp_path: Path, capsys) -> None:
     """Accepted = what every command accepts: the loader, then the arm's model and IK."""
     try:
-        Arm(parse_description(raw, "generated.toml"))
+        Arm(description_from(raw, "generated.toml"))
     except DescriptionError:
         _refused_with_one_line(raw, tmp_path / "robot.toml", capsys)
         return
@@ -315,9 +313,9 @@ def test_ranges_hold_the_seed() -> None:
 def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
     # a 150 kg forearm: gravity at the rest pose needs 455 N m on joint 2 (limit 150 N m)
     with pytest.raises(DescriptionError, match=r"joint\[1\]\.torque_limit: 150 N m cannot hold"):
-        parse_description(with_changes(joint2__mass=150.0), "robot.toml")
+        description_from(with_changes(joint2__mass=150.0), "robot.toml")
     # the shipped arm holds itself with room to spare (see docs/robot-description.md)
-    parse_description(with_changes(), "robot.toml")
+    description_from(with_changes(), "robot.toml")
 
 
 # -- accepted descriptions near the bounds: the dynamics of the loop, not only its poles ------
@@ -352,7 +350,7 @@ def _lift_carried_mass_rule(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def _refusal(changes: dict[str, Any]) -> str:
     with pytest.raises(DescriptionError) as info:
-        parse_description(with_changes(**changes), "robot.toml")
+        description_from(with_changes(**changes), "robot.toml")
     message = str(info.value)
     assert "\n" not in message
     return message
@@ -401,7 +399,7 @@ def test_seed_gains_are_accepted_from_13_hz() -> None:
     arms near it diverged, the seed's gains with a 2 kg tool at 10 Hz among them); from
     sqrt(15) / 0.3 = 12.9 Hz on the seed's gains are accepted."""
     for rate in (13.0, 50.0, 1000.0):
-        assert parse_description(with_changes(control__rate_hz=rate), "r.toml").rate_hz == rate
+        assert description_from(with_changes(control__rate_hz=rate), "r.toml").rate_hz == rate
     assert joint_poles(15.0, 7.5, 0.0, 0.1).natural_frequency * 0.1 == pytest.approx(
         0.387, abs=1e-3
     )
@@ -478,8 +476,8 @@ def test_a_tool_link_far_heavier_than_the_link_before_it_needs_motors_to_match(
     # the torque named: sum_j |M_ij| kp_j at the worst pose, recomputed from the symmetric M(q)
     strong = {**HEAVY_TOOL, **{f"joint{i}__torque_limit": 1e5 for i in range(6)}}
     assert _refusal(strong).startswith("robot.toml: joint[5].inertia: one tick (0.02 s)")
-    monkeypatch.setattr(arm_module, "MAX_HELD_TICK_CHANGE", math.inf)
-    accepted = parse_description(with_changes(**strong), "robot.toml")  # the same inertias
+    monkeypatch.setattr(feasibility, "MAX_HELD_TICK_CHANGE", math.inf)
+    accepted = description_from(with_changes(**strong), "robot.toml")  # the same inertias
     arm = Arm(accepted)
     arm.set_payload(accepted.payload_mass)
     q = np.array(json.loads(message.split("at q = ")[1].split(" rad")[0]))
@@ -534,7 +532,7 @@ def test_a_first_tick_whose_clipped_torque_throws_a_light_link_is_refused(
     )
     kick = float(message.split("would gain ")[1].split()[0])
     assert kick > 10 * 100.0  # [rad/s] in one tick, the bound being 100
-    strong = parse_description(
+    strong = description_from(
         with_changes(**{**LIGHT_LINK_5, "joint5__torque_limit": 1e4}), "robot.toml"
     )
     assert not _diverges(strong)
@@ -561,7 +559,7 @@ def test_inertias_down_to_the_range_floor_are_accepted_and_simulate() -> None:
     above refuse.)"""
     tiny = [1e-7, 1e-7, 1e-7]
     for links in ((5,), (3, 4, 5), tuple(range(6))):
-        desc = parse_description(
+        desc = description_from(
             with_changes(**{f"joint{i}__inertia": tiny for i in links}), "robot.toml"
         )
         mass_matrix = Arm(desc).mass_matrix(desc.rest_q)
@@ -572,7 +570,7 @@ def test_inertias_down_to_the_range_floor_are_accepted_and_simulate() -> None:
 
 def test_the_robust_controller_and_the_seed_stay_accepted() -> None:
     for controller in ("seed", "robust"):
-        desc = parse_description(with_changes(control__controller=controller), "robot.toml")
+        desc = description_from(with_changes(control__controller=controller), "robot.toml")
         assert desc.controller.value == controller
     # the margins of the shipped arm to the new rules (see docs/robot-description.md)
     arm = Arm(SEED)
@@ -690,7 +688,7 @@ _FIELD = re.compile(
 
 def _accepted_steps_finite_refused_named(raw: dict[str, Any], data: st.DataObject) -> None:
     try:
-        desc = parse_description(raw, "robot.toml")
+        desc = description_from(raw, "robot.toml")
         Arm(desc)  # what every command builds next
     except DescriptionError as error:
         message = str(error)
@@ -797,7 +795,7 @@ def test_the_robot_name_must_be_printable() -> None:
     raw = with_changes()
     raw["name"] = "x\x1b[31mred\x07"
     with pytest.raises(DescriptionError, match=r"robot.toml: name: must be printable text"):
-        parse_description(raw, "robot.toml")
+        description_from(raw, "robot.toml")
 
 
 # the attack's arm: a 2.35 kg tool of 25 kg m^2 on wrist links of 0.08 kg (link 5: 3.2e-7
@@ -831,8 +829,8 @@ def test_a_torque_held_over_a_tick_that_throws_a_light_link_is_refused(
         r"largest step command, beyond 300: at q = \[.*\] rad .*",
         message,
     ), message
-    monkeypatch.setattr(arm_module, "MAX_HELD_TICK_CHANGE", math.inf)
-    desc = parse_description(with_changes(**HEAVY_TOOL_LIGHT_WRIST), "robot.toml")
+    monkeypatch.setattr(feasibility, "MAX_HELD_TICK_CHANGE", math.inf)
+    desc = description_from(with_changes(**HEAVY_TOOL_LIGHT_WRIST), "robot.toml")
     with pytest.raises(SimulationDivergedError, match=r"at t = 0\.\d+ s"):
         target = np.array([3.0, 1.4, -1.4, 3.0, 3.14159, -3.0])
         simulate(ClosedLoop(desc, desc.rest_q.copy()), [target], hold=math.inf, timeout=2.0)
@@ -847,7 +845,7 @@ def test_a_tool_a_hundred_times_its_wrist_link_stays_accepted() -> None:
         "joint5__inertia": [0.1] * 3,
         **{f"joint{i}__torque_limit": 100.0 for i in (3, 4, 5)},
     }
-    desc = parse_description(with_changes(**tool), "robot.toml")
+    desc = description_from(with_changes(**tool), "robot.toml")
     target = np.array([1.0, 1.2, -1.2, 2.5, -1.0, -2.5])  # q5 from 0 through the alignment
     log = simulate(ClosedLoop(desc, desc.rest_q.copy()), [target], hold=math.inf, timeout=2.0)
     assert np.max(np.abs(log.qd)) < 20.0  # [rad/s]
@@ -919,9 +917,9 @@ def test_the_second_attacks_arms_are_refused(
     and mass rule shows it still does."""
     assert _refusal(changes).startswith(start)
     for name in ("MAX_HELD_TICK_CHANGE", "MAX_KICK", "MAX_KICK_ACCELERATION"):
-        monkeypatch.setattr(arm_module, name, math.inf)
+        monkeypatch.setattr(feasibility, name, math.inf)
     _lift_carried_mass_rule(monkeypatch)
-    desc = parse_description(with_changes(**changes), "robot.toml")
+    desc = description_from(with_changes(**changes), "robot.toml")
     lower = np.where(desc.limited, desc.lower, -np.pi)
     upper = np.where(desc.limited, desc.upper, np.pi)
     targets = [upper, lower, np.array([3.0, 1.4, -1.4, 3.0, 3.74, -3.0])]
@@ -941,7 +939,7 @@ def test_the_kick_rules_coriolis_torques_are_pinocchios() -> None:
     rad leaves a relative error of ~1e-6, the tolerance 1e-5)."""
     import pinocchio as pin
 
-    from pickplace.model.arm import GridDynamics, _coriolis
+    from pickplace.model.feasibility import GridDynamics, _coriolis
 
     grid = GridDynamics.of(SEED)
     arm = Arm(SEED)

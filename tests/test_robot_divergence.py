@@ -17,7 +17,7 @@ from pickplace.comm.messages import (
     MoveToGoal,
     RestGoal,
 )
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.nodes.motion_client import MotionClient
 from pickplace.nodes.system import InProcessSystem
 from pickplace.sim.plant import PlantOptions

@@ -21,13 +21,8 @@ from description_helpers import dump
 from pickplace.errors import DescriptionError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
-from pickplace.model.description import (
-    RobotDescription,
-    check_controller,
-    default_description_path,
-    load_description,
-    parse_description,
-)
+from pickplace.model.description import RobotDescription, check_controller, default_description_path
+from pickplace.model.loader import description_from, load_description
 from pickplace.model.stability import observer_loop_matrix
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.plant import Plant, PlantOptions
@@ -93,13 +88,13 @@ def test_controller_is_selectable_in_the_description(description: RobotDescripti
     assert description.controller is ControllerKind.SEED  # the shipped default: parity
     raw = _raw_shipped()
     raw["control"]["controller"] = "robust"
-    robust = parse_description(raw)
+    robust = description_from(raw)
     assert robust.controller is ControllerKind.ROBUST
     loop = ClosedLoop(robust, np.array(robust.rest_q))
     assert isinstance(loop.controller, RobustController)
     raw["control"]["controller"] = "fuzzy"
     with pytest.raises(DescriptionError, match=r"control\.controller"):
-        parse_description(raw)
+        description_from(raw)
 
 
 def _raw_shipped() -> dict:
@@ -193,10 +188,10 @@ def test_gains_the_observer_destabilizes_are_refused_for_the_robust_controller(t
     raw["control"]["rate_hz"] = 10.0
     for joint in raw["joint"]:
         joint.update(kp=0.2, kd=6.8)
-    seed = parse_description(raw)  # the seed's loop is fine
+    seed = description_from(raw)  # the seed's loop is fine
     raw["control"]["controller"] = "robust"
     with pytest.raises(DescriptionError) as refused:
-        parse_description(raw, "robot.toml")
+        description_from(raw, "robot.toml")
     assert re.fullmatch(
         r"robot\.toml: joint\[0\]\.kp/kd: gains kp = 0\.2, kd = 6\.8 at 10 Hz with the robust "
         r"controller: .*masses are off by x0\.5: pole radius 1\.299\d* >= 1 .*",

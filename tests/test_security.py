@@ -38,7 +38,7 @@ from pickplace.comm.messages import (
     ReferenceMode,
     TaskCancelRequest,
 )
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_arm, load_description
 from pickplace.model.reference_kind import ReferenceKind
 
 pytestmark = pytest.mark.zenoh
@@ -139,9 +139,8 @@ def test_the_operator_moves_the_arm_over_tls(robot: Robot, watch: StateWatch) ->
     assert done.returncode == 0, done.stderr
     assert "result: succeeded" in done.stdout
     # the observer's own stream shows the arm there
-    from pickplace.model.arm import Arm
 
-    ee = Arm.default().ee_position(np.array(_latest(watch).q))
+    ee = load_arm().ee_position(np.array(_latest(watch).q))
     assert float(np.linalg.norm(ee - [0.35, 0.05, 0.2])) < 0.02
 
 

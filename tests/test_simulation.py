@@ -10,7 +10,7 @@ import pytest
 
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
-from pickplace.model.description import load_description
+from pickplace.model.loader import load_description
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.reference import (
     ReferenceKind,

@@ -22,7 +22,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 from matplotlib.transforms import Bbox, BboxBase
 
-from pickplace.task.statechart import TaskChart, statechart_figure
+from pickplace.task.statechart import TaskChart
+from pickplace.view.statechart_figure import statechart_figure
 
 OVERLAP_TOLERANCE_PX = 0.0  # [px] extents may touch but share no area
 EVENT = re.compile(r"[A-Za-z_]+")  # an event name, as a label spells it

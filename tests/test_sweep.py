@@ -23,10 +23,11 @@ from pathlib import Path
 import pytest
 from process_helpers import as_from_a_terminal
 
-from pickplace.app.sweep import Variation
 from pickplace.cli import main
 from pickplace.cli.main import build_parser
 from pickplace.errors import ExitCode
+from pickplace.model.loader import load_arm
+from pickplace.sweep.runs import Variation
 
 VARY = [
     "--vary",
@@ -296,9 +297,9 @@ def test_dask_cluster_gives_the_local_results(tmp_path: Path) -> None:
 def test_unreachable_scheduler_is_one_line(tmp_path: Path, capsys, monkeypatch) -> None:
     from nodes_helpers import free_port
 
-    import pickplace.app.sweep_backends
+    import pickplace.sweep.backends
 
-    monkeypatch.setattr(pickplace.app.sweep_backends, "DASK_CONNECT_TIMEOUT", 1.0)  # not 10 s
+    monkeypatch.setattr(pickplace.sweep.backends, "DASK_CONNECT_TIMEOUT", 1.0)  # not 10 s
 
     address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
     code = main(["sweep", "--runs", "2", "--scheduler", address, "--out", str(tmp_path / "o")])
@@ -314,14 +315,13 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     config and the worker's `run_chunk`."""
     import tomllib
 
-    from pickplace.app.demo import DemoOptions, run_demo
-    from pickplace.app.sweep import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
-    from pickplace.app.sweep import run_spec as make_spec
-    from pickplace.model.arm import Arm
     from pickplace.model.controller_kind import ControllerKind
+    from pickplace.run.demo import DemoOptions, run_demo
+    from pickplace.sweep.runs import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
+    from pickplace.sweep.runs import run_spec as make_spec
     from pickplace.task.pattern import resolve_pattern
 
-    arm = Arm.default()
+    arm = load_arm()
     path = resolve_pattern("row")
     config = SweepConfig(
         description=arm.description,

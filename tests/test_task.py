@@ -19,6 +19,7 @@ from statemachine.exceptions import InvalidDefinition
 from pickplace.comm.messages import ActionName, ErrorCode, GripAction, MoveToGoal
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.task.pattern import Pattern, grasp_position, parse_pattern
 from pickplace.task.runner import (
     BrickStatus,
@@ -103,7 +104,7 @@ class FakePort:
 
 @pytest.fixture(scope="module")
 def arm() -> Arm:
-    return Arm.default()
+    return load_arm()
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from pickplace import cli
 from pickplace.errors import DescriptionError, ExitCode
 from pickplace.model.arm import EE_FRAME, Arm, build_model
 from pickplace.model.description import RobotDescription
+from pickplace.model.loader import load_arm
 from pickplace.model.urdf import rotation_to_rpy, to_urdf
 
 N_CONFIGS = 200
@@ -22,7 +23,7 @@ TOL = 1e-10
 
 @pytest.fixture(scope="module")
 def arm() -> Arm:
-    return Arm.default()
+    return load_arm()
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ STEP = ("step", "--to", "0,1,-1,0,0,0")
 NOWHERE_TLS = "tls/127.0.0.1:9"  # never connected to: the key folder is refused first
 
 # (command line, what the one line must say); "existing.mcap" is an empty file made first.
-# --record names its limit itself (pickplace.app.mcap_recording.check_record_path).
+# --record names its limit itself (pickplace.recording.mcap_recording.check_record_path).
 RECORD_NAME = (f"--record {LONG}.mcap", "its name is 305 bytes long, more than the 255")
 LONG_NAME_CASES = [
     (("demo", "--record", f"{LONG}.mcap"), RECORD_NAME),
@@ -155,8 +155,8 @@ def test_other_oserrors_stay_faults(
 
 
 def test_make_folders_returns_what_it_made_and_removes_only_that(tmp_path: Path) -> None:
-    from pickplace.app.output import make_folders, remove_folders
     from pickplace.errors import ConfigError
+    from pickplace.output import make_folders, remove_folders
 
     (tmp_path / "a").mkdir()
     made = make_folders(tmp_path / "a" / "b" / "c", ConfigError, "folder")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pickplace.model.brick import Brick
+from pickplace.model.loader import load_description
 from pickplace.sim.world import World, boxes_overlap, footprints_overlap, grasp_point
 
 SIZE = 0.04  # [m]
@@ -205,7 +206,6 @@ def test_the_robot_ignores_targets_outside_the_limits_and_unnamed_bricks() -> No
         WorldRequest,
         WorldState,
     )
-    from pickplace.model.description import load_description
     from pickplace.nodes.system import InProcessSystem
     from pickplace.sim.reference import ReferenceKind
 

@@ -34,8 +34,8 @@ from pickplace.model.description import (
     PHYSICAL_RANGES,
     RobotDescription,
     default_description_path,
-    parse_description,
 )
+from pickplace.model.loader import description_from
 from pickplace.sim.closed_loop import ClosedLoop, simulate
 from pickplace.sim.reference import ReferenceKind
 
@@ -221,7 +221,7 @@ def run_one(job: tuple[int, int, int]) -> dict[str, Any]:
     kind, changes = draw(rng)
     record: dict[str, Any] = {"index": index, "kind": kind, "changes": changes}
     try:
-        desc = parse_description(apply(changes), "fuzz.toml")
+        desc = description_from(apply(changes), "fuzz.toml")
         Arm(desc)  # what every command builds next (model and IK)
     except DescriptionError as error:
         record["refused"] = str(error)

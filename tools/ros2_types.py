@@ -1,4 +1,4 @@
-"""Write src/pickplace/app/data/ros2_jazzy_types.json: the recordings' ROS 2 message definitions.
+"""Write recording/data/ros2_jazzy_types.json: the recordings' ROS 2 message definitions.
 
 Run with the test extra installed (it needs rosbags): `.venv/bin/python tools/ros2_types.py`.
 The definitions (ros2msg text with every nested type, as rosbag2 stores them) are rosbags'
@@ -18,7 +18,7 @@ TYPES = (
     "tf2_msgs/msg/TFMessage",
     "visualization_msgs/msg/MarkerArray",
 )
-TARGET = Path(__file__).parent.parent / "src/pickplace/app/data/ros2_jazzy_types.json"
+TARGET = Path(__file__).parent.parent / "src/pickplace/recording/data/ros2_jazzy_types.json"
 
 
 def definitions() -> dict[str, str]:

@@ -2,15 +2,18 @@
 
 The working set of the library, by layer (each subpackage imports only those before it):
 
-- `pickplace.model`: the robot description, `Arm` (Pinocchio kinematics and dynamics, IK),
-  the workspace and the URDF export;
+- `pickplace.model`: the robot description (`load_description`, `load_arm`), `Arm`
+  (Pinocchio kinematics and dynamics, IK), the workspace and the URDF export;
 - `pickplace.sim`: plant, controller, references, the closed loop (`simulate`), metrics and
   the world of bricks;
 - `pickplace.comm`: typed messages, the bus interface, the in-process and Zenoh buses;
 - `pickplace.nodes`: the robot node, the motion server, `MotionClient`, `InProcessSystem`;
 - `pickplace.task`: patterns, the statechart and the task runner;
-- `pickplace.app`: `run_demo` and its `Report`, figures and output files, one run on the
-  direct (bus-free) port (`run_direct`) and the sweep;
+- `pickplace.recording`: MCAP recording of a run and reading one back;
+- `pickplace.view`: figures, the animation, the statechart picture and the live 3D view;
+- `pickplace.run`: `run_demo` and its `Report`, and one run on the direct (bus-free) port
+  (`run_direct`);
+- `pickplace.sweep`: many randomised runs, on local processes or Dask;
 - `pickplace.cli`: the `pickplace` command, a thin shell over the rest.
 
 Examples that use it are in the project's `examples/` folder. The names are imported on
@@ -26,9 +29,6 @@ from typing import TYPE_CHECKING, Any
 from pickplace.version import __version__
 
 if TYPE_CHECKING:  # what type checkers and editors see
-    from pickplace.app.demo import DemoOptions, run_demo, write_outputs
-    from pickplace.app.direct_run import RunSpec, run_direct
-    from pickplace.app.report import BrickResult, Report
     from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
     from pickplace.comm.messages import MessageError
     from pickplace.errors import (
@@ -42,10 +42,14 @@ if TYPE_CHECKING:  # what type checkers and editors see
     from pickplace.model.arm import Arm
     from pickplace.model.brick import Brick
     from pickplace.model.controller_kind import ControllerKind
-    from pickplace.model.description import RobotDescription, load_description
+    from pickplace.model.description import RobotDescription
+    from pickplace.model.loader import load_arm, load_description
     from pickplace.model.reference_kind import ReferenceKind
     from pickplace.nodes.motion_client import GoalHandle, MotionClient
     from pickplace.nodes.system import InProcessSystem
+    from pickplace.run.demo import DemoOptions, run_demo, write_outputs
+    from pickplace.run.direct_run import RunSpec, run_direct
+    from pickplace.run.report import BrickResult, Report
     from pickplace.sim.closed_loop import ClosedLoop, simulate
     from pickplace.sim.log import SimulationLog
     from pickplace.sim.metrics import StepMetrics, step_metrics
@@ -55,13 +59,13 @@ if TYPE_CHECKING:  # what type checkers and editors see
     from pickplace.task.statechart import TaskState
 
 _WHERE = {  # name -> the module that defines it (imported on first use)
-    "DemoOptions": "pickplace.app.demo",
-    "run_demo": "pickplace.app.demo",
-    "write_outputs": "pickplace.app.demo",
-    "RunSpec": "pickplace.app.direct_run",
-    "run_direct": "pickplace.app.direct_run",
-    "BrickResult": "pickplace.app.report",
-    "Report": "pickplace.app.report",
+    "DemoOptions": "pickplace.run.demo",
+    "run_demo": "pickplace.run.demo",
+    "write_outputs": "pickplace.run.demo",
+    "RunSpec": "pickplace.run.direct_run",
+    "run_direct": "pickplace.run.direct_run",
+    "BrickResult": "pickplace.run.report",
+    "Report": "pickplace.run.report",
     "Bus": "pickplace.comm.bus",
     "BusError": "pickplace.comm.bus",
     "Keys": "pickplace.comm.bus",
@@ -77,7 +81,8 @@ _WHERE = {  # name -> the module that defines it (imported on first use)
     "Brick": "pickplace.model.brick",
     "ControllerKind": "pickplace.model.controller_kind",
     "RobotDescription": "pickplace.model.description",
-    "load_description": "pickplace.model.description",
+    "load_arm": "pickplace.model.loader",
+    "load_description": "pickplace.model.loader",
     "ReferenceKind": "pickplace.model.reference_kind",
     "GoalHandle": "pickplace.nodes.motion_client",
     "MotionClient": "pickplace.nodes.motion_client",
@@ -130,6 +135,7 @@ __all__ = [
     "UnreachableError",
     "UnreachableReason",
     "__version__",
+    "load_arm",
     "load_description",
     "load_pattern",
     "run_demo",

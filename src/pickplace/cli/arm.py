@@ -8,9 +8,9 @@ import sys
 
 from pickplace.cli.options import (
     add_robot_option,
-    load_arm,
 )
 from pickplace.errors import ExitCode
+from pickplace.model.loader import load_arm
 
 
 def _limit(value: float) -> str:

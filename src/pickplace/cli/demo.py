@@ -15,7 +15,6 @@ from pickplace.cli.options import (
     add_robot_option,
     add_view_options,
     controller_of,
-    load_arm,
     networked,
     open_zenoh,
 )
@@ -23,13 +22,14 @@ from pickplace.cli.security import require_operator
 from pickplace.cli.text import one_line
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.files import path_status
+from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
     import threading
 
-    from pickplace.app.observer import RunObserver
     from pickplace.model.arm import Arm
+    from pickplace.task.observer import RunObserver
     from pickplace.task.pattern import Pattern
 
 
@@ -51,7 +51,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run a pattern through the task; write report.json and the figures."""
-    from pickplace.app.output import output_folder
+    from pickplace.output import output_folder
     from pickplace.task.pattern import load_pattern
 
     require_operator(args, "pickplace demo")
@@ -69,7 +69,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
     controller_of(args, arm.description)  # unsuited gains are refused before any folder
     if args.record is not None:  # checked before the out folder is made: refused, nothing is left
-        from pickplace.app.mcap_recording import check_record_path
+        from pickplace.recording.mcap_recording import check_record_path
 
         check_record_path(Path(args.record))
     path_status(args.out, ConfigError, "--out")  # a path that cannot be looked up, named so
@@ -81,7 +81,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Path) -> int:
     if args.record is not None:
-        from pickplace.app.demo import FIGURES
+        from pickplace.run.demo import FIGURES
 
         own = {(out / name).resolve() for name in ("report.json", *FIGURES)}
         if Path(args.record).resolve() in own:
@@ -91,7 +91,7 @@ def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Pa
     import contextlib
     import threading
 
-    from pickplace.app.view import LiveView, ViewOptions
+    from pickplace.view.live import LiveView, ViewOptions
 
     cancel = threading.Event()
     view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port), cancel)
@@ -117,7 +117,7 @@ def _run(
 ) -> int:
     import sys
 
-    from pickplace.app.demo import FIGURES, DemoOptions, run_demo
+    from pickplace.run.demo import FIGURES, DemoOptions, run_demo
 
     speed = args.speed
     if view is not None and speed is None and not networked(args):

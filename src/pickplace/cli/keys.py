@@ -37,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_keys_init(args: argparse.Namespace) -> int:
     """Write a new key set; refuse to overwrite one."""
-    from pickplace.app.keys import create_key_set, set_files
+    from pickplace.comm.certificates import create_key_set, set_files
 
     target = create_key_set(args.dir, args.host, args.days)
     print(f"wrote {', '.join(str(target / name) for name in set_files())}")

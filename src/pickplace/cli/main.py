@@ -17,7 +17,6 @@ from typing import NoReturn
 
 import numpy as np
 
-from pickplace.app.termination import STOP_SIGNALS, ignore_stop_signals, stop_on_termination
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
 from pickplace.cli.text import one_line
 from pickplace.errors import (
@@ -27,6 +26,7 @@ from pickplace.errors import (
     RobotInUseError,
     SimulationDivergedError,
 )
+from pickplace.run.termination import STOP_SIGNALS, ignore_stop_signals, stop_on_termination
 from pickplace.version import __version__
 
 # modules, in the order --help lists them

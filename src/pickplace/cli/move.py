@@ -13,13 +13,13 @@ from pickplace.cli.options import (
     add_bus_options,
     add_reference_option,
     add_robot_option,
-    load_arm,
     networked,
     open_zenoh,
 )
 from pickplace.cli.text import one_line
 from pickplace.comm.messages import Feedback
 from pickplace.errors import ConfigError, ExitCode
+from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import GoalHandle, unreached_message
 

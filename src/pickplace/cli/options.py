@@ -7,7 +7,6 @@ from typing import TYPE_CHECKING
 
 from pickplace.cli import bounds
 from pickplace.cli.security import add_tls_options, tls_from_args
-from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, check_controller
 from pickplace.model.reference_kind import ReferenceKind
@@ -89,11 +88,6 @@ def add_view_options(parser: argparse.ArgumentParser) -> None:
         help="after the task (replay: at once), serve S seconds, 0 to 86400, then exit "
         "(default: until Ctrl-C; the robot: no effect, it runs until Ctrl-C)",
     )
-
-
-def load_arm(path: str | None) -> Arm:
-    """The arm of --robot FILE, or the shipped seed arm."""
-    return Arm.default() if path is None else Arm.from_file(path)
 
 
 def add_bus_options(parser: argparse.ArgumentParser, title: str = "", client: bool = True) -> None:

@@ -7,16 +7,18 @@ import os
 import sys
 from pathlib import Path
 
-from pickplace.cli.options import add_robot_option, add_view_options, load_arm
+from pickplace.cli.options import add_robot_option, add_view_options
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.files import path_status
+from pickplace.model.loader import load_arm
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Redraw joints.png, torques.png and scene.png from an MCAP recording; exit 1 (with a
     line on stderr) if the recording is unfinished and so replayed only as far as it goes."""
-    from pickplace.app.output import prepare_dir
-    from pickplace.app.replay import load_recording, write_figures
+    from pickplace.output import prepare_dir
+    from pickplace.recording.replay import load_recording
+    from pickplace.view.replay_figures import write_replay_figures
 
     arm = load_arm(args.robot)
     path = Path(args.file)
@@ -28,7 +30,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     _refuse_own_output(path, info, Path(args.out))
     replay = load_recording(path, arm)
     out = prepare_dir(args.out)
-    written = write_figures(replay, arm, out, f"replay of {path.name}")
+    written = write_replay_figures(replay, arm, out, f"replay of {path.name}")
     log = replay.log
     print(
         f"{path}: {len(log.t)} joint states over {log.t[-1] - log.t[0]:.2f} s, "
@@ -44,7 +46,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         import contextlib
         import threading
 
-        from pickplace.app.view import LiveView, ViewOptions
+        from pickplace.view.live import LiveView, ViewOptions
 
         view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port))
         try:
@@ -62,9 +64,9 @@ def _refuse_own_output(path: Path, info: os.stat_result, out: Path) -> None:
     """ConfigError if the recording is one of the figures the replay writes in `out`: it
     would be read, then overwritten. Told by the file itself (device and inode), so another
     spelling of the path or a link to the figure does not slip past."""
-    from pickplace.app.replay import FIGURES
+    from pickplace.view.replay_figures import REPLAY_FIGURES
 
-    for name in FIGURES:
+    for name in REPLAY_FIGURES:
         figure = path_status(out / name, ConfigError, "--out")
         if figure is not None and (figure.st_dev, figure.st_ino) == (info.st_dev, info.st_ino):
             raise ConfigError(f"{path}: is one of the replay's own output files ({out / name})")

@@ -16,7 +16,6 @@ from pickplace.cli.options import (
     add_robot_option,
     add_view_options,
     controller_of,
-    load_arm,
     networked,
     open_zenoh,
     zenoh_options,
@@ -25,12 +24,13 @@ from pickplace.cli.security import check_listen
 from pickplace.cli.text import one_line
 from pickplace.comm.bus import Keys
 from pickplace.errors import ConfigError, ExitCode
+from pickplace.model.loader import load_arm
 
 if TYPE_CHECKING:
-    from pickplace.app.mcap_recording import McapRecording
-    from pickplace.app.recording_outcome import RecordingOutcome
     from pickplace.comm.messages import JointState
     from pickplace.comm.zenoh_bus import ZenohBus
+    from pickplace.recording.mcap_recording import McapRecording
+    from pickplace.recording.outcome import RecordingOutcome
 
 DUPLICATE_WAIT = 2.0  # [s] wall: time to link with the configured peers and ask for a robot
 
@@ -101,7 +101,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         on_tick: Callable[[JointState], None] | None = None
         if args.record is not None:
-            from pickplace.app.mcap_recording import McapRecording, RobotRecorder
+            from pickplace.recording.mcap_recording import McapRecording, RobotRecorder
 
             # entered first, left last: the file is finished after the robot stops
             recording = stack.enter_context(
@@ -119,7 +119,7 @@ def cmd_robot(args: argparse.Namespace) -> int:
         if recording is not None:
             sinks.append(RobotRecorder(recording, lambda: side.robot.world.snapshot()).tick)
         if args.view:
-            from pickplace.app.view import LiveView, ViewOptions
+            from pickplace.view.live import LiveView, ViewOptions
 
             view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port))
             stack.callback(view.close)

@@ -11,10 +11,10 @@ from pickplace.cli import bounds
 from pickplace.cli.options import (
     add_reference_option,
     add_robot_option,
-    load_arm,
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.model.arm import Arm
+from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 
 MAX_ANGLE = 2 * math.pi  # [rad] what a joint vector on the command line may say
@@ -50,11 +50,11 @@ def _check_limits(arm: Arm, q: np.ndarray, option: str) -> None:
 
 def cmd_step(args: argparse.Namespace) -> int:
     """Simulate one step of all joints; write figures and metrics; print the metrics."""
-    from pickplace.app.figures import joint_figure, torque_figure
-    from pickplace.app.output import output_folder, png_bytes, write_atomic, write_json
+    from pickplace.output import output_folder, png_bytes, write_atomic, write_json
     from pickplace.sim.closed_loop import ClosedLoop, simulate
     from pickplace.sim.metrics import step_metrics
     from pickplace.sim.plant import PlantOptions
+    from pickplace.view.figures import joint_figure, torque_figure
 
     arm = load_arm(args.robot)
     desc = arm.description

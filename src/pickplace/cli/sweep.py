@@ -12,11 +12,11 @@ from pickplace.cli.options import (
     add_reference_option,
     add_robot_option,
     controller_of,
-    load_arm,
 )
 from pickplace.errors import ConfigError, ExitCode
 from pickplace.files import load_toml
 from pickplace.model.controller_kind import ControllerKind
+from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 
 DEFAULT_RUNS = 100
@@ -25,7 +25,7 @@ MAX_CHUNK = 50  # runs per chunk at most: a lost worker loses little, progress s
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register `sweep` on the CLI's subcommands."""
-    from pickplace.app.variation import Variation
+    from pickplace.sweep.variation import Variation
 
     names = ", ".join(v.value for v in Variation)
     sweep = subparsers.add_parser(
@@ -108,11 +108,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     a failure or an interruption)."""
     from tqdm import tqdm
 
-    from pickplace.app.output import output_folder, write_atomic, write_json, write_png
-    from pickplace.app.sweep import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
-    from pickplace.app.sweep_backends import DaskCluster, ProcessPool, SweepFailedError
-    from pickplace.app.sweep_figures import sweep_figure
-    from pickplace.app.termination import terminate_as_interrupt
+    from pickplace.output import output_folder, write_atomic, write_json, write_png
+    from pickplace.run.termination import terminate_as_interrupt
+    from pickplace.sweep.backends import DaskCluster, ProcessPool, SweepFailedError
+    from pickplace.sweep.figures import sweep_figure
+    from pickplace.sweep.runs import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
     from pickplace.task.pattern import PatternError, parse_pattern, resolve_pattern
 
     ranges = tuple(parse_vary(text) for text in args.vary)

@@ -18,7 +18,6 @@ from typing import Any, NoReturn
 import numpy as np
 
 from pickplace.errors import DescriptionError
-from pickplace.files import load_toml
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.stability import joint_poles, robust_problem
 from pickplace.text import printable
@@ -201,28 +200,11 @@ def default_description_path() -> Path:
     return Path(str(resources.files("pickplace.model") / "data" / "crane.toml"))
 
 
-def load_description(path: str | Path | None = None) -> RobotDescription:
-    """Read and validate a robot description; None reads the shipped seed arm.
-
-    Every problem raises `DescriptionError` with one message naming the file and the field
-    (missing or unknown key, wrong length, NaN or inf, non-positive mass, inertia not positive
-    definite, lower limit above upper, ...). Only a regular file of at most 1 MiB is read
-    (`pickplace.files`); every value must lie in its `PHYSICAL_RANGES` entry (each link's
-    radius of gyration too); each joint's gains must give a stable, well-damped discrete
-    closed loop sampled often enough at the control rate (`pickplace.model.stability`: the
-    message names the pole radius); the motors must hold the arm up against gravity, follow
-    a 1 rad step of each joint unclipped, not throw a joint in a step's first tick, and the
-    torque held over a tick must not throw a light link (`pickplace.model.arm`:
-    `holding_problem`, `authority_problem`, `kick_problem`, `held_tick_problem`); with the
-    robust controller, `check_controller` too.
-    """
-    path = default_description_path() if path is None else Path(path)
-    raw = load_toml(path, "robot description", DescriptionError)
-    return parse_description(raw, source=str(path))
-
-
 def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> RobotDescription:
-    """Validate a description already parsed from TOML (see `load_description`)."""
+    """A description from its TOML tables, every field checked on its own: names, lengths,
+    finite values within `PHYSICAL_RANGES`, inertias, limits and the gains' stability
+    (`pickplace.model.stability`). Whether the motors can hold and move the arm needs its
+    model: `pickplace.model.loader` checks that too (`pickplace.model.feasibility`)."""
     reader = _Reader(source)
     reader.keys(raw, "", required=_TOP_KEYS, optional=())
     control = reader.table(raw, "control")
@@ -287,26 +269,6 @@ def parse_description(raw: Mapping[str, Any], source: str = "<description>") -> 
     )
     _check_carried_masses(reader, description)
     check_controller(description, description.controller)
-    # an arm whose motors cannot hold it up against gravity collapses whatever it is told
-    # (the model is built from a description, hence the late import)
-    from pickplace.model.arm import (
-        GridDynamics,
-        authority_problem,
-        held_tick_problem,
-        holding_problem,
-        kick_problem,
-    )
-
-    found = holding_problem(description)
-    if found is None:
-        grid = GridDynamics.of(description)  # one model over the grid for the motor checks
-        found = (
-            authority_problem(description, grid)
-            or kick_problem(description, grid)
-            or held_tick_problem(description, grid)
-        )
-    if found is not None:
-        reader.fail(*found)
     return description
 
 

@@ -34,8 +34,9 @@ from pickplace.errors import ConfigError, UnreachableError
 from pickplace.files import load_toml, path_status
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
-from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose
+from pickplace.model.loader import load_description
 from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
 from pickplace.text import printable

@@ -27,10 +27,10 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from pickplace.app.output import make_folders, remove_folders
 from pickplace.comm.security import CA_FILE, Identity, certificate_file, key_file
 from pickplace.errors import ConfigError
 from pickplace.files import path_status
+from pickplace.output import make_folders, remove_folders
 
 DEFAULT_DAYS = 365  # [days] validity of the authority and of every certificate
 MAX_DAYS = 3650  # [days] ten years; longer is a typo more often than a plan

@@ -11,10 +11,10 @@ import concurrent.futures
 import multiprocessing
 from typing import Any
 
-from pickplace.app.sweep import Progress, SweepConfig, run_chunk
-from pickplace.app.termination import ignore_stop_signals, stop_signals_held
 from pickplace.comm.endpoint import check_scheduler
 from pickplace.errors import ConfigError, PickPlaceError
+from pickplace.run.termination import ignore_stop_signals, stop_signals_held
+from pickplace.sweep.runs import Progress, SweepConfig, run_chunk
 
 Rows = list[dict[str, Any]]
 

@@ -10,15 +10,15 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from pickplace.app.demo import build_report
-from pickplace.app.report import Report
-from pickplace.app.state_recorder import Recorder
 from pickplace.errors import ConfigError
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_server import GoalPlanner
 from pickplace.nodes.robot import Robot
+from pickplace.run.demo import build_report
+from pickplace.run.report import Report
+from pickplace.run.state_recorder import Recorder
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.direct_port import DirectPort
 from pickplace.task.pattern import Pattern

@@ -2,7 +2,7 @@
 
 `joint_figure` and `torque_figure` are the seed's Figs. 5 and 6 (joints 1-3 against their
 reference, and their torques); each returns the Figure so callers and tests can inspect it,
-and `pickplace.app.output.write_png` writes it.
+and `pickplace.output.write_png` writes it.
 """
 
 from __future__ import annotations

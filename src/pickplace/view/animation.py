@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pickplace.app.brick_tracker import BrickTracker
-from pickplace.app.output import temporary_beside
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.output import temporary_beside
+from pickplace.task.brick_tracker import BrickTracker
 
 FRAME_PERIOD = 0.5  # [s] simulated between frames kept
 MAX_FRAMES = 30  # drawn at most (longer runs are sampled more sparsely): 25-60 ms each
@@ -107,7 +107,7 @@ def write_animation(
     from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from pickplace.app.figures import arm_points, cube_faces
+    from pickplace.view.figures import arm_points, cube_faces
 
     if not frames:
         raise ConfigError("no frames to animate: the run recorded no joint state")

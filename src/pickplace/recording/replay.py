@@ -13,7 +13,7 @@ compression and any definition of the types that has the fields used):
 The end-effector path comes from the robot description's kinematics (`--robot`).
 
 An unfinished file (its recorder killed before it closed it) is replayed up to its last
-complete chunk (pickplace.app.mcap_reading); `Replay.ending` says how the file ends and
+complete chunk (pickplace.recording.mcap_reading); `Replay.ending` says how the file ends and
 `Replay.unfinished_note` gives the line that says so.
 """
 
@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from pickplace.app.mcap_reading import Ending, McapReadError, read_mcap
 from pickplace.comm.messages import MAX_ANGLE, MAX_SPEED, MAX_TORQUE
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
+from pickplace.recording.mcap_reading import Ending, McapReadError, read_mcap
 from pickplace.sim.log import SimulationLog
 
 JOINT_STATES = "/joint_states"
@@ -230,8 +230,8 @@ def _load(path: Path, arm: Arm) -> Replay:
 
 
 def _status(colour: Any) -> str:
-    """The status whose colour (pickplace.app.mcap_recording.STATUS_COLOURS) is nearest."""
-    from pickplace.app.mcap_recording import STATUS_COLOURS
+    """The status whose colour (pickplace.recording.mcap_recording.STATUS_COLOURS) is nearest."""
+    from pickplace.recording.mcap_recording import STATUS_COLOURS
 
     rgb = (colour.r, colour.g, colour.b)
     return min(
@@ -277,25 +277,3 @@ def _bricks(arrays: Sequence[Any]) -> tuple[tuple[Brick, ...], tuple[Brick, ...]
             size = float(max(xs) - min(xs))
             goals.append(Brick(name, size, _yaw(m.pose.orientation), (p.x, p.y, p.z)))
     return tuple(bricks), tuple(goals)
-
-
-FIGURES = ("joints.png", "torques.png", "scene.png")  # what `write_figures` writes in its folder
-
-
-def write_figures(replay: Replay, arm: Arm, out: Path, title: str) -> list[Path]:
-    """joints.png, torques.png and scene.png of the replay in `out`; the paths written."""
-    from pickplace.app.figures import joint_figure, scene_figure, torque_figure
-    from pickplace.app.output import write_png
-
-    joints, torques, scene = FIGURES
-    events = replay.events()
-    return [
-        write_png(out / joints, joint_figure(replay.log, events, f"Joint angles: {title}")),
-        write_png(out / torques, torque_figure(replay.log, events, f"Torques: {title}")),
-        write_png(
-            out / scene,
-            scene_figure(
-                arm, replay.log.q[-1], replay.bricks, replay.goals, f"{title}: end of the recording"
-            ),
-        ),
-    ]

@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from pickplace.app.direct_run import DirectRun, RunSpec
-from pickplace.app.variation import BOUNDS, NOMINAL, Variation
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import N_JOINTS, RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.run.direct_run import DirectRun, RunSpec
 from pickplace.sim.plant import PlantOptions
+from pickplace.sweep.variation import BOUNDS, NOMINAL, Variation
 from pickplace.task.pattern import Pattern, PatternError, parse_pattern
 
 SUMMARY_SCHEMA_VERSION = 1

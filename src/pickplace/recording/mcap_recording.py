@@ -18,15 +18,15 @@ Brick markers: namespace "bricks", one CUBE per brick (id = its index in the pat
 = its name, colour = its status); goal outlines: namespace "goals", a LINE_LIST per brick in
 the goal's frame (its pose = the goal's centre and yaw, the points the cube's edges).
 
-The messages are packed as CDR from fixed templates (pickplace.app.cdr) and written with
-pickplace.app.mcap_file, both for speed (a tick costs about 20 us here); their definitions are
+The messages are packed as CDR from fixed templates (pickplace.recording.cdr) and written with
+pickplace.recording.mcap_file, both for speed (a tick costs about 20 us here); their definitions are
 rosbags' for ROS 2 Jazzy (data/ros2_jazzy_types.json, made by tools/ros2_types.py, checked
 by the tests), and the tests check the bytes against rosbags' serializer. The file is
 complete whenever the recording is closed, which the demo does on every way out; a process
 killed before that leaves it readable up to its last complete chunk (a second of simulated
-time at most is lost), see pickplace.app.mcap_file. A write or the final rename that fails
+time at most is lost), see pickplace.recording.mcap_file. A write or the final rename that fails
 once the run has started does not stop the run: the recording stops and says which file
-holds what (pickplace.app.recording_outcome).
+holds what (pickplace.recording.outcome).
 """
 
 from __future__ import annotations
@@ -44,16 +44,16 @@ from pathlib import Path
 
 import pinocchio as pin
 
-from pickplace.app.brick_tracker import BrickTracker
-from pickplace.app.cdr import CdrTemplate, CdrWriter
-from pickplace.app.mcap_file import McapFile, name_max
-from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import EE_FRAME, Arm
 from pickplace.model.brick import Brick, cube_edges
 from pickplace.model.description import RobotDescription
 from pickplace.model.urdf import link_name, to_urdf
+from pickplace.recording.cdr import CdrTemplate, CdrWriter
+from pickplace.recording.mcap_file import McapFile, name_max
+from pickplace.recording.outcome import RecordingOutcome
+from pickplace.task.brick_tracker import BrickTracker
 from pickplace.version import __version__
 
 BASE_FRAME = "base_link"
@@ -264,7 +264,7 @@ def check_record_path(path: Path) -> Path:
             "its folder takes"
         )
     # an existing file is replaced by way of `<stem>.partial-XXXXXXXX<suffix>` beside it,
-    # its stem cut to fit (pickplace.app.mcap_file.partial_name)
+    # its stem cut to fit (pickplace.recording.mcap_file.partial_name)
     try:
         if path.is_dir():
             raise ConfigError(f"--record {path}: is a folder, not a file")
@@ -287,7 +287,9 @@ def _why(exc: OSError) -> str:
 def type_definitions() -> dict[str, str]:
     """{ROS 2 type: its ros2msg definition} as shipped in data/ros2_jazzy_types.json."""
     text = (
-        resources.files("pickplace").joinpath("app/data/ros2_jazzy_types.json").read_text("utf-8")
+        resources.files("pickplace")
+        .joinpath("recording/data/ros2_jazzy_types.json")
+        .read_text("utf-8")
     )
     return json.loads(text)
 
@@ -299,7 +301,7 @@ class McapRecording:
     `path` is where the file goes; errors about it are raised here, before anything is
     written, and by the first message (OutputError, a fault of the run: the file cannot
     be created; nothing is left). It is written in place and stays readable up to its
-    last complete chunk whatever ends the process (pickplace.app.mcap_file); an existing
+    last complete chunk whatever ends the process (pickplace.recording.mcap_file); an existing
     file at `path` is replaced only by a finished recording. A recording closed before any
     message was written leaves no file.
 
@@ -525,9 +527,9 @@ class RobotRecorder:
 
 
 class DemoRecorder:
-    """A RunObserver writing the demo into an McapRecording (see pickplace.app.observer).
+    """A RunObserver writing the demo into an McapRecording (see pickplace.task.observer).
 
-    The bricks are followed from the joint states (pickplace.app.brick_tracker); the robot's
+    The bricks are followed from the joint states (pickplace.task.brick_tracker); the robot's
     own final world closes the recording. One lock: joint states arrive on the bus's
     thread, transitions on the planner's.
     """

@@ -21,16 +21,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pickplace.app.observer import RunObserver
+from pickplace.model.loader import load_description
+from pickplace.task.observer import RunObserver
 
 if TYPE_CHECKING:  # matplotlib and the animation load only when figures are drawn
-    from pickplace.app.animation import AnimationFrames
-    from pickplace.app.mcap_recording import McapRecording
-    from pickplace.app.recording_outcome import RecordingOutcome
-from pickplace.app.output import prepare_dir, write_json, write_png
-from pickplace.app.report import REPORT_SCHEMA_VERSION, BrickResult, Report
-from pickplace.app.state_recorder import Recorder
-from pickplace.app.termination import HeldSignals, Terminated, terminate_as_interrupt
+    from pickplace.recording.mcap_recording import McapRecording
+    from pickplace.recording.outcome import RecordingOutcome
+    from pickplace.view.animation import AnimationFrames
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError
 from pickplace.comm.credential import ClientCredential
 from pickplace.comm.messages import (
@@ -46,10 +43,14 @@ from pickplace.errors import ConfigError, OutputError
 from pickplace.model.arm import Arm, description_of
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
-from pickplace.model.description import RobotDescription, load_description
+from pickplace.model.description import RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_client import MotionClient, unreached_message
 from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
+from pickplace.output import prepare_dir, write_json, write_png
+from pickplace.run.report import REPORT_SCHEMA_VERSION, BrickResult, Report
+from pickplace.run.state_recorder import Recorder
+from pickplace.run.termination import HeldSignals, Terminated, terminate_as_interrupt
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.client_port import RECONNECT, ClientPort
@@ -86,7 +87,9 @@ class DemoOptions:
     # in process only: the robot's plant and controller (None: ideal plant; the description's)
     plant_options: PlantOptions | None = None
     controller: ControllerKind | None = None
-    record: Path | None = None  # write the run into this MCAP file (pickplace.app.mcap_recording)
+    record: Path | None = (
+        None  # write the run into this MCAP file (pickplace.recording.mcap_recording)
+    )
     # told about the bricks, every recorded joint state and every transition (e.g. a view)
     observers: Sequence[RunObserver] = field(default=(), compare=False)
     # set from any thread (the live view's Cancel button): the task cancels as on Ctrl-C
@@ -154,12 +157,12 @@ def _run(
         observers = list(options.observers)
         animation = None
         if out is not None and options.figures:
-            from pickplace.app.animation import AnimationFrames
+            from pickplace.view.animation import AnimationFrames
 
             animation = AnimationFrames(Arm(description))
             observers.append(animation)
         if options.record is not None:
-            from pickplace.app.mcap_recording import DemoRecorder, McapRecording
+            from pickplace.recording.mcap_recording import DemoRecorder, McapRecording
 
             def on_failure(outcome: RecordingOutcome) -> None:
                 options.progress(f"  {outcome.line()}; the task goes on unrecorded")
@@ -478,8 +481,8 @@ def write_outputs(
     written = [write_json(out / "report.json", report.to_json())]
     stop_if_asked()
     if figures:
-        from pickplace.app.figures import joint_figure, scene_figure, torque_figure
-        from pickplace.task.statechart import statechart_figure
+        from pickplace.view.figures import joint_figure, scene_figure, torque_figure
+        from pickplace.view.statechart_figure import statechart_figure
 
         log, name = report.log, report.pattern
         events = [
@@ -503,7 +506,7 @@ def write_outputs(
             written.append(write_png(out / file_name, figure()))
             stop_if_asked()
         if animation is not None:
-            from pickplace.app.animation import write_animation
+            from pickplace.view.animation import write_animation
 
             arm = Arm(report.description)
             path = out / "task.gif"

@@ -1,7 +1,7 @@
 """The outcome of one task run: a frozen `Report`, and its JSON form (report.json).
 
 `Report.to_json()` is the document described by the published schema
-(`pickplace/app/data/report.schema.json`); the fields marked `in_json=False` are kept in
+(`pickplace/run/data/report.schema.json`); the fields marked `in_json=False` are kept in
 memory only, for figures and for library users (the joint log, the final bricks, ...).
 """
 
@@ -12,11 +12,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from pickplace.app.recording_outcome import RecordingOutcome
 from pickplace.errors import ExitCode
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
+from pickplace.recording.outcome import RecordingOutcome
 from pickplace.sim.log import SimulationLog
 from pickplace.task.clearance import Violation
 from pickplace.task.runner import BrickStatus, Transition

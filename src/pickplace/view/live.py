@@ -28,14 +28,14 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from pickplace.app.brick_tracker import BrickTracker
-from pickplace.app.replay import Replay
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick, cube_edges
 from pickplace.model.description import RobotDescription
 from pickplace.model.urdf import to_urdf
+from pickplace.recording.replay import Replay
+from pickplace.task.brick_tracker import BrickTracker
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080

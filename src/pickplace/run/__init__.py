@@ -1,0 +1,1 @@
+"""Running a task, in process or against a robot over Zenoh, and its report."""

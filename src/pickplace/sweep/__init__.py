@@ -1,0 +1,1 @@
+"""Sweeps: many randomised runs of a task, on local processes or Dask."""
