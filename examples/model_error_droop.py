@@ -24,7 +24,7 @@ target = np.array([0.0, 1.0, -1.2, 0.0, 0.0, 0.0])  # [rad] an outstretched pose
 options = PlantOptions(
     unknown_payload=args.payload
 )  # the plant's truth, hidden from the controller
-loop = ClosedLoop(arm, target, plant_options=options)
+loop = ClosedLoop(arm.description, target, plant_options=options)
 log = simulate(loop, [target], hold=np.inf, timeout=args.duration)
 droop = log.q[-1] - target  # [rad] (6,) steady-state error after settling
 

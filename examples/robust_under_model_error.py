@@ -13,7 +13,7 @@ from pickplace import (
     ControllerKind,
     PlantOptions,
     RunSpec,
-    load_description,
+    load_arm,
     load_pattern,
     run_direct,
 )
@@ -23,11 +23,11 @@ parser.add_argument("--mass-scale", type=float, default=1.2, help="plant masses 
 parser.add_argument("--payload", type=float, default=0.5, help="unknown payload [kg]")
 args = parser.parse_args()
 
-description = load_description()
-pattern = load_pattern("row", description)
+arm = load_arm()  # the seed arm
+pattern = load_pattern("row", arm)
 plant = PlantOptions(mass_scale=args.mass_scale, unknown_payload=args.payload)
 for controller in (ControllerKind.SEED, ControllerKind.ROBUST):
-    report = run_direct(RunSpec(pattern, description, plant, controller))
+    report = run_direct(RunSpec(pattern, arm.description, plant, controller))
     placed = sum(b.status.value == "placed" for b in report.bricks)
     print(
         f"{controller.value:>6}: {placed} of {len(report.bricks)} bricks placed, "

@@ -24,7 +24,7 @@ arm = load_arm()  # the seed's crane arm, from the shipped robot description
 start = arm.description.rest_q  # [rad] (6,)
 target = np.array([0.5, 1.2, -1.2, 0.3, -0.3, 0.2])  # [rad] (6,), inside the joint limits
 
-loop = ClosedLoop(arm, start)  # plant + 50 Hz computed-torque controller
+loop = ClosedLoop(arm.description, start)  # plant + 50 Hz computed-torque controller
 log = simulate(loop, [target], hold=np.inf, timeout=args.duration)  # one sample per tick
 metrics = step_metrics(log, tuple(j.name for j in arm.description.joints))
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import pickplace.run.demo as demo_module
+from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.run.demo import DemoOptions, run_demo
@@ -65,7 +66,7 @@ def test_direct_port_matches_run_demo(
     case: str, description: RobotDescription, monkeypatch
 ) -> None:
     plant_options, controller = CASES[case]
-    pattern = load_pattern("row", description)
+    pattern = load_pattern("row", Arm(description))
     options = DemoOptions(robot=description, plant_options=plant_options, controller=controller)
     demo_report, demo_recorder = _demo_states(monkeypatch, pattern, options)
 
@@ -91,7 +92,7 @@ def test_direct_port_matches_run_demo(
 
 
 def test_a_diverging_run_fails_its_bricks_with_the_reason(description: RobotDescription) -> None:
-    pattern = load_pattern("row", description)
+    pattern = load_pattern("row", Arm(description))
     plant_options, controller = CASES["diverging simulation"]
     report = DirectRun(RunSpec(pattern, description, plant_options, controller)).run()
     assert all(b.status is not BrickStatus.PLACED for b in report.bricks)
@@ -100,7 +101,7 @@ def test_a_diverging_run_fails_its_bricks_with_the_reason(description: RobotDesc
 
 def test_cases_cover_success_and_failure(description: RobotDescription) -> None:
     """The parity cases above are not all the easy path: the seed with model error fails."""
-    pattern = load_pattern("row", description)
+    pattern = load_pattern("row", Arm(description))
     plant_options, controller = CASES["model error, seed controller"]
     report = DirectRun(RunSpec(pattern, description, plant_options, controller)).run()
     assert any(b.status is not BrickStatus.PLACED for b in report.bricks)

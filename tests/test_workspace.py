@@ -17,7 +17,7 @@ HEIGHTS = [-0.14, -0.1, 0.0, 0.05, 0.2, 0.35, 0.5, 0.7, 0.9, 0.95]  # [m] all re
 
 @pytest.fixture(scope="module")
 def workspace(arm) -> Workspace:
-    return Workspace(arm)
+    return Workspace(arm.description)
 
 
 def _at(rho: float, heading: float, z: float) -> np.ndarray:

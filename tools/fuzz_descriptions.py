@@ -23,6 +23,7 @@ import sys
 import time
 import tomllib
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -101,77 +102,96 @@ def _draw_gains(rng: np.random.Generator, rate_hz: float) -> dict[str, float]:
     return {"kp": float(min(a / dt**2, 1e6)), "kd": float(min(b / dt, 1e5)), "ki": float(ki)}
 
 
-def draw(rng: np.random.Generator) -> tuple[str, dict[str, Any]]:
-    """(kind of change, changes as {"joint2.kd": value, ...})."""
-    kind = str(
-        rng.choice(
-            [
-                "field",
-                "inertia",
-                "gains",
-                "joint",
-                "many",
-                "mass-inertia",
-                "rate-gains",
-                "strong-motors",
-            ]
-        )
-    )
-    changes: dict[str, Any] = {}
-    if kind == "field":
-        key = str(rng.choice([*SCALAR_JOINT_KEYS, "rate_hz", "payload"]))
-        if key == "rate_hz":
-            changes["control.rate_hz"] = _draw_value(rng, key)
-        elif key == "payload":
-            changes["payload.mass"] = _draw_value(rng, key)
-        else:
-            changes[f"joint{rng.integers(6)}.{key}"] = _draw_value(rng, key)
-    elif kind == "inertia":
-        changes[f"joint{rng.integers(6)}.inertia"] = _draw_inertia(rng)
-    elif kind == "gains":
-        i = rng.integers(6)
-        for key, value in _draw_gains(rng, 50.0).items():
-            changes[f"joint{i}.{key}"] = value
-    elif kind == "rate-gains":
-        rate = _draw_value(rng, "rate_hz")
-        changes["control.rate_hz"] = rate
-        for i in range(6):
-            if rng.random() < 0.5:
-                for key, value in _draw_gains(rng, rate).items():
-                    changes[f"joint{i}.{key}"] = value
-    elif kind == "mass-inertia":  # a link's mass and inertia together (mass ratios)
-        for i in rng.choice(6, size=rng.integers(1, 4), replace=False):
-            changes[f"joint{i}.mass"] = _draw_value(rng, "mass")
-            changes[f"joint{i}.inertia"] = _draw_inertia(rng)
-    elif kind == "strong-motors":  # heavy links, with motors strong enough to move them
-        for i in rng.choice(6, size=rng.integers(1, 4), replace=False):
-            changes[f"joint{i}.mass"] = _draw_value(rng, "mass")
-            changes[f"joint{i}.inertia"] = _draw_inertia(rng)
-        limit = PHYSICAL_RANGES["torque_limit"].high
-        for i in range(6):
-            changes[f"joint{i}.torque_limit"] = _log_uniform(rng, limit / 1e3, limit)
+Changes = dict[str, Any]  # {"joint2.kd": value, ...}
+
+
+def _draw_field(rng: np.random.Generator, changes: Changes) -> None:
+    key = str(rng.choice([*SCALAR_JOINT_KEYS, "rate_hz", "payload"]))
+    if key == "rate_hz":
+        changes["control.rate_hz"] = _draw_value(rng, key)
+    elif key == "payload":
+        changes["payload.mass"] = _draw_value(rng, key)
+    else:
+        changes[f"joint{rng.integers(6)}.{key}"] = _draw_value(rng, key)
+
+
+def _draw_one_inertia(rng: np.random.Generator, changes: Changes) -> None:
+    changes[f"joint{rng.integers(6)}.inertia"] = _draw_inertia(rng)
+
+
+def _draw_joint_gains(rng: np.random.Generator, changes: Changes, rate: float = 50.0) -> None:
+    i = rng.integers(6)
+    for key, value in _draw_gains(rng, rate).items():
+        changes[f"joint{i}.{key}"] = value
+
+
+def _draw_rate_gains(rng: np.random.Generator, changes: Changes) -> None:
+    rate = _draw_value(rng, "rate_hz")
+    changes["control.rate_hz"] = rate
+    for i in range(6):
         if rng.random() < 0.5:
-            i = rng.integers(6)
-            for key, value in _draw_gains(rng, 50.0).items():
+            for key, value in _draw_gains(rng, rate).items():
                 changes[f"joint{i}.{key}"] = value
-    elif kind == "joint":
-        i = rng.integers(6)
-        for key in SCALAR_JOINT_KEYS:
-            if rng.random() < 0.5:
-                changes[f"joint{i}.{key}"] = _draw_value(rng, key)
+
+
+def _draw_mass_inertia(rng: np.random.Generator, changes: Changes) -> None:
+    """A link's mass and inertia together (mass ratios)."""
+    for i in rng.choice(6, size=rng.integers(1, 4), replace=False):
+        changes[f"joint{i}.mass"] = _draw_value(rng, "mass")
         changes[f"joint{i}.inertia"] = _draw_inertia(rng)
-    else:  # many fields of many joints
-        for _ in range(rng.integers(2, 12)):
-            i = rng.integers(6)
-            if rng.random() < 0.2:
-                changes[f"joint{i}.inertia"] = _draw_inertia(rng)
-            else:
-                key = str(rng.choice(SCALAR_JOINT_KEYS))
-                changes[f"joint{i}.{key}"] = _draw_value(rng, key)
-        if rng.random() < 0.3:
-            changes["control.rate_hz"] = _draw_value(rng, "rate_hz")
-        if rng.random() < 0.3:
-            changes["payload.mass"] = _draw_value(rng, "payload")
+
+
+def _draw_strong_motors(rng: np.random.Generator, changes: Changes) -> None:
+    """Heavy links, with motors strong enough to move them."""
+    _draw_mass_inertia(rng, changes)
+    limit = PHYSICAL_RANGES["torque_limit"].high
+    for i in range(6):
+        changes[f"joint{i}.torque_limit"] = _log_uniform(rng, limit / 1e3, limit)
+    if rng.random() < 0.5:
+        _draw_joint_gains(rng, changes)
+
+
+def _draw_joint(rng: np.random.Generator, changes: Changes) -> None:
+    i = rng.integers(6)
+    for key in SCALAR_JOINT_KEYS:
+        if rng.random() < 0.5:
+            changes[f"joint{i}.{key}"] = _draw_value(rng, key)
+    changes[f"joint{i}.inertia"] = _draw_inertia(rng)
+
+
+def _draw_many(rng: np.random.Generator, changes: Changes) -> None:
+    """Many fields of many joints."""
+    for _ in range(rng.integers(2, 12)):
+        i = rng.integers(6)
+        if rng.random() < 0.2:
+            changes[f"joint{i}.inertia"] = _draw_inertia(rng)
+        else:
+            key = str(rng.choice(SCALAR_JOINT_KEYS))
+            changes[f"joint{i}.{key}"] = _draw_value(rng, key)
+    if rng.random() < 0.3:
+        changes["control.rate_hz"] = _draw_value(rng, "rate_hz")
+    if rng.random() < 0.3:
+        changes["payload.mass"] = _draw_value(rng, "payload")
+
+
+# each kind of change and how it is drawn, in the order the kind is chosen from
+_DRAWS: dict[str, Callable[[np.random.Generator, Changes], None]] = {
+    "field": _draw_field,
+    "inertia": _draw_one_inertia,
+    "gains": _draw_joint_gains,
+    "joint": _draw_joint,
+    "many": _draw_many,
+    "mass-inertia": _draw_mass_inertia,
+    "rate-gains": _draw_rate_gains,
+    "strong-motors": _draw_strong_motors,
+}
+
+
+def draw(rng: np.random.Generator) -> tuple[str, Changes]:
+    """(kind of change, changes as {"joint2.kd": value, ...})."""
+    kind = str(rng.choice(list(_DRAWS)))
+    changes: Changes = {}
+    _DRAWS[kind](rng, changes)
     if rng.random() < 0.25:  # the robust controller runs the same loader-accepted arms
         changes["control.controller"] = "robust"
     return kind, changes

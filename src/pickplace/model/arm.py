@@ -156,8 +156,3 @@ class Arm:
         Raises `UnreachableError` whose reason says why when there is none.
         """
         return self._ik.nearest(T, q_ref)
-
-
-def description_of(robot: Arm | RobotDescription) -> RobotDescription:
-    """The description behind `robot`: every constructor that needs the robot takes either."""
-    return robot.description if isinstance(robot, Arm) else robot

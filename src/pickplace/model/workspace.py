@@ -20,7 +20,6 @@ import math
 import numpy as np
 
 from pickplace.errors import DescriptionError, UnreachableError, UnreachableReason
-from pickplace.model.arm import Arm
 from pickplace.model.description import RobotDescription
 from pickplace.model.ik import CraneIK
 
@@ -56,12 +55,11 @@ def _sine_roots(s: float) -> tuple[float, ...]:
 class Workspace:
     """Reachable positions of one arm's wrist centre, within its joint limits.
 
-    Built from an `Arm` or a `RobotDescription` (crane-like, as `CraneIK` requires). Holds no
+    Built from a `RobotDescription` (crane-like, as `CraneIK` requires). Holds no
     mutable state shared with the arm.
     """
 
-    def __init__(self, arm: Arm | RobotDescription) -> None:
-        description = arm.description if isinstance(arm, Arm) else arm
+    def __init__(self, description: RobotDescription) -> None:
         self.description = description
         self._ik = CraneIK(description)
         ik = self._ik

@@ -56,7 +56,7 @@ from pickplace.comm.messages import (
     ResultResponse,
 )
 from pickplace.errors import PickPlaceError
-from pickplace.model.arm import Arm, description_of
+from pickplace.model.arm import Arm
 from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose, validate_pose
 from pickplace.model.reference_kind import ReferenceKind
@@ -191,8 +191,8 @@ class GoalPlanner:
     The motion server's goal logic without its bus (the direct port uses it as it is).
     """
 
-    def __init__(self, robot: Arm | RobotDescription) -> None:
-        self.description = description_of(robot)
+    def __init__(self, description: RobotDescription) -> None:
+        self.description = description
         self.arm = Arm(self.description)
         # the robot checks every command again; this names the reason in the rejection
         self._guard = CommandGuard(self.description)
@@ -271,7 +271,7 @@ class MotionServer:
         self,
         bus: Bus,
         keys: Keys,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         retention: float = RESULT_RETENTION,
         wall_clock: Callable[[], float] = time.monotonic,
         lease: LeaseKeeper | None = None,
@@ -279,7 +279,7 @@ class MotionServer:
         self.bus = bus
         self.lease = lease  # when given, only its holder's goals are accepted
         self.keys = keys
-        self._planner = GoalPlanner(robot)
+        self._planner = GoalPlanner(description)
         self.description = self._planner.description
         self.arm = self._planner.arm
         self.retention = retention

@@ -22,7 +22,6 @@ from pickplace.comm.messages import (
     ReferenceMode,
 )
 from pickplace.errors import SimulationDivergedError
-from pickplace.model.arm import Arm, description_of
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
@@ -71,12 +70,11 @@ class Robot:
 
     def __init__(
         self,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         q0: np.ndarray | None = None,
         plant_options: PlantOptions | None = None,
         controller: ControllerKind | None = None,
     ) -> None:
-        description = description_of(robot)
         self.description = description
         start = description.rest_q if q0 is None else q0
         self.loop = ClosedLoop(

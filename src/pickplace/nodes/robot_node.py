@@ -21,7 +21,6 @@ from pickplace.comm.messages import (
     WorldRequest,
     WorldState,
 )
-from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.nodes.lease import LeaseKeeper
@@ -38,7 +37,7 @@ class RobotNode:
         self,
         bus: Bus,
         keys: Keys,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         q0: np.ndarray | None = None,
         plant_options: PlantOptions | None = None,
         controller: ControllerKind | None = None,
@@ -47,7 +46,7 @@ class RobotNode:
         self.bus = bus
         self.lease = lease  # when given, only its holder may replace the world
         self.keys = keys
-        self.robot = Robot(robot, q0, plant_options, controller)
+        self.robot = Robot(description, q0, plant_options, controller)
         self.description = self.robot.description
         self._lock = threading.Lock()
         self._handles: list[Closeable] = [

@@ -16,7 +16,6 @@ from pickplace.comm.bus import Bus, Keys
 from pickplace.comm.local_bus import LocalBus
 from pickplace.comm.messages import JointState
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
 from pickplace.nodes.lease import LeaseKeeper
@@ -45,7 +44,7 @@ class RobotSide:
 def start_robot_side(
     bus: Bus,
     keys: Keys,
-    robot: Arm | RobotDescription,
+    description: RobotDescription,
     plant_options: PlantOptions | None = None,
     controller: ControllerKind | None = None,
 ) -> RobotSide:
@@ -55,10 +54,10 @@ def start_robot_side(
     `controller` None runs the description's controller."""
     lease = LeaseKeeper(bus, keys)
     node = RobotNode(
-        bus, keys, robot, plant_options=plant_options, controller=controller, lease=lease
+        bus, keys, description, plant_options=plant_options, controller=controller, lease=lease
     )
     lease.instance = node.robot.instance  # a lease names the robot run that granted it
-    server = MotionServer(bus, keys, robot, lease=lease)
+    server = MotionServer(bus, keys, description, lease=lease)
     node.publish_state()
     return RobotSide(node, server, lease)
 
@@ -72,7 +71,7 @@ class InProcessSystem:
 
     def __init__(
         self,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         robot_name: str = DEFAULT_ROBOT_NAME,
         plant_options: PlantOptions | None = None,
         speed: float | None = None,
@@ -82,7 +81,7 @@ class InProcessSystem:
             raise ConfigError(f"speed must be > 0, got {speed}")
         self.bus = LocalBus()
         self.keys = Keys(robot_name)
-        self.side = start_robot_side(self.bus, self.keys, robot, plant_options, controller)
+        self.side = start_robot_side(self.bus, self.keys, description, plant_options, controller)
         robot_node = self.side.robot
         tick = robot_node.tick if speed is None else _paced(robot_node, speed)
         self._spinner = self.bus.add_spinner(tick)

@@ -40,7 +40,7 @@ from pickplace.comm.messages import (
     WorldState,
 )
 from pickplace.errors import ConfigError, OutputError
-from pickplace.model.arm import Arm, description_of
+from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
@@ -97,7 +97,7 @@ class DemoOptions:
 
     def __post_init__(self) -> None:
         if self.robot is not None:  # frozen means frozen: keep the immutable description only
-            object.__setattr__(self, "robot", description_of(self.robot))
+            object.__setattr__(self, "robot", _description(self.robot))
         if not isinstance(self.reference, ReferenceKind):
             kinds = ", ".join(k.value for k in ReferenceKind)
             raise ConfigError(
@@ -111,6 +111,10 @@ class DemoOptions:
             raise ConfigError(f"speed must be > 0, got {self.speed}")
         if not (self.reconnect >= 0 and math.isfinite(self.reconnect)):
             raise ConfigError(f"reconnect must be a finite number >= 0, got {self.reconnect}")
+
+
+def _description(robot: Arm | RobotDescription) -> RobotDescription:
+    return robot.description if isinstance(robot, Arm) else robot
 
 
 def run_demo(
@@ -129,7 +133,7 @@ def run_demo(
     two output files.
     """
     options = options or DemoOptions()
-    description = description_of(options.robot) if options.robot else load_description()
+    description = _description(options.robot) if options.robot else load_description()
     out = prepare_dir(options.out) if options.out is not None else None
     ending = HeldSignals() if options.handle_sigint else None
     try:

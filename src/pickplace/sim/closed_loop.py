@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from pickplace.errors import ConfigError
-from pickplace.model.arm import Arm, description_of
+from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription, check_controller
 from pickplace.sim.controller import ComputedTorqueController, ControlOutput, Gains
@@ -32,24 +32,25 @@ from pickplace.sim.robust_controller import RobustController
 class ClosedLoop:
     """A plant driven by the computed-torque controller towards the current reference.
 
-    `controller` picks the seed's or the robust controller (None: the description's).
+    The plant and the controller each build their own model: from `description`, and
+    from `controller_description` if given (a model error). `controller` picks the seed's
+    or the robust controller (None: the description's).
     """
 
     def __init__(
         self,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         q0: np.ndarray,
         *,
         plant_options: PlantOptions | None = None,
         gains: Gains | None = None,
-        controller_robot: Arm | RobotDescription | None = None,
+        controller_description: RobotDescription | None = None,
         controller: ControllerKind | None = None,
     ) -> None:
-        description = description_of(robot)
         self.description = description
         self.plant = Plant(description, q0, options=plant_options)
         # the controller's own model: it may differ from the plant's (model error, payload)
-        model = Arm(description_of(description if controller_robot is None else controller_robot))
+        model = Arm(description if controller_description is None else controller_description)
         kind = description.controller if controller is None else controller
         check_controller(description, kind)  # a flag may pick one the file did not
         self.controller: ComputedTorqueController | RobustController
@@ -134,29 +135,8 @@ def simulate(
     `callback(t, q, qd) -> target or None` (None keeps the current target) the loop runs for
     `duration` seconds instead.
     """
-    if (targets is None) == (callback is None):
-        raise ConfigError("simulate needs exactly one of targets or callback")
-    if callback is not None and not (
-        duration is not None and math.isfinite(duration) and duration > 0
-    ):
-        raise ConfigError(f"simulate with a callback needs a finite duration > 0, got {duration}")
-    if not (math.isfinite(timeout) and timeout > 0):
-        raise ConfigError(f"simulate: timeout must be a finite number > 0, got {timeout}")
-    if not hold >= 0:  # also rejects NaN; inf means: stay on each target until its timeout
-        raise ConfigError(f"simulate: hold must be >= 0, got {hold}")
-    if targets is None:
-        goals = np.zeros((0, 6))
-    else:
-        try:
-            goals = np.array(targets, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ConfigError("simulate: targets must be a sequence of 6-vectors [rad]") from None
-        if goals.ndim != 2 or goals.shape[0] == 0 or goals.shape[1] != 6:
-            raise ConfigError(
-                f"simulate: targets must have shape (K, 6) with K >= 1, got {goals.shape}"
-            )
-    if not np.all(np.isfinite(goals)):
-        raise ConfigError("simulate: targets must be finite")
+    _check_run_arguments(targets, callback, duration, hold, timeout)
+    goals = _goals(targets)
     arm = loop.plant.arm
     threshold = loop.description.reach_threshold
     goal_points = [arm.ee_position(g) for g in goals]
@@ -194,6 +174,43 @@ def simulate(
         out = loop.tick()
         rows.append((t, q, qd, ref_q, out.tau, out.saturated, ee, index))
     return _to_log(rows, goals, reached_t)
+
+
+def _check_run_arguments(
+    targets: Sequence[np.ndarray] | None,
+    callback: TargetCallback | None,
+    duration: float | None,
+    hold: float,
+    timeout: float,
+) -> None:
+    """Raise `ConfigError` for a combination of `simulate`'s arguments that cannot run."""
+    if (targets is None) == (callback is None):
+        raise ConfigError("simulate needs exactly one of targets or callback")
+    if callback is not None and not (
+        duration is not None and math.isfinite(duration) and duration > 0
+    ):
+        raise ConfigError(f"simulate with a callback needs a finite duration > 0, got {duration}")
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise ConfigError(f"simulate: timeout must be a finite number > 0, got {timeout}")
+    if not hold >= 0:  # also rejects NaN; inf means: stay on each target until its timeout
+        raise ConfigError(f"simulate: hold must be >= 0, got {hold}")
+
+
+def _goals(targets: Sequence[np.ndarray] | None) -> np.ndarray:
+    """[rad] (K, 6) the joint targets, checked; (0, 6) for none (a callback's run)."""
+    if targets is None:
+        return np.zeros((0, 6))
+    try:
+        goals = np.array(targets, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError("simulate: targets must be a sequence of 6-vectors [rad]") from None
+    if goals.ndim != 2 or goals.shape[0] == 0 or goals.shape[1] != 6:
+        raise ConfigError(
+            f"simulate: targets must have shape (K, 6) with K >= 1, got {goals.shape}"
+        )
+    if not np.all(np.isfinite(goals)):
+        raise ConfigError("simulate: targets must be finite")
+    return goals
 
 
 def _to_log(rows: list[tuple], goals: np.ndarray, reached_t: np.ndarray) -> SimulationLog:

@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from pickplace.errors import ConfigError, SimulationDivergedError
-from pickplace.model.arm import Arm, description_of
+from pickplace.model.arm import Arm
 from pickplace.model.description import N_JOINTS, RobotDescription
 
 # Cash and Karp (1990, ACM TOMS 16(3)) 6-stage explicit Runge-Kutta tableau, 5th-order weights.
@@ -102,12 +102,11 @@ class Plant:
 
     def __init__(
         self,
-        robot: Arm | RobotDescription,
+        description: RobotDescription,
         q0: np.ndarray,
         qd0: np.ndarray | None = None,
         options: PlantOptions | None = None,
     ) -> None:
-        description = description_of(robot)
         self.options = options or PlantOptions()
         self.arm = Arm(description.scaled(self.options.mass_scale))
         self.dt = description.dt

@@ -34,9 +34,8 @@ from pickplace.errors import ConfigError, UnreachableError
 from pickplace.files import load_toml, path_status
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
-from pickplace.model.description import RobotDescription
 from pickplace.model.ik import tool_down_pose
-from pickplace.model.loader import load_description
+from pickplace.model.loader import load_arm
 from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
 from pickplace.text import printable
@@ -105,13 +104,13 @@ def resolve_pattern(name_or_path: str) -> Path:
     return path
 
 
-def load_pattern(name_or_path: str, robot: Arm | RobotDescription | None = None) -> Pattern:
-    """Read and validate a pattern for `robot` (default: the seed arm).
+def load_pattern(name_or_path: str, arm: Arm | None = None) -> Pattern:
+    """Read and validate a pattern for `arm` (default: the seed arm).
 
     `name_or_path` is a shipped pattern's name (row, tower, pyramid) or a TOML file;
     `PatternError` names what is wrong.
     """
-    arm = robot if isinstance(robot, Arm) else Arm(robot or load_description())
+    arm = arm or load_arm()
     path = resolve_pattern(name_or_path)
     raw = load_toml(path, "pattern", PatternError)
     return parse_pattern(raw, arm, str(path))
@@ -148,7 +147,7 @@ def parse_pattern(
     `raw` is what a pattern file holds, as a dict: name, brick_size and a list of bricks
     with name, from and to ([x, y, z, yaw] of the brick centre, in m and rad).
     """
-    arm = arm or Arm(load_description())
+    arm = arm or load_arm()
     _keys(raw, _TOP_KEYS, source)
     name = raw["name"]
     if not isinstance(name, str) or not name:
@@ -232,6 +231,55 @@ def _check_message_size(names: list[str], source: str) -> None:
         )
 
 
+def _start_world(
+    names: Sequence[str], starts: Mapping[str, tuple[float, ...]], size: float, source: str
+) -> dict[str, Brick]:
+    """The bricks at their starts, by name; raise if two overlap or one does not rest."""
+    world = {n: _brick(n, starts[n], size) for n in names}
+    for a, b in itertools.combinations(names, 2):
+        if boxes_overlap(world[a], world[b]):
+            raise PatternError(f"{source}: bricks {a!r} and {b!r} overlap at the start")
+    for a in names:
+        brick = world[a]
+        if brick.position[2] - 0.5 * size < -SUPPORT_TOLERANCE:
+            raise PatternError(f"{source}: brick {a!r}: start is below the table")
+        if _supports(brick, [world[o] for o in names if o != a]) is None:
+            raise PatternError(f"{source}: brick {a!r}: start has no support (table or brick)")
+    return world
+
+
+def _check_nothing_on_top(
+    here: Brick, others: Mapping[str, Brick], size: float, source: str
+) -> None:
+    """Raise if another brick still sits on `here` when its turn comes."""
+    for other in others.values():
+        resting = abs(other.position[2] - 0.5 * size - (here.position[2] + 0.5 * size))
+        if resting < SUPPORT_TOLERANCE and footprints_overlap(other, here):
+            raise PatternError(
+                f"{source}: brick {here.name!r}: {other.name!r} still sits on top of it when "
+                "its turn comes"
+            )
+
+
+def _goal_supports(
+    goal: Brick, others: Mapping[str, Brick], moved: set[str], size: float, source: str
+) -> list[str]:
+    """The names `goal` rests on ([] for the table); raise if it is below the table,
+    overlaps another brick or floats."""
+    if goal.position[2] - 0.5 * size < -SUPPORT_TOLERANCE:
+        raise PatternError(f"{source}: brick {goal.name!r}: goal is below the table")
+    for other in others.values():
+        if boxes_overlap(goal, other):
+            why = "has not moved yet" if other.name not in moved else "is already there"
+            raise PatternError(
+                f"{source}: brick {goal.name!r}: goal overlaps {other.name!r}, which {why}"
+            )
+    supports = _supports(goal, list(others.values()))
+    if supports is None:
+        raise PatternError(f"{source}: brick {goal.name!r}: goal has no support (table or brick)")
+    return supports
+
+
 def _brick(name: str, pose: tuple[float, ...], size: float) -> Brick:
     return Brick(name, size, pose[3], tuple(pose[:3]))
 
@@ -262,40 +310,14 @@ def _replay(
     Returns, for each brick, the bricks it depends on: the brick its goal rests on, and
     bricks whose start its goal overlaps (they must have moved away first).
     """
-    world = {n: _brick(n, starts[n], size) for n in names}
-    for a, b in itertools.combinations(names, 2):
-        if boxes_overlap(world[a], world[b]):
-            raise PatternError(f"{source}: bricks {a!r} and {b!r} overlap at the start")
-    for a in names:
-        brick = world[a]
-        if brick.position[2] - 0.5 * size < -SUPPORT_TOLERANCE:
-            raise PatternError(f"{source}: brick {a!r}: start is below the table")
-        if _supports(brick, [world[o] for o in names if o != a]) is None:
-            raise PatternError(f"{source}: brick {a!r}: start has no support (table or brick)")
+    world = _start_world(names, starts, size, source)
     moved: set[str] = set()
     depends: dict[str, set[str]] = {n: set() for n in names}
     for a in names:
         here = world.pop(a)
-        for other in world.values():
-            resting = abs(other.position[2] - 0.5 * size - (here.position[2] + 0.5 * size))
-            if resting < SUPPORT_TOLERANCE and footprints_overlap(other, here):
-                raise PatternError(
-                    f"{source}: brick {a!r}: {other.name!r} still sits on top of it when its "
-                    "turn comes"
-                )
+        _check_nothing_on_top(here, world, size, source)
         goal = _brick(a, goals[a], size)
-        if goal.position[2] - 0.5 * size < -SUPPORT_TOLERANCE:
-            raise PatternError(f"{source}: brick {a!r}: goal is below the table")
-        for other in world.values():
-            if boxes_overlap(goal, other):
-                why = "has not moved yet" if other.name not in moved else "is already there"
-                raise PatternError(
-                    f"{source}: brick {a!r}: goal overlaps {other.name!r}, which {why}"
-                )
-        supports = _supports(goal, list(world.values()))
-        if supports is None:
-            raise PatternError(f"{source}: brick {a!r}: goal has no support (table or brick)")
-        depends[a].update(supports)
+        depends[a].update(_goal_supports(goal, world, moved, size, source))
         for b in moved:
             if boxes_overlap(goal, _brick(b, starts[b], size)):
                 depends[a].add(b)
