@@ -461,8 +461,9 @@ def test_a_second_demo_against_a_leased_robot_is_refused_and_the_first_finishes(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with spawner(tmp_path) as spawn:
-        # 5x real time: the pyramid's ~45 s simulated leave ~9 s for the others to try
-        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "5")
+        # 2x real time: the pyramid's ~45 s simulated leave ~22 s for the three others to
+        # start and try, each a new interpreter (several seconds apiece on a busy machine)
+        robot = spawn("robot", "robot", "--listen", endpoint, "--speed", "2")
         robot.wait_for_output("Ctrl-C stops")
         first = spawn(
             "first",
