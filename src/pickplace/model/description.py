@@ -94,8 +94,8 @@ PHYSICAL_RANGES: dict[str, PhysicalRange] = {
     "radius_of_gyration": PhysicalRange(0.0, 5.0, "m", "a link of at most 5 m"),
     # what a link carries (the links beyond it and the payload) over its own mass: a member
     # that holds a load is at least 1 % of it (the seed's largest: 5.3, link 4 carrying the
-    # wrist and the 1 kg payload). A 9 g forearm carrying 27 kg was accepted by every other
-    # rule, and the clipped base motor's torque, sustained over the step, threw it.
+    # wrist and the 1 kg payload). A 9 g forearm carrying 27 kg passes every other rule, and
+    # the clipped base motor's torque, sustained over the step, throws it.
     "carried_mass_ratio": PhysicalRange(0.0, 100.0, "", "a link carries at most 100x its mass"),
     # Gains: wide on purpose; whether they work at the control rate is judged by the poles.
     "kp": PhysicalRange(1e-3, 1e6, "1/s^2", "a proportional gain"),

@@ -158,7 +158,7 @@ def authority_problem(
     saturated: the torques computed for the other joints to go with a clipped joint's
     acceleration, which does not come, act on them uncompensated, light links (the wrist)
     are thrown around, and the arm tumbles until its speeds exceed what the simulation
-    integrates. The property test found this with heavy wrist links, with a tool link far
+    integrates. It happens with heavy wrist links, with a tool link far
     heavier than the link before it (near q5 = 0 joints 4 and 6 then share one axis and
     their counter-rotation has only link 5's inertia), and with kp near the pole limits.
     """
@@ -187,8 +187,8 @@ def authority_problem(
 # in their first tick, 1.7e3 rad/s) ...
 MAX_KICK = 100.0
 # [rad/s^2] ... and the acceleration it may give a joint: 100 rad/s in the seed's 20 ms tick.
-# A bound per tick alone loosens with the rate (at 1 kHz it allowed 1e5 rad/s^2; an attack's
-# light-wrist arm at 500 Hz had 4.2e4 and diverged), an acceleration alone at low rates (500
+# A bound per tick alone loosens with the rate (at 1 kHz it would allow 1e5 rad/s^2; a
+# light-wrist arm at 500 Hz with 4.2e4 diverges), an acceleration alone at low rates (500
 # rad/s a tick at 10 Hz): both hold.
 MAX_KICK_ACCELERATION = 5000.0
 STEP_SPEED = 1.0 / math.e  # a critically damped PD step's peak speed per sqrt(kp) x its span

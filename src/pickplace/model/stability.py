@@ -65,8 +65,8 @@ MAX_TIME_CONSTANT = 60.0  # [s] slower: the error would outlast any goal timeout
 # [rad per tick] sqrt(Kp) dt: the PD loop's natural frequency times the control period, at most
 # 0.3, i.e. at least 2 pi / 0.3 ~ 21 ticks per natural period, the middle of digital control's
 # 10-30. One joint alone diverged from 0.55-0.6 on (tools/fuzz_descriptions.py), but whole arms
-# with several joints near the bound, at 10-25 Hz and with an exact model, diverged from 0.38
-# on (an attack's family: 5 of ~490 accepted at the old 0.5), and so did the seed's gains at
+# with several joints near the bound, at 10-25 Hz and with an exact model, diverge from 0.38
+# on (5 of ~490 of such a family pass a bound of 0.5), and so do the seed's gains at
 # 10 Hz (0.39) carrying a 2 kg tool. The seed is at 0.077 (50 Hz); its gains need 13 Hz.
 MAX_NATURAL_FREQUENCY_TICK = 0.3
 # [s] the robust controller's observer time constant: 2.5 ticks at the seed's 50 Hz; fast

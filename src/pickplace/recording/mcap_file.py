@@ -222,8 +222,9 @@ class McapFile:
         self._data_crc = zlib.crc32(data, self._data_crc)
 
     def flush(self) -> None:
-        """Sync what was written to the disk if the last fsync is SYNC_INTERVAL old (a power
-        cut no longer loses it; a kill never did: each write goes to the system at once)."""
+        """Sync what was written to the disk if the last fsync is SYNC_INTERVAL old, so a
+        power cut loses at most that much (a kill loses none: each write goes to the system
+        at once)."""
         try:
             if time.monotonic() - self._synced >= SYNC_INTERVAL:
                 os.fsync(self._out.fileno())

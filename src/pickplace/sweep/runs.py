@@ -379,6 +379,6 @@ def run_sweep(
     chunk_size: int,
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
-    """All runs' rows, in run order, through `executor` (a backend, see sweep_backends)."""
+    """All runs' rows, in run order, through `executor` (a backend from sweep.backends)."""
     rows = executor(config, chunks(config.runs, chunk_size), progress or (lambda n: None))
     return sorted(rows, key=lambda r: r["run"])
