@@ -8,8 +8,8 @@ measures:
    run: best of REPEATS timeit runs of 100 000 evaluations, in microseconds.
 2. One closed-loop tick of the seed's controller and plant (`ClosedLoop.tick`, 1000 ticks
    through a six-joint step), best of REPEATS runs, in microseconds.
-3. PASS or FAIL: the check costs at most 2 us a tick (the issue's budget: "a microsecond or
-   two" on a ~67 us tick), and its share of the tick is printed.
+3. PASS or FAIL: the check costs at most 2 us a tick (a microsecond or two, a small share
+   of a tick of tens of microseconds), and its share of the tick is printed.
 
 No randomness. Timings depend on the machine and its load: compare runs on one machine at
 rest.

@@ -14,7 +14,7 @@ succeeds in about 25 s simulated, as a real study's runs mostly do). It measures
    the ratio to the single-run path measured in step 1.
 4. Pinocchio's batched forward dynamics against one call at a time (what a lockstep
    batched plant would pay per configuration), for the record of why the sweep does not
-   use it (see the README, "Performance").
+   use it (see docs/performance.md, "Sweeps").
 5. The target: N = 1000 tasks in at most 15 s wall, PASS or FAIL.
 """
 

@@ -1,6 +1,6 @@
 """Goal admission: capped timeouts and clients that must hold a liveliness token.
 
-The issue's attack: one goal from a client id with no token and a timeout of 1e300 kept the
+Without them, one goal from a client id with no token and a timeout of 1e300 would keep the
 robot BUSY until a restart. Over both buses in process, and against a robot process with a
 raw Zenoh peer.
 """

@@ -247,7 +247,7 @@ def test_payload_at_the_rest_pose_by_hand(description):
 )
 def test_dropping_the_payload_restores_the_model_exactly(description, sample_q, mass, com):
     # also for a link 6 whose com is off the ee origin (a description other than the seed's):
-    # there, adding and removing a zero mass used to round the com by an ulp
+    # there, adding and removing a zero mass must not round the com by an ulp
     last = dataclasses.replace(
         description.joints[5],
         mass=description.joints[5].mass if mass is None else mass,

@@ -1,6 +1,6 @@
 """Every numeric flag has bounds checked at parse time, endpoints are checked when parsed, and
 limits that exist (message size, name and reason length) are checked up front, so `check` and
-`demo` agree. The issue's cases run through the real command line."""
+`demo` agree. Bad flags run through the real command line too."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def assert_usage_error(result: subprocess.CompletedProcess[str], *needles: str) 
         assert needle in lines[0], lines[0]
 
 
-# -- the issue's cases, as subprocesses -------------------------------------------------------
+# -- bad flags, as subprocesses --------------------------------------------------------------
 
 ISSUE_CASES = [
     (("demo", "--speed", "1e-300"), "argument --speed: must be 0.1 to 1000"),

@@ -1,6 +1,6 @@
 """One planner at a time: the lease, the world only its holder may change, cancel by owner.
 
-In process over both buses, then the issue's attacks against a robot process: a raw Zenoh
+In process over both buses, then a hostile peer against a robot process: a raw Zenoh
 peer cancelling another client's goal with the goal id read from the feedback stream and
 the client id read from the lease holder's token, replacing the bricks, releasing the
 victim's lease, keeping a lease with a liveliness token alone, and a second demo against a

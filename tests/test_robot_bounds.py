@@ -1,5 +1,5 @@
 """Only sane robots are accepted: physical ranges and closed-loop poles in the description
-loader, checked against closed forms and the real closed loop, the issue's absurd files through
+loader, checked against closed forms and the real closed loop, absurd files through
 the command line, and hypothesis over description values (accepted => 2 s of a step stay
 finite; refused => exit 2 and one line)."""
 
@@ -120,7 +120,7 @@ def test_discrete_model_predicts_the_real_loop(kp: float, kd: float, ki: float) 
     assert max(abs(e) for e in eigenvalues) == joint_poles(kp, kd, ki, SEED.dt).radius
 
 
-# -- the issue's files, through the command line ---------------------------------------------
+# -- absurd files, through the command line -------------------------------------------------
 
 ISSUE_FILES = [
     ("kd-1e6", {"joint0__kd": 1e6}, "joint[0].kd", "outside [0, 100000]"),
@@ -320,13 +320,13 @@ def test_an_arm_its_motors_cannot_hold_up_is_refused() -> None:
 
 # -- accepted descriptions near the bounds: the dynamics of the loop, not only its poles ------
 #
-# The ranges and the poles alone let through arms whose 2 s step diverged (found by
-# tools/fuzz_descriptions.py on the loader before these rules: 207-231 of the ~2150 accepted
-# out of 6000 drawn diverged, seeds 1-3). Four rules close that: a radius of gyration of at
-# most 5 m, a natural frequency of at most 0.3 rad a tick, motors that take a 1 rad step of
-# every joint unclipped, and no first tick of a step whose clipped torques change a joint's
-# speed by more than 100 rad/s. The cases below are the ones the fuzz found, then a property
-# test over values drawn near every bound.
+# The ranges and the poles alone let through arms whose 2 s step diverges (with only those,
+# 207-231 of the ~2150 that tools/fuzz_descriptions.py draws and the loader accepts out of
+# 6000 diverge, seeds 1-3). Four rules refuse them: a radius of gyration of at most 5 m, a
+# natural frequency of at most 0.3 rad a tick, motors that take a 1 rad step of every joint
+# unclipped, and no first tick of a step whose clipped torques change a joint's speed by more
+# than 100 rad/s. The cases below are such fuzz draws, then a property test over values drawn
+# near every bound.
 
 DIVERGING_TARGET = np.array([-np.pi, np.pi / 6, -np.pi / 8, -np.pi, -np.pi, -np.pi])  # [rad]
 
@@ -383,7 +383,7 @@ def test_gains_near_the_pole_limit_are_refused_as_too_fast() -> None:
 )
 def test_other_gains_the_fuzz_found_are_refused(rate: float, kp: float, kd: float, ki: float):
     """j4 gains at 50 Hz and 1 kHz that passed the pole rules (stable, damped) and whose steps
-    diverged within 0.65 s; refused now for their natural frequency."""
+    diverge within 0.65 s; refused for their natural frequency."""
     poles = joint_poles(kp, kd, ki, 1.0 / rate)
     assert poles.radius < 1 and poles.damping_ratio >= MIN_DAMPING_RATIO
     assert poles.natural_frequency / rate > 0.5
@@ -409,8 +409,8 @@ def test_seed_gains_are_accepted_from_13_hz() -> None:
 
 
 def test_a_wrist_link_with_an_absurd_radius_of_gyration_is_refused() -> None:
-    """0.3 kg with 71.5 kg m^2: a radius of gyration of 15 m, on a link of length zero. Accepted
-    before, its step diverged at 0.34 s."""
+    """0.3 kg with 71.5 kg m^2: a radius of gyration of 15 m, on a link of length zero. Its
+    poles are stable, yet its step diverges at 0.34 s."""
     inertia = [1.77, 71.5, 70.0]
     message = _refusal({"joint5__inertia": inertia})
     assert message.startswith("robot.toml: joint[5].inertia: largest principal moment 71.5")
@@ -425,9 +425,9 @@ def test_a_wrist_link_with_an_absurd_radius_of_gyration_is_refused() -> None:
 
 def test_motors_that_cannot_follow_a_unit_step_are_refused() -> None:
     """A 0.3 kg tool link with moments 0.7-1.4 kg m^2 (radius of gyration 2.2 m, inside the
-    range): the 5 N m wrist motors would need 47 N m for a 1 rad step of every joint. Accepted
-    before, the step diverged at 0.96 s (the saturated wrist tumbles, a chaotic motion: the
-    exact values matter); now the message names the joint and the torque."""
+    range): the 5 N m wrist motors would need 47 N m for a 1 rad step of every joint. Past the
+    loader the step diverges at 0.96 s (the saturated wrist tumbles, a chaotic motion: the
+    exact values matter); the message names the joint and the torque."""
     inertia = [0.8946534707673515, 1.393196345193954, 0.7086855727086274]  # as the fuzz drew it
     message = _refusal({"joint5__inertia": inertia})
     assert message.startswith("robot.toml: joint[3].torque_limit: 5 N m cannot follow a 1 rad ")
@@ -727,7 +727,7 @@ def test_many_descriptions_near_the_bounds(raw, data) -> None:
     _accepted_steps_finite_refused_named(raw, data)
 
 
-# the attack's arm: a 37 kg tool on 2.5 g wrist links 4 and 5, j5 limited to [-1, 2.2] rad
+# a hand-made arm: a 37 kg tool on 2.5 g wrist links 4 and 5, j5 limited to [-1, 2.2] rad
 WRIST_ALIGNED = {
     **{f"joint{i}__torque_limit": 3000.0 for i in (0, 1, 2, 4, 5)},
     "joint3__torque_limit": 800.0,
@@ -742,10 +742,10 @@ WRIST_ALIGNED = {
 
 
 def test_the_pose_that_lines_up_joints_4_and_6_is_checked(monkeypatch: pytest.MonkeyPatch) -> None:
-    """With j5 limited to [-1, 2.2] rad the grid's three points (-1, 0.6, 2.2) missed q5 = 0,
-    where joints 4 and 6 share an axis and only link 5's 2.5 g resist their counter-rotation:
-    accepted, its step from rest diverged at 0.5 s. The grid now has q5 = 0 as well. (The
-    carried-mass rule, later, refuses it first: 2.5 g carrying 38 kg.)"""
+    """With j5 limited to [-1, 2.2] rad the grid's three points (-1, 0.6, 2.2) miss q5 = 0,
+    where joints 4 and 6 share an axis and only link 5's 2.5 g resist their counter-rotation,
+    and its step from rest diverges at 0.5 s: so the grid has q5 = 0 as well. (The
+    carried-mass rule refuses it first: 2.5 g carrying 38 kg.)"""
     assert _refusal(WRIST_ALIGNED).startswith("robot.toml: joint[3].mass: 0.0025 kg carries")
     _lift_carried_mass_rule(monkeypatch)
     message = _refusal(WRIST_ALIGNED)
@@ -754,7 +754,7 @@ def test_the_pose_that_lines_up_joints_4_and_6_is_checked(monkeypatch: pytest.Mo
     )
     q = json.loads(message.split("at q = ")[1].split(" rad")[0])
     assert q[4] == 0.0
-    # the same arm past the loader: the attack's step from rest diverges
+    # the same arm past the loader: its step from rest diverges
     raw = with_changes(**WRIST_ALIGNED)
     joints = tuple(
         dataclasses.replace(
@@ -798,7 +798,7 @@ def test_the_robot_name_must_be_printable() -> None:
         description_from(raw, "robot.toml")
 
 
-# the attack's arm: a 2.35 kg tool of 25 kg m^2 on wrist links of 0.08 kg (link 5: 3.2e-7
+# a hand-made arm: a 2.35 kg tool of 25 kg m^2 on wrist links of 0.08 kg (link 5: 3.2e-7
 # kg m^2), motors of 4.7-37 kN m so that no torque is ever clipped, j5 unlimited
 HEAVY_TOOL_LIGHT_WRIST = {
     "joint3__mass": 0.08002262054794204,
@@ -818,10 +818,10 @@ HEAVY_TOOL_LIGHT_WRIST = {
 def test_a_torque_held_over_a_tick_that_throws_a_light_link_is_refused(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """Accepted before the held-tick rule: no torque is clipped (the first-tick rule sees
+    """Only the held-tick rule refuses it: no torque is clipped (the first-tick rule sees
     nothing), yet as q5 nears pi the counter-rotation of joints 4 and 6 has only link 5's
     3.2e-7 kg m^2 against a tool that needs ~1 kN m, and the torque held for 20 ms throws it:
-    the step diverged at 0.46 s. Refused with the bound, 8.5e4 times the command > 300."""
+    the step diverges at 0.46 s. Refused with the bound, 8.5e4 times the command > 300."""
     message = _refusal(HEAVY_TOOL_LIGHT_WRIST)
     assert re.fullmatch(
         r"robot\.toml: joint\[5\]\.inertia: one tick \(0\.02 s\) of the arm's own motion "
@@ -851,7 +851,7 @@ def test_a_tool_a_hundred_times_its_wrist_link_stays_accepted() -> None:
     assert np.max(np.abs(log.qd)) < 20.0  # [rad/s]
 
 
-# The second attack's arms (each accepted before today's last rules; each step diverged).
+# Hand-made arms that each pass every rule but one (each step diverges).
 WRIST_AT_PI = {  # the light-wrist tool above, j5 limited to [pi - 1, pi + 0.6]
     **HEAVY_TOOL_LIGHT_WRIST,
     "joint4__lower": math.pi - 1.0,
@@ -910,11 +910,10 @@ LIGHT_FOREARM = {  # a 9 g forearm under a 24 kg link 5 and a 3.4 kg tool, at 1 
 def test_the_second_attacks_arms_are_refused(
     changes: dict, start: str, reference: ReferenceKind, why: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Each was accepted before the rule that refuses it now (`why`: the grid lacked q5 = pi,
-    the kick rule ignored the smooth reference's speeds, bounded only the speed a tick and
-    not the acceleration, and no rule weighed a link against what it carries), and a 2 s move
-    to the far corner (the smooth reference for the fast one) diverged. Lifting every motor
-    and mass rule shows it still does."""
+    """Each is refused by one rule (`why`): the grid's q5 = pi, the kick rule's smooth-
+    reference speeds, its bound on the acceleration besides the speed a tick, and the weight
+    of a link against what it carries. A 2 s move to the far corner (the smooth reference
+    for the fast one) diverges: lifting every motor and mass rule shows it."""
     assert _refusal(changes).startswith(start)
     for name in ("MAX_HELD_TICK_CHANGE", "MAX_KICK", "MAX_KICK_ACCELERATION"):
         monkeypatch.setattr(feasibility, name, math.inf)

@@ -42,7 +42,7 @@ from pickplace.sim.reference import ReferenceKind
 with default_description_path().open("rb") as _f:
     SEED_RAW: dict[str, Any] = tomllib.load(_f)
 
-DURATION = 2.0  # [s] as the issue's `step --duration 2`
+DURATION = 2.0  # [s] as `step --duration 2`: long enough for a step to settle or diverge
 # alpha stays the seed's: the closed-form IK needs the crane's twists
 SCALAR_JOINT_KEYS = tuple(k for k in JOINT_SCALARS if k != "alpha")
 
