@@ -37,7 +37,7 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pickplace
-from pickplace import DemoOptions, load_pattern, run_demo
+from pickplace import load_pattern, run_demo
 
 PATTERN = "row"
 REPEATS = 7  # timed runs of each measurement, after one warm-up run
@@ -106,7 +106,7 @@ def main() -> int:
     in_process, speed = [], []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        result = run_demo(pattern, DemoOptions())
+        result = run_demo(pattern)
         in_process.append(time.perf_counter() - t0)
         speed.append(result.task_time_s / in_process[-1])
 

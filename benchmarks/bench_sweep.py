@@ -31,7 +31,7 @@ import pinocchio as pin
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.demo import RobotOptions, run_demo
 from pickplace.sim.plant import PlantOptions
 from pickplace.sweep.backends import ProcessPool
 from pickplace.sweep.runs import SweepConfig, parse_vary, run_chunk, run_sweep
@@ -75,15 +75,15 @@ def _single(config: SweepConfig) -> float:
 def _demo() -> float:
     arm = load_arm()
     pattern = load_pattern("row", arm)
-    demo = DemoOptions(
-        robot=arm.description,
+    robot = RobotOptions(
+        arm.description,
         plant_options=PlantOptions(mass_scale=1.1, unknown_payload=0.2),
         controller=ControllerKind.ROBUST,
     )
-    run_demo(pattern, demo)
+    run_demo(pattern, robot=robot)
     t0 = time.perf_counter()
     for _ in range(DEMO_RUNS):
-        run_demo(pattern, demo)
+        run_demo(pattern, robot=robot)
     return DEMO_RUNS / (time.perf_counter() - t0)
 
 

@@ -9,7 +9,7 @@ far from its goal; with --out, report.json and the four figures are written ther
 import argparse
 from pathlib import Path
 
-from pickplace import BrickStatus, DemoOptions, run_demo
+from pickplace import BrickStatus, OutputOptions, run_demo
 from pickplace.task.pattern import parse_pattern
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -26,7 +26,7 @@ pattern = parse_pattern(  # the same fields as a pattern TOML file
         ],
     }
 )
-report = run_demo(pattern, DemoOptions(out=args.out))  # in process, deterministic
+report = run_demo(pattern, outputs=OutputOptions(out=args.out))  # in process, deterministic
 
 print(f"{report.pattern}: {report.task_time_s:.2f} s simulated, exit code {report.exit_code}")
 for brick in report.bricks:

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.demo import OutputOptions, TaskOptions, run_demo
 from pickplace.task.pattern import load_pattern
 from pickplace.view.animation import FRAME_PERIOD, MAX_FRAMES, AnimationFrames
 
@@ -19,7 +19,9 @@ from pickplace.view.animation import FRAME_PERIOD, MAX_FRAMES, AnimationFrames
 def demo_with_figures(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("anim")
     frames = AnimationFrames(load_arm())
-    report = run_demo(load_pattern("row"), DemoOptions(out=out, observers=[frames]))
+    report = run_demo(
+        load_pattern("row"), task=TaskOptions(observers=[frames]), outputs=OutputOptions(out=out)
+    )
     return out, frames, report
 
 
@@ -55,5 +57,5 @@ def test_gif_is_written_and_moves(demo_with_figures) -> None:
 
 
 def test_no_figures_no_gif(tmp_path: Path) -> None:
-    run_demo(load_pattern("tower"), DemoOptions(out=tmp_path, figures=False))
+    run_demo(load_pattern("tower"), outputs=OutputOptions(out=tmp_path, figures=False))
     assert not (tmp_path / "task.gif").exists()

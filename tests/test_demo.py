@@ -41,7 +41,7 @@ from pickplace.model.loader import load_arm, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.output import write_json
 from pickplace.recording.outcome import RecordingOutcome
-from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.demo import OutputOptions, RobotOptions, TaskOptions, run_demo
 from pickplace.run.report import BrickResult, Report
 from pickplace.sim.log import SimulationLog
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
@@ -75,8 +75,8 @@ def demo_report(arm: Arm, tmp_path_factory) -> Callable[[str], Report]:
     def run(name: str) -> Report:
         if name not in reports:
             out = tmp_path_factory.mktemp(f"demo-{name}")
-            options = DemoOptions(out=out, figures=False)
-            reports[name] = run_demo(load_pattern(name, arm), options)
+            outputs = OutputOptions(out=out, figures=False)
+            reports[name] = run_demo(load_pattern(name, arm), outputs=outputs)
             assert sorted(p.name for p in out.iterdir()) == ["report.json"]
             assert json.loads((out / "report.json").read_text()) == reports[name].to_json()
         return reports[name]
@@ -301,11 +301,11 @@ def test_a_demo_refused_after_making_its_out_folders_removes_every_one(
 def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schema) -> None:
     local = demo("row")
     out = tmp_path / "zenoh"
-    options = DemoOptions(out=out, figures=False)
+    outputs = OutputOptions(out=out, figures=False)
     with robot_process(ROBOT_SPEED, tmp_path / "robot.stderr") as robot:
         planner = ZenohOptions(listen=(f"tcp/127.0.0.1:{free_port()}",), connect=(robot.endpoint,))
         remote = run_demo(
-            load_pattern("row", arm), options, bus_factory=lambda: ZenohBus(planner)
+            load_pattern("row", arm), outputs=outputs, bus_factory=lambda: ZenohBus(planner)
         ).to_json()
     # the robot stopped cleanly on SIGTERM (its Zenoh session closed), not by the kill
     assert robot.process.returncode == 0, (tmp_path / "robot.stderr").read_text()
@@ -329,7 +329,7 @@ def test_row_over_zenoh_matches_in_process(tmp_path: Path, demo, arm: Arm, schem
 def with_figures(arm: Arm, tmp_path_factory) -> tuple[Path, dict]:
     """Row run in process with figures: its output folder and report."""
     out = tmp_path_factory.mktemp("figures")
-    report = run_demo(load_pattern("row", arm), DemoOptions(out=out, figures=True))
+    report = run_demo(load_pattern("row", arm), outputs=OutputOptions(out=out, figures=True))
     return out, report.to_json()
 
 
@@ -508,7 +508,7 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
     from pickplace.run.demo import run_task
 
     arm = load_arm()
-    options = DemoOptions()
+    options = TaskOptions()
     answers: list[TaskCancelResponse] = []
     with InProcessSystem(arm.description) as system:
         robot = system.side.robot
@@ -590,12 +590,15 @@ def test_speed_paces_the_in_process_robot() -> None:
     assert wall >= 0.95 * simulated / speed, (simulated, wall)
 
 
-def test_demo_options_take_an_arm_and_refuse_what_is_not_an_option(arm: Arm) -> None:
-    options = DemoOptions(robot=arm)
-    assert options.robot is arm.description  # kept as the immutable description
-    for bad in ({"reference": "smooth"}, {"max_retries": -1}, {"max_retries": 1.5}, {"speed": 0}):
+def test_the_options_take_a_description_and_refuse_what_is_not_an_option(arm: Arm) -> None:
+    assert RobotOptions(description=arm.description).description is arm.description
+    with pytest.raises(ConfigError, match=r"arm\.description"):  # an Arm's model data is mutable
+        RobotOptions(description=arm)  # type: ignore[arg-type]
+    for bad in ({"reference": "smooth"}, {"max_retries": -1}, {"max_retries": 1.5}):
         with pytest.raises(ConfigError):
-            DemoOptions(**bad)  # type: ignore[arg-type]
+            TaskOptions(**bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError):
+        RobotOptions(speed=0)
 
 
 @pytest.mark.slow

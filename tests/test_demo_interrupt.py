@@ -1,5 +1,7 @@
-"""Ctrl-C of a real `pickplace demo` process (robot in process, paced at real time): once it
-cancels the task (set down, rest), twice it stops at once; report.json is written either way.
+"""Stop signals to a real `pickplace demo` process (robot in process, paced at real time, or
+a real `pickplace robot` process over Zenoh on 127.0.0.1): Ctrl-C, SIGTERM and SIGHUP once
+cancel the task (set down, rest), twice stop at once; report.json is written either way and
+the command ends as interrupted (exit 130).
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ __all__ = ["spawn"]  # the fixture, used by name
 @pytest.mark.parametrize("presses", [1, 2])
 def test_ctrl_c_once_or_twice_still_writes_the_report(spawn, tmp_path: Path, presses: int) -> None:
     """In process, paced at real time: Ctrl-C once cancels (set down, rest), twice stops at
-    once; either way report.json is written and says canceled, exit 1."""
+    once; either way report.json is written and says canceled, and the command ends as
+    interrupted: exit 130, one line on stderr."""
     out = tmp_path / "out"
     demo = spawn("demo", "demo", "--speed", "1", "--no-figures", "--out", str(out))
     demo.wait_for_output("brick 1 of 4")
@@ -28,7 +31,8 @@ def test_ctrl_c_once_or_twice_still_writes_the_report(spawn, tmp_path: Path, pre
         demo.wait_for_output("interrupted: canceling")
         demo.popen.send_signal(signal.SIGINT)
     code, report = finish(demo)
-    assert code == 1
+    assert code == 130
+    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
     assert report["canceled"] is True
     assert all(b["status"] in ("failed", "skipped") for b in report["bricks"])
     reasons = {b["reason"] for b in report["bricks"]}
@@ -37,29 +41,43 @@ def test_ctrl_c_once_or_twice_still_writes_the_report(spawn, tmp_path: Path, pre
         assert "interrupted again: stopping now" in demo.output()
 
 
+def assert_set_down_and_rested(report: dict) -> None:
+    """The report of a task canceled with a brick in hand: that brick set down (SETDOWN
+    visited), then the arm rested (REST reached FINISHED, without error), and every brick
+    not placed ends `task canceled`."""
+    steps = [(t["from"], t["to"]) for t in report["transitions"]]
+    assert ("place", "setdown") in steps, steps  # the brick in hand was set down ...
+    assert steps[-1] == ("rest", "finished"), steps  # ... and then the arm rested
+    assert report["rest_error"] == ""
+    assert report["canceled"] is True
+    assert {b["reason"] for b in report["bricks"] if b["status"] != "placed"} == {"task canceled"}
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
-def test_kill_or_hangup_stops_at_once_and_still_writes_report_and_recording(
+def test_kill_or_hangup_cancels_as_ctrl_c_does_and_writes_report_and_recording(
     spawn, tmp_path: Path, signum: int
 ) -> None:
-    """`kill` (SIGTERM) or a closed terminal (SIGHUP) stops the demo as a second Ctrl-C does:
-    report.json and the --record file are complete, nothing temporary is left."""
+    """`kill` (SIGTERM) or a closed terminal (SIGHUP) with a brick in hand ends the demo as
+    Ctrl-C does: the brick set down, the arm rested, report.json and the --record file
+    complete, nothing temporary left, exit 130 with `pickplace: interrupted`."""
     out = tmp_path / "out"
     recording = tmp_path / "run.mcap"
     demo = spawn(
         "demo",
         *("demo", "--speed", "1", "--no-figures", "--out", str(out), "--record", str(recording)),
     )
-    demo.wait_for_output("brick 1 of 4")
+    demo.wait_for_output("PICK -> PLACE")  # the first brick is in hand
     demo.popen.send_signal(signum)
     code, report = finish(demo)
-    assert code == 1 and report["canceled"] is True
-    assert {b["reason"] for b in report["bricks"] if b["status"] != "placed"} == {"interrupted"}
+    assert code == 130, demo.errors()
+    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
+    assert_set_down_and_rested(report)
     data = recording.read_bytes()
     assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file
     # it says what it got: this was the only signal, not a second Ctrl-C
-    assert f"{signal.Signals(signum).name} received: stopping now" in demo.output()
-    assert "again" not in demo.output()
+    assert f"{signal.Signals(signum).name} received: canceling" in demo.output()
+    assert "again" not in demo.output() and "stopping now" not in demo.output()
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

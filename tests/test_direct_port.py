@@ -15,7 +15,7 @@ import pickplace.run.demo as demo_module
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
-from pickplace.run.demo import DemoOptions, run_demo
+from pickplace.run.demo import RobotOptions, run_demo
 from pickplace.run.direct_run import DirectRun, RunSpec
 from pickplace.run.report import Report
 from pickplace.run.state_recorder import Recorder
@@ -47,7 +47,7 @@ CASES = {
 }
 
 
-def _demo_states(monkeypatch, pattern: Pattern, options: DemoOptions) -> tuple[Report, Recorder]:
+def _demo_states(monkeypatch, pattern: Pattern, robot: RobotOptions) -> tuple[Report, Recorder]:
     recorders: list[Recorder] = []
 
     class KeptRecorder(Recorder):
@@ -56,7 +56,7 @@ def _demo_states(monkeypatch, pattern: Pattern, options: DemoOptions) -> tuple[R
             recorders.append(self)
 
     monkeypatch.setattr(demo_module, "Recorder", KeptRecorder)
-    report = run_demo(pattern, options)
+    report = run_demo(pattern, robot=robot)
     assert len(recorders) == 1
     return report, recorders[0]
 
@@ -67,8 +67,8 @@ def test_direct_port_matches_run_demo(
 ) -> None:
     plant_options, controller = CASES[case]
     pattern = load_pattern("row", Arm(description))
-    options = DemoOptions(robot=description, plant_options=plant_options, controller=controller)
-    demo_report, demo_recorder = _demo_states(monkeypatch, pattern, options)
+    robot = RobotOptions(description, plant_options=plant_options, controller=controller)
+    demo_report, demo_recorder = _demo_states(monkeypatch, pattern, robot)
 
     run = DirectRun(RunSpec(pattern, description, plant_options, controller))
     direct_report = run.run()

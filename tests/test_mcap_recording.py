@@ -47,7 +47,7 @@ from pickplace.recording.mcap_recording import (
     goal_marker,
     type_definitions,
 )
-from pickplace.run.demo import DemoOptions, run_task
+from pickplace.run.demo import TaskOptions, run_task
 from pickplace.task.pattern import load_pattern
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -217,7 +217,7 @@ def recorded_row(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Collec
     tmp = tmp_path_factory.mktemp("rec")
     arm = load_arm()
     pattern = load_pattern("row", arm)
-    options = DemoOptions(robot=arm.description)
+    options = TaskOptions()
     collector = Collector()
     path = tmp / "row.mcap"
     with InProcessSystem(arm.description) as system, McapRecording(path, arm.description) as rec:

@@ -13,7 +13,7 @@ from pickplace.cli.main import build_parser
 from pickplace.comm.messages import ErrorCode
 from pickplace.errors import ConfigError
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import DemoOptions
+from pickplace.run.demo import TaskOptions
 from pickplace.task.client_port import (
     FIRST_BACKOFF,
     MAX_BACKOFF,
@@ -89,4 +89,4 @@ def test_reconnect_option_bounds() -> None:
         with pytest.raises(SystemExit):
             build_parser().parse_args(["demo", f"--reconnect={bad}"])
     with pytest.raises(ConfigError, match="reconnect"):
-        DemoOptions(reconnect=math.inf)
+        TaskOptions(reconnect=math.inf)

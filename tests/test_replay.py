@@ -15,7 +15,7 @@ from pickplace.model.loader import load_arm
 from pickplace.nodes.system import InProcessSystem
 from pickplace.recording.mcap_recording import DemoRecorder, McapRecording
 from pickplace.recording.replay import load_recording
-from pickplace.run.demo import DemoOptions, run_task
+from pickplace.run.demo import TaskOptions, run_task
 from pickplace.run.state_recorder import Recorder
 from pickplace.task.pattern import load_pattern
 from pickplace.view.figures import joint_figure, torque_figure
@@ -49,7 +49,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Seen, dict
     tmp = tmp_path_factory.mktemp("replay")
     arm = load_arm()
     pattern = load_pattern("tower", arm)
-    options = DemoOptions(robot=arm.description)
+    options = TaskOptions()
     seen = Seen()
     path = tmp / "tower.mcap"
     with InProcessSystem(arm.description) as system, McapRecording(path, arm.description) as rec:

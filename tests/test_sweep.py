@@ -316,7 +316,7 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     import tomllib
 
     from pickplace.model.controller_kind import ControllerKind
-    from pickplace.run.demo import DemoOptions, run_demo
+    from pickplace.run.demo import RobotOptions, run_demo
     from pickplace.sweep.runs import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
     from pickplace.sweep.runs import run_spec as make_spec
     from pickplace.task.pattern import resolve_pattern
@@ -339,8 +339,8 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     assert params.pattern.bricks[0].start != tuple(config.pattern_raw["brick"][0]["from"])
     report = run_demo(
         params.pattern,
-        DemoOptions(
-            robot=arm.description, plant_options=spec.plant_options, controller=spec.controller
+        robot=RobotOptions(
+            arm.description, plant_options=spec.plant_options, controller=spec.controller
         ),
     )
     assert run_row(config, params, report.to_json()) == swept

@@ -235,11 +235,11 @@ def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> 
     from PIL import Image
     from playwright.sync_api import sync_playwright
 
-    from pickplace.run.demo import DemoOptions, run_demo
+    from pickplace.run.demo import OutputOptions, run_demo
     from pickplace.task.pattern import load_pattern
 
     record = tmp_path / "row.mcap"
-    run_demo(load_pattern("row"), DemoOptions(record=record))
+    run_demo(load_pattern("row"), outputs=OutputOptions(record=record))
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "pickplace", "replay", str(record), "--out", str(tmp_path / "o"),

@@ -11,8 +11,9 @@ The working set of the library, by layer (each subpackage imports only those bef
 - `pickplace.task`: patterns, the statechart and the task runner;
 - `pickplace.recording`: MCAP recording of a run and reading one back;
 - `pickplace.view`: figures, the animation, the statechart picture and the live 3D view;
-- `pickplace.run`: `run_demo` and its `Report`, and one run on the direct (bus-free) port
-  (`run_direct`);
+- `pickplace.run`: `run_demo` (with its `TaskOptions`, `RobotOptions` and `OutputOptions`)
+  and its `Report`, and one run on the direct (bus-free) port (`run_direct`); a
+  `StopRequest` ends a run early (the library installs no signal handler);
 - `pickplace.sweep`: many randomised runs, on local processes or Dask;
 - `pickplace.cli`: the `pickplace` command, a thin shell over the rest.
 
@@ -47,19 +48,28 @@ if TYPE_CHECKING:  # what type checkers and editors see
     from pickplace.model.reference_kind import ReferenceKind
     from pickplace.nodes.motion_client import GoalHandle, MotionClient
     from pickplace.nodes.system import InProcessSystem
-    from pickplace.run.demo import DemoOptions, run_demo, write_outputs
+    from pickplace.run.demo import (
+        OutputOptions,
+        RobotOptions,
+        TaskOptions,
+        run_demo,
+        write_outputs,
+    )
     from pickplace.run.direct_run import RunSpec, run_direct
     from pickplace.run.report import BrickResult, Report
     from pickplace.sim.closed_loop import ClosedLoop, simulate
     from pickplace.sim.log import SimulationLog
     from pickplace.sim.metrics import StepMetrics, step_metrics
     from pickplace.sim.plant import PlantOptions
+    from pickplace.stop_request import Stopped, StopRequest
     from pickplace.task.pattern import Pattern, PatternError, load_pattern
     from pickplace.task.runner import BrickStatus, OutcomeStatus
     from pickplace.task.statechart import TaskState
 
 _WHERE = {  # name -> the module that defines it (imported on first use)
-    "DemoOptions": "pickplace.run.demo",
+    "TaskOptions": "pickplace.run.demo",
+    "RobotOptions": "pickplace.run.demo",
+    "OutputOptions": "pickplace.run.demo",
     "run_demo": "pickplace.run.demo",
     "write_outputs": "pickplace.run.demo",
     "RunSpec": "pickplace.run.direct_run",
@@ -99,6 +109,8 @@ _WHERE = {  # name -> the module that defines it (imported on first use)
     "BrickStatus": "pickplace.task.runner",
     "OutcomeStatus": "pickplace.task.runner",
     "TaskState": "pickplace.task.statechart",
+    "StopRequest": "pickplace.stop_request",
+    "Stopped": "pickplace.stop_request",
 }
 
 __all__ = [
@@ -111,7 +123,6 @@ __all__ = [
     "ClosedLoop",
     "ConfigError",
     "ControllerKind",
-    "DemoOptions",
     "DescriptionError",
     "ExitCode",
     "GoalHandle",
@@ -120,6 +131,7 @@ __all__ = [
     "MessageError",
     "MotionClient",
     "OutcomeStatus",
+    "OutputOptions",
     "Pattern",
     "PatternError",
     "PickPlaceError",
@@ -128,9 +140,13 @@ __all__ = [
     "Report",
     "RequestRefusedError",
     "RobotDescription",
+    "RobotOptions",
     "RunSpec",
     "SimulationLog",
     "StepMetrics",
+    "StopRequest",
+    "Stopped",
+    "TaskOptions",
     "TaskState",
     "UnreachableError",
     "UnreachableReason",

@@ -26,8 +26,6 @@ from pickplace.model.loader import load_arm
 from pickplace.model.reference_kind import ReferenceKind
 
 if TYPE_CHECKING:
-    import threading
-
     from pickplace.model.arm import Arm
     from pickplace.task.observer import RunObserver
     from pickplace.task.pattern import Pattern
@@ -93,11 +91,11 @@ def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Pa
 
     from pickplace.view.live import LiveView, ViewOptions
 
-    cancel = threading.Event()
+    cancel = args.signals.request.cancel_event  # its Cancel button cancels as Ctrl-C does
     view = LiveView(arm.description, ViewOptions(args.view_host, args.view_port), cancel)
     try:
         print(f"live view at {view.url}", flush=True)
-        code = _run(args, arm, pattern, out, view, cancel)
+        code = _run(args, arm, pattern, out, view)
         how = f"for {args.view_for:g} s" if args.view_for is not None else "until Ctrl-C"
         print(f"the view keeps serving at {view.url} {how}", flush=True)
         with contextlib.suppress(KeyboardInterrupt):
@@ -113,33 +111,36 @@ def _run(
     pattern: Pattern,
     out: Path,
     view: RunObserver | None = None,
-    cancel: threading.Event | None = None,
 ) -> int:
     import sys
 
-    from pickplace.run.demo import FIGURES, DemoOptions, run_demo
+    from pickplace.run.demo import FIGURES, OutputOptions, RobotOptions, TaskOptions, run_demo
 
     speed = args.speed
     if view is not None and speed is None and not networked(args):
         speed = 1.0  # to be watched: real time unless --speed says otherwise
-    options = DemoOptions(
-        robot=arm.description,
+    signals = args.signals  # Ctrl-C, SIGTERM and SIGHUP set its request (cli.signals)
+    task = TaskOptions(
         reference=ReferenceKind(args.reference),
         max_retries=args.retries,
-        robot_name=args.name,
-        speed=speed,
-        out=out,
-        figures=not args.no_figures,
-        handle_sigint=True,
         reconnect=args.reconnect,
         progress=lambda line: print(one_line(line), flush=True),  # it quotes the robot
-        controller=controller_of(args, arm.description),
-        record=None if args.record is None else Path(args.record),
         observers=() if view is None else (view,),
-        cancel=cancel,
+        stop=signals.request,
+    )
+    robot = RobotOptions(
+        description=arm.description,
+        name=args.name,
+        speed=speed,
+        controller=controller_of(args, arm.description),
+    )
+    outputs = OutputOptions(
+        out=out,
+        figures=not args.no_figures,
+        record=None if args.record is None else Path(args.record),
     )
     factory = (lambda: open_zenoh(args)) if networked(args) else None
-    report = run_demo(pattern, options, factory)
+    report = run_demo(pattern, task=task, robot=robot, outputs=outputs, bus_factory=factory)
     for v in report.violations[:5]:
         print(
             f"  clearance violation at t = {v.t:.2f} s: {v.what} by {v.depth * 1000:.1f} mm",
@@ -147,14 +148,16 @@ def _run(
         )
     print("\n".join(one_line(line) for line in report.summary().splitlines()))
     written = ["report.json"] + ([] if args.no_figures else list(FIGURES))
-    assert options.out is not None
-    files = [str(options.out / w) for w in written]
+    files = [str(out / w) for w in written]
     recording = report.recording
     if recording is not None and recording.file:  # the file that holds it, whatever befell it
         files.append(recording.file + ("" if recording.finished else " (partial)"))
     print(f"wrote {', '.join(files)}")
     if recording is not None and recording.failed:  # a fault of the run: exit 1, said last
         print(f"pickplace: {one_line(recording.line())}", file=sys.stderr, flush=True)
+    if signals.interrupted:  # canceled (or stopped) by a stop signal: ended as Ctrl-C ends
+        print("pickplace: interrupted", file=sys.stderr, flush=True)
+        return ExitCode.INTERRUPTED
     return report.exit_code
 
 

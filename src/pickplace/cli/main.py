@@ -10,7 +10,6 @@ import argparse
 import errno
 import os
 import re
-import signal
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -18,6 +17,7 @@ from typing import NoReturn
 import numpy as np
 
 from pickplace.cli import arm, cancel, demo, keys, move, replay, robot, status, step, sweep
+from pickplace.cli.signals import StopSignals, ignore_stop_signals
 from pickplace.cli.text import one_line
 from pickplace.errors import (
     ExitCode,
@@ -26,7 +26,6 @@ from pickplace.errors import (
     RobotInUseError,
     SimulationDivergedError,
 )
-from pickplace.run.termination import STOP_SIGNALS, ignore_stop_signals, stop_on_termination
 from pickplace.version import __version__
 
 # modules, in the order --help lists them
@@ -115,32 +114,28 @@ def user_path_error(exc: OSError, args: argparse.Namespace) -> str | None:
 
 def entry() -> NoReturn:
     """The `pickplace` command (and `python -m pickplace`): `main` for the whole process.
-    SIGTERM and SIGHUP end every command as Ctrl-C does (its clean-up runs: no folder of its
-    own or temporary file is left; `pickplace: interrupted`, exit 130), and once it is done
-    no stop signal cuts its exit short."""
-    stop_on_termination()
-    code = _main(None)
+    Ctrl-C, SIGTERM and SIGHUP take one path for every command (`pickplace.cli.signals`):
+    its clean-up runs (no folder of its own or temporary file is left; `pickplace:
+    interrupted`, exit 130), and once it is done no stop signal cuts its exit short."""
+    signals = StopSignals()
+    signals.install()  # to the process's end: the default handlers would come back for its exit
+    code = _main(None, signals)
     ignore_stop_signals()
     sys.exit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse `argv` (None: the process's arguments), run, and turn a `PickPlaceError` (or an
-    OSError a path the user gave caused) into one line and exit code 2; the exit code. As
-    the command does (`entry`), SIGTERM and SIGHUP stop it as Ctrl-C does; the signal
-    handlers there were before are put back on return."""
-    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
-    stop_on_termination()
-    try:
-        return _main(argv)
-    finally:
-        for signum, handler in previous.items():
-            if handler is not None:  # (None: set outside Python, which cannot be put back)
-                signal.signal(signum, handler)
+    OSError a path the user gave caused) into one line and exit code 2; the exit code. The
+    stop signals are handled as the command handles them (`entry`); the signal handlers
+    there were before are put back on return."""
+    with StopSignals().installed() as signals:
+        return _main(argv, signals)
 
 
-def _main(argv: Sequence[str] | None) -> int:
+def _main(argv: Sequence[str] | None, signals: StopSignals) -> int:
     args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
+    args.signals = signals  # the commands that stop gracefully (demo, robot) read its request
     np.set_printoptions(precision=4, suppress=True)
     try:
         return args.run(args)

@@ -38,17 +38,16 @@ def _say(line: str) -> None:
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
-    """Run the robot node and the motion server on Zenoh until Ctrl-C or SIGTERM.
+    """Run the robot node and the motion server on Zenoh until Ctrl-C, SIGTERM or SIGHUP.
 
     A `--record` file that fails once the robot runs (a full disk) does not stop it: it keeps
     serving, unrecorded, says so on stderr at once and when it stops, and exits 1.
     """
-    import signal
-    import threading
     from pathlib import Path
 
     from pickplace.comm.zenoh_bus import listen_endpoints
     from pickplace.run.robot_service import RobotService, serve_robot
+    from pickplace.stop_request import Phase
 
     arm = load_arm(args.robot)
     if not networked(args):
@@ -65,20 +64,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
         has_peers=bool(args.connect or args.zenoh_config),
         address=", ".join(args.listen + args.connect) or args.zenoh_config,
     )
-    stop = threading.Event()
-    stop_signals = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C too, even if started in background
-
-    def on_stop(signum: int, frame: object) -> None:
-        # the first one stops the robot; the shutdown then runs to its end (the recording
-        # closed, the line printed, the exit code): later ones are ignored, since once the
-        # interpreter's exit has put back the default handlers one would kill it half-way
-        for other in stop_signals:
-            signal.signal(other, signal.SIG_IGN)
-        stop.set()
-
-    for signum in stop_signals:
-        signal.signal(signum, on_stop)
-    outcome = serve_robot(service, open_zenoh(args), stop, _say, _recording_failed)
+    # Ctrl-C, SIGTERM and SIGHUP (pickplace.cli.signals) ask the service to stop and raise
+    # nothing: the shutdown then runs to its end (the recording closed, the line printed,
+    # the exit code), whatever more signals come
+    request = args.signals.request
+    request.phase = Phase.SAFE_POINTS_ONLY
+    outcome = serve_robot(service, open_zenoh(args), request.stop_event, _say, _recording_failed)
     if outcome is None:
         print("robot stopped", flush=True)
         return ExitCode.OK

@@ -109,7 +109,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from pickplace.output import output_folder, write_atomic, write_json, write_png
-    from pickplace.run.termination import terminate_as_interrupt
     from pickplace.sweep.backends import DaskCluster, ProcessPool, SweepFailedError
     from pickplace.sweep.figures import sweep_figure
     from pickplace.sweep.runs import SweepConfig, parse_vary, run_sweep, runs_csv, summarize
@@ -150,10 +149,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     size = args.chunk or _chunk_size(config.runs, workers)
     quiet = not sys.stderr.isatty()
     try:
-        # SIGTERM and SIGHUP end the sweep as Ctrl-C does: the workers stopped, nothing
-        # written, `pickplace: interrupted`, exit 130. The folder is made after every check
-        # (bad input leaves none behind); a sweep that fails or is stopped removes it again
-        with terminate_as_interrupt(), output_folder(args.out) as out:
+        # Ctrl-C, SIGTERM and SIGHUP raise KeyboardInterrupt here (pickplace.cli.signals):
+        # the workers stopped, nothing written, `pickplace: interrupted`, exit 130. The
+        # folder is made after every check (bad input leaves none behind); a sweep that
+        # fails or is stopped removes it again
+        with output_folder(args.out) as out:
             with tqdm(total=config.runs, unit="run", disable=quiet, file=sys.stderr) as bar:
                 rows = run_sweep(config, backend, size, bar.update)
             summary = summarize(config, rows)

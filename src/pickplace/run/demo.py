@@ -2,19 +2,18 @@
 
 The planner side (statechart, client, recorder) is the same whether the robot runs in this
 process or behind a Zenoh bus; the report is built only from what the client received.
-`run_demo` prints nothing, writes nothing and installs no signal handler unless its options
-ask for it (the `pickplace demo` command asks for all three).
+`run_demo` prints nothing and writes nothing unless its options ask for it (the `pickplace
+demo` command asks for both), and never installs a signal handler: whoever wants it to end
+early sets its `StopRequest` (`pickplace.stop_request`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -50,8 +49,8 @@ from pickplace.nodes.system import DEFAULT_ROBOT_NAME, InProcessSystem
 from pickplace.output import prepare_dir, write_json, write_png
 from pickplace.run.report import REPORT_SCHEMA_VERSION, BrickResult, Report
 from pickplace.run.state_recorder import Recorder
-from pickplace.run.termination import HeldSignals, Terminated, terminate_as_interrupt
 from pickplace.sim.plant import PlantOptions
+from pickplace.stop_request import Phase, StopRequest
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
 from pickplace.task.client_port import RECONNECT, ClientPort
 from pickplace.task.pattern import Pattern
@@ -71,33 +70,20 @@ def _quiet(line: str) -> None:
 
 
 @dataclass(frozen=True)
-class DemoOptions:
-    """How to run the task; the defaults run the seed arm in process, silently."""
+class TaskOptions:
+    """How the task runs, wherever the robot is; the defaults run it silently."""
 
-    robot: Arm | RobotDescription | None = None  # None: the seed arm; kept as a description
     reference: ReferenceKind = ReferenceKind.STEP
     max_retries: int = 2  # per phase, before the brick fails
-    robot_name: str = DEFAULT_ROBOT_NAME
-    speed: float | None = None  # in process: simulate at most this times real time
-    out: Path | None = None  # write report.json (and the figures) here; None writes nothing
-    figures: bool = True  # with `out`: also the four PNGs
-    handle_sigint: bool = False  # Ctrl-C cancels the task (set down, rest) instead of raising
     reconnect: float = RECONNECT  # [s] wall: how long to wait for a robot that vanished
     progress: Callable[[str], None] = field(default=_quiet, compare=False)  # one line an event
-    # in process only: the robot's plant and controller (None: ideal plant; the description's)
-    plant_options: PlantOptions | None = None
-    controller: ControllerKind | None = None
-    record: Path | None = (
-        None  # write the run into this MCAP file (pickplace.recording.mcap_recording)
-    )
     # told about the bricks, every recorded joint state and every transition (e.g. a view)
     observers: Sequence[RunObserver] = field(default=(), compare=False)
-    # set from any thread (the live view's Cancel button): the task cancels as on Ctrl-C
-    cancel: threading.Event | None = field(default=None, compare=False)
+    # set from any thread (a view's Cancel button, the command line's signal handler): read
+    # at the task's every step and between two output files; None: nothing asks
+    stop: StopRequest | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
-        if self.robot is not None:  # frozen means frozen: keep the immutable description only
-            object.__setattr__(self, "robot", _description(self.robot))
         if not isinstance(self.reference, ReferenceKind):
             kinds = ", ".join(k.value for k in ReferenceKind)
             raise ConfigError(
@@ -107,102 +93,154 @@ class DemoOptions:
             raise ConfigError(f"retries must be an integer, got {self.max_retries!r}")
         if self.max_retries < 0:
             raise ConfigError(f"retries must be >= 0, got {self.max_retries}")
-        if self.speed is not None and not self.speed > 0:
-            raise ConfigError(f"speed must be > 0, got {self.speed}")
         if not (self.reconnect >= 0 and math.isfinite(self.reconnect)):
             raise ConfigError(f"reconnect must be a finite number >= 0, got {self.reconnect}")
 
 
-def _description(robot: Arm | RobotDescription) -> RobotDescription:
-    return robot.description if isinstance(robot, Arm) else robot
+@dataclass(frozen=True)
+class RobotOptions:
+    """The robot: its description and name, and (in process only) how it is simulated."""
+
+    # None: the seed arm. A description, not an Arm: an Arm's model data changes as it
+    # computes, and a run builds its own
+    description: RobotDescription | None = None
+    name: str = DEFAULT_ROBOT_NAME
+    speed: float | None = None  # in process: simulate at most this times real time
+    plant_options: PlantOptions | None = None  # in process: None is the ideal plant
+    controller: ControllerKind | None = None  # in process: None is the description's
+
+    def __post_init__(self) -> None:
+        if self.description is not None and not isinstance(self.description, RobotDescription):
+            raise ConfigError(
+                f"the robot must be a RobotDescription (an Arm's is arm.description), "
+                f"got {type(self.description).__name__}"
+            )
+        if self.speed is not None and not self.speed > 0:
+            raise ConfigError(f"speed must be > 0, got {self.speed}")
+
+
+@dataclass(frozen=True)
+class OutputOptions:
+    """What a run writes; the defaults write nothing."""
+
+    out: Path | None = None  # write report.json (and the figures) here
+    figures: bool = True  # with `out`: also the four PNGs and task.gif
+    record: Path | None = None  # write the run into this MCAP file (recording.mcap_recording)
 
 
 def run_demo(
     pattern: Pattern,
-    options: DemoOptions | None = None,
+    *,
+    task: TaskOptions | None = None,
+    robot: RobotOptions | None = None,
+    outputs: OutputOptions | None = None,
     bus_factory: BusFactory | None = None,
 ) -> Report:
     """Run `pattern` in process (no `bus_factory`) or against the robot `bus_factory()` reaches.
 
-    Returns the `Report`; writes report.json (and the figures) only when `options.out` is set.
-    Raises `ConfigError` when the robot cannot be reached or refuses the bricks, or the
+    Returns the `Report`; writes report.json (and the figures) only when `outputs.out` is
+    set. Raises `ConfigError` when the robot cannot be reached or refuses the bricks, or the
     recording cannot be created. A recording that fails later (a full disk, the final
     rename) does not stop the task: `progress` says so at once, the report at the end
-    (`Report.recording`, exit code 1). With `handle_sigint`, Ctrl-C, SIGTERM and SIGHUP
-    from the task's end are held, and take effect once report.json is written, between
-    two output files.
+    (`Report.recording`, exit code 1). `task.stop` cancels the task at its next step; a
+    stop asked for once the task has ended takes effect once report.json is written,
+    between two output files (`Stopped`). No signal handler is installed.
     """
-    options = options or DemoOptions()
-    description = _description(options.robot) if options.robot else load_description()
-    out = prepare_dir(options.out) if options.out is not None else None
-    ending = HeldSignals() if options.handle_sigint else None
+    task = task or TaskOptions()
+    stop = task.stop or StopRequest()
+    task = dataclasses.replace(task, stop=stop)
+    robot = robot or RobotOptions()
+    outputs = outputs or OutputOptions()
+    description = robot.description or load_description()
+    out = prepare_dir(outputs.out) if outputs.out is not None else None
+    phase = stop.phase
     try:
-        report = _run(pattern, options, bus_factory, description, out, ending)
-    except BaseException:
-        if ending is not None:
-            ending.restore()  # the error that ends it is the one to report
-        raise
-    if ending is not None:
-        ending.release()
-    return report
+        return _run(pattern, task, robot, outputs, bus_factory, description, out)
+    finally:
+        stop.phase = phase  # the caller's again (e.g. a view that serves on until Ctrl-C)
 
 
 def _run(
     pattern: Pattern,
-    options: DemoOptions,
+    task: TaskOptions,
+    robot: RobotOptions,
+    outputs: OutputOptions,
     bus_factory: BusFactory | None,
     description: RobotDescription,
     out: Path | None,
-    ending: HeldSignals | None,
 ) -> Report:
-    """`run_demo` inside; `ending` holds the signals from the task's end to its outputs."""
+    """`run_demo` inside: the task with its recording and robot, then the outputs."""
     recording: McapRecording | None = None
+    animation: AnimationFrames | None = None
     with ExitStack() as stack:
-        observers = list(options.observers)
-        animation = None
-        if out is not None and options.figures:
+        observers: list[RunObserver] = []
+        if out is not None and outputs.figures:
             from pickplace.view.animation import AnimationFrames
 
             animation = AnimationFrames(Arm(description))
             observers.append(animation)
-        if options.record is not None:
-            from pickplace.recording.mcap_recording import DemoRecorder, McapRecording
-
-            def on_failure(outcome: RecordingOutcome) -> None:
-                options.progress(f"  {outcome.line()}; the task goes on unrecorded")
-
-            # closed by the stack on every way out, last: the file is complete whatever
-            # happens to the run
-            recording = McapRecording(options.record, description, on_failure)
-            observers.append(DemoRecorder(stack.enter_context(recording)))
-        bus: Bus
-        if bus_factory is None:
-            system = stack.enter_context(
-                InProcessSystem(
-                    description,
-                    options.robot_name,
-                    plant_options=options.plant_options,
-                    speed=options.speed,
-                    controller=options.controller,
-                )
-            )
-            bus, keys = system.bus, system.keys
-        else:
-            bus, keys = stack.enter_context(bus_factory()), Keys(options.robot_name)
-        report = run_task(bus, keys, pattern, description, options, observers, ending)
+        if outputs.record is not None:
+            recording = _open_recording(stack, outputs.record, description, task.progress)
+            observers.append(_recorder_of(recording))
+        bus, keys = _robot_bus(stack, robot, description, bus_factory)
+        report = run_task(bus, keys, pattern, description, task, observers)
     if recording is not None:  # closed now: its outcome is final
         report = dataclasses.replace(report, recording=recording.outcome())
     if out is None:
         return report
     try:
-        # report.json first; a signal held since the task ended, or one that comes while
-        # the figures are drawn, stops them before the next file (none is left half-made)
-        write_outputs(report, out, options.figures, animation, ending)
+        # report.json first; a stop asked for since the task ended stops them before the
+        # next file (none is left half-made)
+        write_outputs(report, out, outputs.figures, animation, task.stop)
     except OutputError as exc:
         if report.recording is not None and report.recording.failed:  # both, in one line
             raise OutputError(f"{exc}; {report.recording.line()}") from None
         raise
     return report
+
+
+def _open_recording(
+    stack: ExitStack, path: Path, description: RobotDescription, say: Callable[[str], None]
+) -> McapRecording:
+    """The run's MCAP recording, closed by `stack` on every way out, last: the file is
+    complete whatever happens to the run."""
+    from pickplace.recording.mcap_recording import McapRecording
+
+    def on_failure(outcome: RecordingOutcome) -> None:
+        say(f"  {outcome.line()}; the task goes on unrecorded")
+
+    recording = McapRecording(path, description, on_failure)
+    stack.enter_context(recording)
+    return recording
+
+
+def _recorder_of(recording: McapRecording) -> RunObserver:
+    """The observer that writes what the planner sees into `recording`."""
+    from pickplace.recording.mcap_recording import DemoRecorder
+
+    return DemoRecorder(recording)
+
+
+def _robot_bus(
+    stack: ExitStack,
+    robot: RobotOptions,
+    description: RobotDescription,
+    bus_factory: BusFactory | None,
+) -> tuple[Bus, Keys]:
+    """The bus to the robot and its keys: a robot started in process, or the one
+    `bus_factory()` reaches; closed by `stack`."""
+    if bus_factory is not None:
+        return stack.enter_context(bus_factory()), Keys(robot.name)
+    system = stack.enter_context(
+        InProcessSystem(
+            description,
+            robot.name,
+            plant_options=robot.plant_options,
+            speed=robot.speed,
+            controller=robot.controller,
+        )
+    )
+    return system.bus, system.keys
 
 
 def _ask_world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
@@ -224,177 +262,207 @@ def _world(bus: Bus, keys: Keys, request: WorldRequest) -> WorldState:
         raise ConfigError(f"the robot did not answer the world request: {exc}") from None
 
 
-@contextmanager
-def _sigint_cancels(runner: TaskRunner, say: Callable[[str], None]) -> Iterator[None]:
-    """While inside, Ctrl-C asks the runner to cancel (a second Ctrl-C raises as usual);
-    SIGTERM and SIGHUP (a `kill`, a closed terminal) stop at once, as a second Ctrl-C does,
-    so the report and the recording are still written."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread
-        return
-
-    def on_interrupt(signum: int, frame: object) -> None:
-        # a flag, not an exception: Ctrl-C must not cut a robot tick or a reply in half
-        say(
-            "  interrupted: canceling, setting any held brick down, resting "
-            "(Ctrl-C again to quit at once)"
-        )
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        runner.request_cancel()
-
-    previous = signal.signal(signal.SIGINT, on_interrupt)
-    try:
-        with terminate_as_interrupt():  # handled where the task loop stops at once
-            yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def run_task(
     bus: Bus,
     keys: Keys,
     pattern: Pattern,
     description: RobotDescription,
-    options: DemoOptions,
+    task: TaskOptions,
     observers: Sequence[RunObserver] = (),
-    ending: HeldSignals | None = None,
 ) -> Report:
     """Run `pattern` against the robot on `bus` and build the report (nothing is written).
 
-    `observers` (besides `options.observers`) see the bricks, every joint state of the log
-    and every transition; `ending`, if given, holds the signals once the task loop ends.
+    Its steps: take the robot, run the task, fetch the world it ended in, build the report.
+    `task.observers`, then `observers`, see the bricks, every joint state of the log and
+    every transition. From the task loop's end on, `task.stop` is in phase
+    SAFE_POINTS_ONLY: nothing may be raised into what follows (the caller puts it back).
     """
-    recorder = Recorder()
-    wall_start = time.perf_counter()
-    say = options.progress
+    run = _TaskRun(bus, keys, pattern, task, [*task.observers, *observers])
     with MotionClient(bus, keys, credential=ClientCredential.new("demo")) as client:
+        runner = run.take_robot(client)
+        run.run(runner)
+        final = run.final_world(runner)
+    return build_report(
+        pattern,
+        description,
+        task.reference,
+        runner,
+        run.recorder,
+        final.bricks if final is not None else None,
+        run.t_end - run.t_start,
+        time.perf_counter() - run.wall_start,
+        tuple(run.interruptions),
+    )
+
+
+class _TaskRun:
+    """One task against the robot on a bus, in the steps `run_task` takes."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        keys: Keys,
+        pattern: Pattern,
+        task: TaskOptions,
+        observers: Sequence[RunObserver],
+    ) -> None:
+        self.bus, self.keys, self.pattern, self.task = bus, keys, pattern, task
+        self.stop = task.stop or StopRequest()
+        self.observers = observers
+        self.say = task.progress
+        self.recorder = Recorder()
+        self.wall_start = time.perf_counter()
+        self.interruptions: list[str] = []  # the port's lines: the robot lost and back
+        # the world as of the last placement: what the report measures if the robot is lost
+        self.last_world: WorldState | None = None
+        self.order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
+        self.t_start = self.t_end = 0.0
+
+    def take_robot(self, client: MotionClient) -> TaskRunner:
+        """Wait for the robot, take it (one planner at a time: RobotInUseError names the
+        holder) and place the bricks; start observing; the runner, already ended if the
+        robot stayed away or a stop signal came meanwhile."""
+        bus, keys, pattern = self.bus, self.keys, self.pattern
         if not client.wait_for_server(SERVER_WAIT):
             raise ConfigError(unreached_message(keys.robot, SERVER_WAIT, bus))
-        interruptions: list[str] = []
-
-        def on_port_event(line: str) -> None:
-            interruptions.append(line)
-            say(f"  {line}")
-
-        port = ClientPort(client, options.reconnect, on_port_event)
+        port = ClientPort(client, self.task.reconnect, self._on_port_event)
         setup = WorldRequest(pattern.start_bricks(), client.client_id, client.credential.secret)
-        # one planner at a time (RobotInUseError names the holder); a robot lost meanwhile
-        # is waited for, and if it stays away the task ends before it began
+        # a robot lost meanwhile is waited for, and if it stays away the task ends before
+        # it began
+        interrupted = ""
         try:
             lost = port.take_robot(lambda: _ask_world(bus, keys, setup))
-            interrupted = ""
-        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM or SIGHUP while taking it
-            lost = ""
-            interrupted = f"{exc} received" if isinstance(exc, Terminated) else "interrupted"
-            say(f"  {interrupted} while taking the robot: stopping")
-        goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
-        t_now = client.last_state.t if client.last_state is not None else 0.0
-        for observer in observers:
-            observer.start(t_now, pattern.start_bricks(), goals)
-
-        def on_state(state: JointState) -> None:
-            if recorder.keep(state):  # observers see exactly the states of the log
-                for observer in observers:
-                    observer.joint_state(state)
-
-        client.add_state_listener(on_state)
-        recorder.recording = True
-        count = len(pattern.bricks)
-        order = {b.name: i + 1 for i, b in enumerate(pattern.bricks)}
-
-        # the world as of the last placement: what the report measures if the robot is lost
-        last_world: list[WorldState] = []
-
-        def progress(transition: Transition, runner: TaskRunner) -> None:
-            if transition.source is TaskState.PLACE and transition.target is TaskState.SELECT:
-                try:
-                    last_world[:] = [_world(bus, keys, WorldRequest())]
-                except ConfigError as exc:
-                    say(f"  no world from the robot after the placement: {exc}")
-            brick = runner.current
-            where = ""
-            if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
-                where = f" brick {order[brick.name]} of {count} ({brick.name})"
-            say(
-                f"  t = {transition.t:6.2f} s  {transition.source.name:>8} -> "
-                f"{transition.target.name:<8}{where}"
-            )
-            if observers:
-                handled = brick.name if where and brick is not None else ""
-                statuses = {name: r.status.value for name, r in runner.records.items()}
-                for observer in observers:
-                    observer.task_state(transition.t, transition.target.value, handled, statuses)
-
+        except KeyboardInterrupt as exc:  # a stop signal while taking it
+            self.stop.phase = Phase.SAFE_POINTS_ONLY  # first: the report is to be written
+            lost, interrupted = "", str(exc) or "interrupted"
+            self.say(f"  {interrupted} while taking the robot: stopping")
+        self._start_observing(client)
         runner = TaskRunner(
             pattern,
             port,
-            MotionSettings(reference=options.reference),
-            max_retries=options.max_retries,
-            on_transition=progress,
+            MotionSettings(reference=self.task.reference),
+            max_retries=self.task.max_retries,
+            on_transition=self._on_transition,
         )
-        say(f"pattern {pattern.name!r}: {count} bricks, robot {keys.robot!r}")
+        self.say(f"pattern {pattern.name!r}: {len(pattern.bricks)} bricks, robot {keys.robot!r}")
         if interrupted:
             runner.stop_now("interrupted")
         elif lost:
             runner.abandon(lost, ErrorCode.SERVER_LOST)
+        return runner
 
-        def on_cancel_request(request: TaskCancelRequest) -> TaskCancelResponse:
-            running = not (runner.finished or runner.canceled)
-            if running:
-                why = f": {request.reason}" if request.reason else ""
-                say(f"  cancel requested over the bus{why}; setting down, resting")
-                runner.request_cancel()
-            return TaskCancelResponse(running, runner.state.value)
+    def _on_port_event(self, line: str) -> None:
+        self.interruptions.append(line)
+        self.say(f"  {line}")
 
-        t_start = runner.port.now()
-        with ExitStack() as running:
-            running.callback(setattr, recorder, "recording", False)
-            running.callback(
-                bus.serve(keys.task_cancel, TaskCancelRequest, on_cancel_request).close
-            )
-            if ending is not None:
-                # held from the loop's end: the task's handlers put these back when it ends
-                ending.hold()
-            if options.handle_sigint:
-                running.enter_context(_sigint_cancels(runner, say))
+    def _start_observing(self, client: MotionClient) -> None:
+        """Tell the observers the task starts; from now on they, and the recorder, see
+        every joint state."""
+        pattern = self.pattern
+        goals = [task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks]
+        t_now = client.last_state.t if client.last_state is not None else 0.0
+        for observer in self.observers:
+            observer.start(t_now, pattern.start_bricks(), goals)
+
+        def on_state(state: JointState) -> None:
+            if self.recorder.keep(state):  # observers see exactly the states of the log
+                for observer in self.observers:
+                    observer.joint_state(state)
+
+        client.add_state_listener(on_state)
+        self.recorder.recording = True
+
+    def _on_transition(self, transition: Transition, runner: TaskRunner) -> None:
+        """Say each transition, and tell the observers; after a placement, keep the world."""
+        if transition.source is TaskState.PLACE and transition.target is TaskState.SELECT:
             try:
+                self.last_world = _world(self.bus, self.keys, WorldRequest())
+            except ConfigError as exc:
+                self.say(f"  no world from the robot after the placement: {exc}")
+        brick = runner.current
+        where = ""
+        if brick is not None and transition.target not in (TaskState.REST, TaskState.FINISHED):
+            where = f" brick {self.order[brick.name]} of {len(self.order)} ({brick.name})"
+        self.say(
+            f"  t = {transition.t:6.2f} s  {transition.source.name:>8} -> "
+            f"{transition.target.name:<8}{where}"
+        )
+        if self.observers:
+            handled = brick.name if where and brick is not None else ""
+            statuses = {name: r.status.value for name, r in runner.records.items()}
+            for observer in self.observers:
+                observer.task_state(transition.t, transition.target.value, handled, statuses)
+
+    def run(self, runner: TaskRunner) -> None:
+        """Step the runner to its end; a cancel over the bus or through `stop` sets down
+        and rests, a stop (or a KeyboardInterrupt: a second signal) ends it at once."""
+        stop = self.stop
+        self.t_start = runner.port.now()
+        with ExitStack() as running:
+            running.callback(setattr, self.recorder, "recording", False)
+            serving = self.bus.serve(
+                self.keys.task_cancel,
+                TaskCancelRequest,
+                lambda request: self._cancel_request(runner, request),
+            )
+            running.callback(serving.close)
+            canceling = False
+            try:
+                stop.phase = Phase.CANCELABLE
                 while not runner.finished:
-                    if options.cancel is not None and options.cancel.is_set():
-                        runner.request_cancel()  # a flag: handled at this step
+                    canceling = self._honour_stop(runner, canceling)
                     runner.step()
+                stop.phase = Phase.SAFE_POINTS_ONLY
             except KeyboardInterrupt as exc:
-                # the second Ctrl-C, SIGTERM or SIGHUP: stop at once, but still report what
-                # was done (the robot aborts our running goal and holds when our client goes)
-                what = f"{exc} received" if isinstance(exc, Terminated) else "interrupted again"
-                say(f"  {what}: stopping now")
+                # plain stores first, so nothing more is raised into the report's making
+                stop.phase = Phase.SAFE_POINTS_ONLY
+                what = str(exc) or "interrupted"
+                self.say(f"  {what}{' again' if canceling else ''}: stopping now")
+                # the robot aborts our running goal and holds when our client goes
                 runner.stop_now("interrupted")
-        t_end = runner.port.now()
-        # without the robot at the end, the bricks are reported where they were after the
-        # last placement (the robot's own world then); None before any placement
-        final: WorldState | None = last_world[0] if last_world else None
+        self.t_end = runner.port.now()
+
+    def _honour_stop(self, runner: TaskRunner, canceling: bool) -> bool:
+        """At a step: a stop asked for ends the task at once; a cancel, once, sets down
+        and rests. Whether a cancel is under way."""
+        stop = self.stop
+        if stop.stop_event.is_set():
+            self.say(f"  {stop.why or 'stop requested'}: stopping now")
+            runner.stop_now("interrupted")
+        elif stop.cancel_event.is_set() and not canceling:
+            self.say(
+                f"  {stop.why or 'cancel requested'}: canceling, setting any held brick "
+                "down, resting"
+            )
+            runner.request_cancel()
+        return canceling or stop.cancel_event.is_set()
+
+    def _cancel_request(self, runner: TaskRunner, request: TaskCancelRequest) -> TaskCancelResponse:
+        """`pickplace cancel`'s request over the bus: cancel as a Ctrl-C does."""
+        running = not (runner.finished or runner.canceled)
+        if running:
+            why = f": {request.reason}" if request.reason else ""
+            self.say(f"  cancel requested over the bus{why}; setting down, resting")
+            runner.request_cancel()
+        return TaskCancelResponse(running, runner.state.value)
+
+    def final_world(self, runner: TaskRunner) -> WorldState | None:
+        """Where the bricks ended: the robot's world now, or (the robot gone) as of the
+        last placement; None before any placement."""
+        final = self.last_world
         if runner.abandoned:
-            say(f"  task ended early: {runner.abandoned}")
+            self.say(f"  task ended early: {runner.abandoned}")
             if runner.abandoned_code is ErrorCode.IN_USE:  # the robot is another's now
-                _note_held_brick(bus, keys, runner)
+                _note_held_brick(self.bus, self.keys, runner)
         else:
             try:
-                final = _world(bus, keys, WorldRequest())
+                final = _world(self.bus, self.keys, WorldRequest())
             except ConfigError as exc:  # the robot went at the very end
-                say(f"  no final world from the robot: {exc}")
-        for observer in observers:
+                self.say(f"  no final world from the robot: {exc}")
+        t_end = self.t_end
+        for observer in self.observers:
             observer.finish(t_end, final.bricks if final is not None else ())
-    wall = time.perf_counter() - wall_start
-    return build_report(
-        pattern,
-        description,
-        options.reference,
-        runner,
-        recorder,
-        final.bricks if final is not None else None,
-        t_end - t_start,
-        wall,
-        tuple(interruptions),
-    )
+        return final
 
 
 def _note_held_brick(bus: Bus, keys: Keys, runner: TaskRunner) -> None:
@@ -468,53 +536,62 @@ def write_outputs(
     out: Path,
     figures: bool = True,
     animation: AnimationFrames | None = None,
-    ending: HeldSignals | None = None,
+    stop: StopRequest | None = None,
 ) -> list[Path]:
     """Write report.json and then the figures (if asked; task.gif with `animation`) into
     `out`; the paths written.
 
     report.json comes first, and at once: a run that ends while the figures are drawn (a
-    signal, a full disk refusing a figure) still leaves its report. With `ending`, a signal
-    held is raised after each file, so none is left half-made.
+    stop asked for, a full disk refusing a figure) still leaves its report. With `stop`,
+    its phase is SAFE_POINTS_ONLY meanwhile, and a stop asked for raises `Stopped` after
+    the file being written, so none is left half-made.
     """
+    stop = stop or StopRequest()
+    phase, stop.phase = stop.phase, Phase.SAFE_POINTS_ONLY
+    try:
+        written = [write_json(out / "report.json", report.to_json())]
+        stop.check()
+        if figures:
+            written += _write_figures(report, out, animation, stop)
+    finally:
+        stop.phase = phase
+    return written
 
-    def stop_if_asked() -> None:
-        if ending is not None:
-            ending.check()
 
-    written = [write_json(out / "report.json", report.to_json())]
-    stop_if_asked()
-    if figures:
-        from pickplace.view.figures import joint_figure, scene_figure, torque_figure
-        from pickplace.view.statechart_figure import statechart_figure
+def _write_figures(
+    report: Report, out: Path, animation: AnimationFrames | None, stop: StopRequest
+) -> list[Path]:
+    """The four PNGs, then task.gif (with `animation`); `stop` checked after each."""
+    from pickplace.view.figures import joint_figure, scene_figure, torque_figure
+    from pickplace.view.statechart_figure import statechart_figure
 
-        log, name = report.log, report.pattern
-        events = [
-            (tr.t, tr.target.name) for tr in report.transitions if tr.target is not TaskState.SELECT
-        ]
-        q_end = log.q[-1] if len(log.t) else report.description.rest_q
-        scene = scene_figure(
-            Arm(report.description),
-            q_end,
-            report.final_bricks,
-            report.goal_bricks,
-            f"{name}: end of the task",
-        )
-        drawn = (
-            ("joints.png", lambda: joint_figure(log, events, f"Joint angles: {name}")),
-            ("torques.png", lambda: torque_figure(log, events, f"Torques: {name}")),
-            ("scene.png", lambda: scene),
-            ("statechart.png", statechart_figure),
-        )
-        for file_name, figure in drawn:
-            written.append(write_png(out / file_name, figure()))
-            stop_if_asked()
-        if animation is not None:
-            from pickplace.view.animation import write_animation
+    log, name = report.log, report.pattern
+    events = [
+        (tr.t, tr.target.name) for tr in report.transitions if tr.target is not TaskState.SELECT
+    ]
+    q_end = log.q[-1] if len(log.t) else report.description.rest_q
+    scene = scene_figure(
+        Arm(report.description),
+        q_end,
+        report.final_bricks,
+        report.goal_bricks,
+        f"{name}: end of the task",
+    )
+    drawn = (
+        ("joints.png", lambda: joint_figure(log, events, f"Joint angles: {name}")),
+        ("torques.png", lambda: torque_figure(log, events, f"Torques: {name}")),
+        ("scene.png", lambda: scene),
+        ("statechart.png", statechart_figure),
+    )
+    written = []
+    for file_name, figure in drawn:
+        written.append(write_png(out / file_name, figure()))
+        stop.check()
+    if animation is not None:
+        from pickplace.view.animation import write_animation
 
-            arm = Arm(report.description)
-            path = out / "task.gif"
-            written.append(
-                write_animation(animation.frames, animation.goals, arm, path, report.pattern)
-            )
+        arm = Arm(report.description)
+        path = out / "task.gif"
+        written.append(write_animation(animation.frames, animation.goals, arm, path, name))
+        stop.check()
     return written

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from pickplace.comm.endpoint import check_scheduler
 from pickplace.errors import ConfigError, PickPlaceError
-from pickplace.run.termination import ignore_stop_signals, stop_signals_held
 from pickplace.sweep.runs import Progress, SweepConfig, run_chunk
 
 Rows = list[dict[str, Any]]
@@ -24,6 +26,7 @@ class SweepFailedError(PickPlaceError):
 
 
 DASK_CONNECT_TIMEOUT = 10.0  # [s] wall to reach the scheduler
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # all a user stops a sweep with
 
 
 def serial(config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress) -> Rows:
@@ -55,9 +58,9 @@ class ProcessPool:
             # the pool starts its resource tracker and its workers here, with the signals a
             # user stops a sweep with held back until the workers ignore them (an interrupt
             # meanwhile comes on leaving, and stops them below)
-            with stop_signals_held():
+            with _stop_signals_blocked():
                 pool = concurrent.futures.ProcessPoolExecutor(
-                    self.jobs, mp_context=context, initializer=ignore_stop_signals
+                    self.jobs, mp_context=context, initializer=_leave_stop_signals_to_parent
                 )
                 futures = {pool.submit(run_chunk, config, chunk): chunk for chunk in chunks}
             for future in concurrent.futures.as_completed(futures):
@@ -121,3 +124,36 @@ def _stop(pool: concurrent.futures.ProcessPoolExecutor) -> None:
     for process in workers:
         process.kill()
     pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextmanager
+def _stop_signals_blocked() -> Iterator[None]:
+    """While inside, this thread holds back (blocks) the stop signals; what arrives meanwhile
+    is delivered on leaving, to whatever handler the caller has (none is set here).
+
+    The processes the pool starts meanwhile are born with them blocked, so none dies of one
+    that reaches the whole process group (a terminal's hang-up) before it has set its own
+    dispositions: the workers, and multiprocessing's resource tracker, which ignores Ctrl-C
+    and SIGTERM but not SIGHUP (killed by one, it is started again with warnings and
+    tracebacks on stderr). Only this, a mask and not a handler, touches the caller's
+    process, and only for the pool's start.
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # not POSIX: nothing to hold back
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _leave_stop_signals_to_parent() -> None:
+    """A worker's first act: ignore the stop signals, then let them through again. The
+    parent stops its workers itself (`_stop`), also when a signal reaches the whole group;
+    a worker that died of one would break the pool and print a traceback. This is the
+    worker's own process, which the sweep started: the caller's handlers are not touched."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
