@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_faults import finish, spawn
+from nodes_helpers import loopback_endpoint
+from test_faults import finish, spawn, start_robot
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 __all__ = ["spawn"]  # the fixture, used by name
@@ -78,6 +79,33 @@ def test_kill_or_hangup_cancels_as_ctrl_c_does_and_writes_report_and_recording(
     # it says what it got: this was the only signal, not a second Ctrl-C
     assert f"{signal.Signals(signum).name} received: canceling" in demo.output()
     assert "again" not in demo.output() and "stopping now" not in demo.output()
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"]
+)
+def test_a_stop_signal_to_a_connected_demo_leaves_the_robot_holding_nothing(
+    spawn, tmp_path: Path, signum: int
+) -> None:
+    """`demo --connect` to a real `pickplace robot` process: a stop signal with a brick in
+    hand ends the demo as Ctrl-C does (set down, rest, exit 130, report.json), and the
+    robot, still running, then holds no brick."""
+    endpoint = loopback_endpoint()
+    robot = start_robot(spawn, endpoint)
+    out = tmp_path / "out"
+    demo = spawn("demo", "demo", "--connect", endpoint, "--no-figures", "--out", str(out))
+    demo.wait_for_output("PICK -> PLACE")  # the first brick is in hand
+    demo.popen.send_signal(signum)
+    code, report = finish(demo)
+    assert code == 130, demo.errors()
+    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
+    assert_set_down_and_rested(report)
+    status = spawn("status", "status", "--connect", endpoint)
+    assert status.popen.wait(timeout=60.0) == 0, status.errors()
+    assert "holding brick: none" in status.output(), status.output()
+    assert robot.popen.poll() is None  # the robot was not stopped by the demo's signal
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
