@@ -13,7 +13,6 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import pytest
 from nodes_helpers import free_port, loopback_endpoint, zenoh_peer
@@ -21,7 +20,7 @@ from nodes_helpers import free_port, loopback_endpoint, zenoh_peer
 from pickplace.comm.bus import Bus, BusError, Keys, RequestRefusedError, key_matches
 from pickplace.comm.codec import decode
 from pickplace.comm.local_bus import LocalBus
-from pickplace.comm.messages import ErrorReply, MessageError
+from pickplace.comm.messages import ErrorReply, Message, MessageError
 from pickplace.comm.zenoh_bus import ZenohBus, ZenohOptions
 from pickplace.errors import ConfigError
 
@@ -29,15 +28,13 @@ WAIT = 10.0  # [s] deadline of the waits below (they end far sooner)
 PING = "ping"
 
 
-@dataclass(frozen=True)
-class Text:
-    """A test message: any frozen dataclass of plain values travels on the bus."""
+class Text(Message):
+    """A test message: any Message of plain values travels on the bus."""
 
     data: str
 
 
-@dataclass(frozen=True)
-class Number:
+class Number(Message):
     """A second test message type."""
 
     value: float

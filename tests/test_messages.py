@@ -7,15 +7,11 @@ derandomized with a fixed number of examples, so every run tries the same inputs
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import functools
 import json
 import math
-import types
-import typing
-from dataclasses import dataclass
 
+import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -34,6 +30,7 @@ from pickplace.comm.messages import (
     GripAction,
     GripGoal,
     JointState,
+    Message,
     MessageError,
     MoveToGoal,
     ReferenceMode,
@@ -45,9 +42,8 @@ from pickplace.errors import PickPlaceError
 from pickplace.model.reference_kind import ReferenceKind
 
 
-@dataclass(frozen=True)
-class Tick:
-    """The smallest message: one float (the codec takes any frozen dataclass of plain values)."""
+class Tick(Message):
+    """The smallest message: one float (the codec takes any Message of plain values)."""
 
     t: float  # [s]
 
@@ -61,7 +57,7 @@ FUZZ = settings(
 )
 TYPES = list(MESSAGE_TYPES.values())
 TYPE_IDS = list(MESSAGE_TYPES)
-FIELD_NAMES = sorted({f.name for cls in TYPES for f in dataclasses.fields(cls)})
+FIELD_NAMES = sorted({f.name for cls in TYPES for f in msgspec.structs.fields(cls)})
 ENUMS = (ActionName, CancelCode, ErrorCode, GoalStatus, GripAction, ReferenceKind, ReferenceMode)
 ENUM_VALUES = sorted({member.value for e in ENUMS for member in e})
 
@@ -69,35 +65,31 @@ ENUM_VALUES = sorted({member.value for e in ENUMS for member in e})
 # -- strategies ---------------------------------------------------------------------------
 
 
-def _strategy(kind, length: int | None, bound: float | None = None) -> st.SearchStrategy:
+def _strategy(kind: msgspec.inspect.Type) -> st.SearchStrategy:
     """Valid values of one field type (finite floats within the field's bound if it has
-    one, bounded strings, right lengths)."""
-    if kind is float:
-        if bound is not None:
-            return st.floats(min_value=-bound, max_value=bound)
+    one, bounded strings, right lengths), read from the type and its msgspec Meta."""
+    if isinstance(kind, msgspec.inspect.FloatType):
+        if kind.ge is not None:
+            return st.floats(min_value=kind.ge, max_value=kind.le)
         return st.floats(allow_nan=False, allow_infinity=False)
-    if kind is bool:
+    if isinstance(kind, msgspec.inspect.BoolType):
         return st.booleans()
-    if kind is int:
+    if isinstance(kind, msgspec.inspect.IntType):
         return st.integers(min_value=-(2**63), max_value=2**63)
-    if kind is str:
+    if isinstance(kind, msgspec.inspect.StrType):
         return st.text(max_size=12)
-    if isinstance(kind, type) and issubclass(kind, enum.Enum):
-        return st.sampled_from(list(kind))
-    if dataclasses.is_dataclass(kind):
-        return valid_messages(kind)
-    origin = typing.get_origin(kind)
-    if origin in (typing.Union, types.UnionType):
-        return st.one_of(
-            [
-                st.none() if a is type(None) else _strategy(a, length, bound)
-                for a in typing.get_args(kind)
-            ]
-        )
-    if origin is tuple:
-        item = _strategy(typing.get_args(kind)[0], None, bound)
-        if length is not None:
-            return st.tuples(*[item] * length)
+    if isinstance(kind, msgspec.inspect.EnumType):
+        return st.sampled_from(list(kind.cls))
+    if isinstance(kind, msgspec.inspect.StructType):
+        return valid_messages(kind.cls)
+    if isinstance(kind, msgspec.inspect.NoneType):
+        return st.none()
+    if isinstance(kind, msgspec.inspect.UnionType):
+        return st.one_of([_strategy(option) for option in kind.types])
+    if isinstance(kind, msgspec.inspect.VarTupleType):
+        item = _strategy(kind.item_type)
+        if kind.min_length is not None and kind.min_length == kind.max_length:
+            return st.tuples(*[item] * kind.min_length)
         return st.lists(item, max_size=3).map(tuple)
     raise AssertionError(f"no strategy for {kind!r}")
 
@@ -105,14 +97,8 @@ def _strategy(kind, length: int | None, bound: float | None = None) -> st.Search
 @functools.cache
 def valid_messages(cls: type) -> st.SearchStrategy:
     """Messages of `cls` with every field drawn valid."""
-    hints = typing.get_type_hints(cls)
-    return st.builds(
-        cls,
-        **{
-            f.name: _strategy(hints[f.name], f.metadata.get("length"), f.metadata.get("bound"))
-            for f in dataclasses.fields(cls)
-        },
-    )
+    fields = msgspec.inspect.type_info(cls).fields
+    return st.builds(cls, **{f.name: _strategy(f.type) for f in fields})
 
 
 def _json_text(value) -> str:
@@ -213,7 +199,7 @@ def test_a_valid_message_with_one_field_corrupted_is_valid_or_refused(data) -> N
     message = data.draw(any_valid_message)
     cls = type(message)
     body = json.loads(encode(message))
-    name = data.draw(st.sampled_from([f.name for f in dataclasses.fields(cls)]))
+    name = data.draw(st.sampled_from([f.name for f in msgspec.structs.fields(cls)]))
     body[name] = data.draw(json_values)
     decoded = decode_or_refuse(_json_text(body).encode(), cls)
     if decoded is not None:
@@ -362,5 +348,5 @@ def test_as_vector_validates() -> None:
 
 def test_messages_are_frozen() -> None:
     state = decode(encode(Feedback("g", 1.0, 0.0, (0.0,) * 6)), Feedback)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError, match="immutable"):
         state.t = 2.0  # type: ignore[misc]

@@ -25,7 +25,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 M = TypeVar("M")  # a message type
 
-Message = Any  # a frozen dataclass from `pickplace.comm.messages`
+Message = Any  # a frozen msgspec Struct from `pickplace.comm.messages`
 
 
 class BusError(PickPlaceError):

@@ -1,10 +1,10 @@
 """`Bus` in one process: the message objects themselves, handed over inline and in order.
 
-Nothing is encoded: messages are frozen dataclasses of plain values, so every subscriber can
-share one object. A request meets the same field checks as over Zenoh (`codec.check`, on the
-object, no JSON), so a server sees the same requests on both buses. A waiter drives the
-registered spinners (the robot's tick), so a run is deterministic and goes as fast as the
-simulation.
+Nothing is delivered encoded: messages are frozen msgspec Structs of plain values, so every
+subscriber can share one object. A request meets the same field checks as over Zenoh
+(`codec.check`: encoded and read back, it must come back equal), so a server sees the same
+requests on both buses. A waiter drives the registered spinners (the robot's tick), so a run
+is deterministic and goes as fast as the simulation.
 """
 
 from __future__ import annotations

@@ -1,23 +1,30 @@
 """Typed, immutable messages between the nodes (their encoding is in `pickplace.comm.codec`).
 
-Every message is a frozen dataclass whose fields are plain values (float, int, bool, str,
-enums, tuples of floats, nested messages), so a message never shares a mutable array and
-the in-process bus can hand the same object to every subscriber.
+Every message is a frozen msgspec Struct whose fields are plain values (float, int, bool,
+str, enums, tuples of floats, nested messages), so a message never shares a mutable array
+and the in-process bus can hand the same object to every subscriber.
+
+The field types say what decoding accepts: msgspec checks each value's type and the
+`msgspec.Meta` constraints below (every string at most MAX_TEXT characters, every vector
+its length, a joint state's values within bounds far beyond any arm), and refuses a field
+a message does not have. Every float decoded is finite: JSON has no NaN or infinity, and
+msgspec refuses a number beyond the float range. Building a message checks nothing, so a
+malformed one can be built; it is refused where it would cross (`codec.check`, `decode`).
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 
 from pickplace.errors import PickPlaceError
-from pickplace.model.brick import Brick
+from pickplace.model.brick import Brick, Position
 from pickplace.model.reference_kind import ReferenceKind
-
-MAX_TEXT = 1024  # [characters] longest string field
+from pickplace.text import MAX_TEXT
 
 
 class MessageError(PickPlaceError):
@@ -32,25 +39,24 @@ MAX_SPEED = 1e4
 MAX_TORQUE = 1e6
 MAX_TIME = 1e9  # 31 years simulated
 MAX_LEASE_TERM = 86400.0  # [s] wall
+JOINTS = 6  # values in a joint vector, one a joint
 
+# Every numeric range is symmetric, +-bound: the codec words a value outside one as
+# "beyond +-bound".
+StateTime = Annotated[float, Meta(ge=-MAX_TIME, le=MAX_TIME)]  # [s]
+JointAngle = Annotated[float, Meta(ge=-MAX_ANGLE, le=MAX_ANGLE)]  # [rad]
+JointSpeed = Annotated[float, Meta(ge=-MAX_SPEED, le=MAX_SPEED)]  # [rad/s]
+JointTorque = Annotated[float, Meta(ge=-MAX_TORQUE, le=MAX_TORQUE)]  # [N m]
+LeaseTerm = Annotated[float, Meta(ge=-MAX_LEASE_TERM, le=MAX_LEASE_TERM)]  # [s] wall
 
-def vector(length: int, bound: float | None = None) -> Any:
-    """Field metadata for a tuple of `length` finite floats (each within +-`bound` when
-    decoded, if given)."""
-    return field(metadata={"length": length, "bound": bound})
-
-
-def bounded(bound: float, default: float | None = None) -> Any:
-    """Field metadata for a float within +-`bound` when decoded (required unless it has a
-    `default`)."""
-    if default is None:
-        return field(metadata={"bound": bound})
-    return field(default=default, metadata={"bound": bound})
-
-
-def optional_vector(length: int) -> Any:
-    """Field metadata for an optional tuple of `length` finite floats, default None."""
-    return field(default=None, metadata={"length": length})
+_SIX = Meta(min_length=JOINTS, max_length=JOINTS)
+JointVector = Annotated[tuple[float, ...], _SIX]  # (6,) any finite values
+JointAngles = Annotated[tuple[JointAngle, ...], _SIX]  # [rad] (6,)
+JointSpeeds = Annotated[tuple[JointSpeed, ...], _SIX]  # [rad/s] (6,)
+JointTorques = Annotated[tuple[JointTorque, ...], _SIX]  # [N m] (6,)
+JointFlags = Annotated[tuple[bool, ...], _SIX]  # (6,)
+Pose = Annotated[tuple[float, ...], Meta(min_length=16, max_length=16)]  # (16,) a 4x4, row-major
+Text = Annotated[str, Meta(max_length=MAX_TEXT)]  # at most MAX_TEXT characters
 
 
 def as_vector(values: Any, length: int) -> tuple[float, ...]:
@@ -59,6 +65,16 @@ def as_vector(values: Any, length: int) -> tuple[float, ...]:
     if array.shape != (length,) or not np.all(np.isfinite(array)):
         raise MessageError(f"expected {length} finite numbers, got {values!r}")
     return tuple(float(x) for x in array)
+
+
+class Message(msgspec.Struct, frozen=True, tag=True, forbid_unknown_fields=True):
+    """Base of every message: on the wire an object tagged `"type": <class name>` (what the
+    `Goal` union is told apart by), and a field it does not have is refused.
+
+    A packet's top and a union's member must carry the tag; a message nested where its field
+    takes one type only may leave it out (msgspec checks it when there). Each message says
+    `frozen=True` again: subclasses inherit it, but type checkers look for it there.
+    """
 
 
 # -- enums --------------------------------------------------------------------------------
@@ -138,211 +154,191 @@ class LeaseAction(enum.Enum):
 # -- robot topics -------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class JointState:
+class JointState(Message, frozen=True):
     """Published by the robot every tick."""
 
-    t: float = bounded(MAX_TIME)  # [s] simulated time
-    q: tuple[float, ...] = vector(6, MAX_ANGLE)  # [rad]
-    qd: tuple[float, ...] = vector(6, MAX_SPEED)  # [rad/s]
-    q_ref: tuple[float, ...] = vector(6, MAX_ANGLE)  # [rad] the controller's reference this tick
-    tau: tuple[float, ...] = vector(6, MAX_TORQUE)  # [N m] torque commanded over the tick
-    saturated: tuple[bool, ...] = vector(6)  # joints clipped during that tick
-    held: str = ""  # name of the brick in the gripper, "" for none
+    t: StateTime  # [s] simulated time
+    q: JointAngles  # [rad] (6,)
+    qd: JointSpeeds  # [rad/s] (6,)
+    q_ref: JointAngles  # [rad] (6,) the controller's reference this tick
+    tau: JointTorques  # [N m] (6,) torque commanded over the tick
+    saturated: JointFlags  # (6,) joints clipped during that tick
+    held: Text = ""  # name of the brick in the gripper, "" for none
     grip_seq: int = 0  # sequence number of the last gripper command carried out
-    fault: str = ""  # why the simulation stopped the arm this tick; "" while it runs normally
-    instance: str = ""  # the robot process's id, new at every start: a restart changes it
+    fault: Text = ""  # why the simulation stopped the arm this tick; "" while it runs normally
+    instance: Text = ""  # the robot process's id, new at every start: a restart changes it
 
 
-@dataclass(frozen=True)
-class JointCommand:
+class JointCommand(Message, frozen=True):
     """Where the robot's controller should take the arm."""
 
     mode: ReferenceMode
     reference: ReferenceKind
-    q: tuple[float, ...] = vector(6)  # [rad] target (ignored for HOLD)
+    q: JointVector  # [rad] (6,) target (ignored for HOLD)
 
 
-@dataclass(frozen=True)
-class GripCommand:
+class GripCommand(Message, frozen=True):
     """Close (attach the brick under the ee) or open (release it where it is)."""
 
     seq: int  # increasing; echoed in JointState.grip_seq once carried out
     action: GripAction
 
 
-@dataclass(frozen=True)
-class WorldState:
+class WorldState(Message, frozen=True):
     """Every brick the robot knows about."""
 
-    bricks: tuple[Brick, ...]
-    held: str = ""
+    bricks: tuple[Brick, ...]  # (n,)
+    held: Text = ""  # name of the brick in the gripper, "" for none
 
 
-@dataclass(frozen=True)
-class WorldRequest:
+class WorldRequest(Message, frozen=True):
     """Ask for the world; with `bricks`, replace it first (the planner's set-up)."""
 
-    bricks: tuple[Brick, ...] | None = None
-    client_id: str = ""  # who asks: replacing the bricks takes the robot's lease
-    secret: str = ""  # proves `client_id` (see `pickplace.comm.credential`)
+    bricks: tuple[Brick, ...] | None = None  # (n,) the new world, or None to keep it
+    client_id: Text = ""  # who asks: replacing the bricks takes the robot's lease
+    secret: Text = ""  # proves `client_id` (see `pickplace.comm.credential`)
 
 
 # -- action goals, feedback, results ------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class MoveToGoal:
+class MoveToGoal(Message, frozen=True):
     """Move the end effector to a position with the tool pointing down and a yaw, or a pose."""
 
     tolerance: float  # [m] success when the ee is this close to the target
     timeout: float  # [s] simulated time before the goal aborts
     reference: ReferenceKind = ReferenceKind.STEP
-    position: tuple[float, ...] | None = optional_vector(3)  # [m] with `yaw`
+    position: Position | None = None  # [m] (3,) with `yaw`
     yaw: float = 0.0  # [rad] about z of the tool-down orientation
-    pose: tuple[float, ...] | None = optional_vector(16)  # row-major 4x4, instead of position
+    pose: Pose | None = None  # (16,) row-major 4x4 transform, [m] translation; not with position
 
 
-@dataclass(frozen=True)
-class GripGoal:
+class GripGoal(Message, frozen=True):
     """Close or open the gripper."""
 
     action: GripAction
     timeout: float = 1.0  # [s] simulated
 
 
-@dataclass(frozen=True)
-class RestGoal:
+class RestGoal(Message, frozen=True):
     """Return to the rest configuration."""
 
     timeout: float = 10.0  # [s] simulated
     reference: ReferenceKind = ReferenceKind.STEP
 
 
-Goal = Union[MoveToGoal, GripGoal, RestGoal]  # noqa: UP007 (the codec reads this at run time)
+Goal = MoveToGoal | GripGoal | RestGoal  # a tagged union: decoding picks by "type"
 
 
-@dataclass(frozen=True)
-class GoalRequest:
+class GoalRequest(Message, frozen=True):
     """Client to server: run this goal; the client makes the id (a UUID4 hex)."""
 
-    goal_id: str
-    client_id: str
+    goal_id: Text
+    client_id: Text
     goal: Goal
-    secret: str = ""  # proves `client_id` (see `pickplace.comm.credential`)
+    secret: Text = ""  # proves `client_id` (see `pickplace.comm.credential`)
 
 
-@dataclass(frozen=True)
-class GoalResponse:
+class GoalResponse(Message, frozen=True):
     """Server to client: accepted, or rejected with a code and reason."""
 
-    goal_id: str
+    goal_id: Text
     accepted: bool
     code: ErrorCode
-    reason: str
+    reason: Text
 
 
-@dataclass(frozen=True)
-class Feedback:
+class Feedback(Message, frozen=True):
     """Progress of the running goal, every tick."""
 
-    goal_id: str
+    goal_id: Text
     t: float  # [s] simulated
     distance: float  # [m] ee to target (0 for grip)
-    q: tuple[float, ...] = vector(6)  # [rad]
+    q: JointVector  # [rad] (6,)
 
 
-@dataclass(frozen=True)
-class Result:
+class Result(Message, frozen=True):
     """The one terminal outcome of a goal."""
 
-    goal_id: str
+    goal_id: Text
     status: GoalStatus
     code: ErrorCode
-    message: str
+    message: Text
     final_error: float  # [m] ee distance from the target at the end (0 for grip)
     duration: float  # [s] simulated, from acceptance to the end
 
 
-@dataclass(frozen=True)
-class CancelRequest:
+class CancelRequest(Message, frozen=True):
     """Client to server: cancel a goal by id (only the client that sent it may)."""
 
-    goal_id: str
-    client_id: str = ""
-    secret: str = ""  # proves `client_id`
+    goal_id: Text
+    client_id: Text = ""
+    secret: Text = ""  # proves `client_id`
 
 
-@dataclass(frozen=True)
-class CancelResponse:
+class CancelResponse(Message, frozen=True):
     """Server to client: ROS 2 cancel codes."""
 
-    goal_id: str
+    goal_id: Text
     code: CancelCode
 
 
-@dataclass(frozen=True)
-class ResultRequest:
+class ResultRequest(Message, frozen=True):
     """Client to server: fetch a goal's result (late fetch)."""
 
-    goal_id: str
+    goal_id: Text
 
 
-@dataclass(frozen=True)
-class ResultResponse:
+class ResultResponse(Message, frozen=True):
     """The result if the server still holds it; `known` false for an unknown or expired id."""
 
-    goal_id: str
+    goal_id: Text
     known: bool
     result: Result | None = None
 
 
-@dataclass(frozen=True)
-class TaskCancelRequest:
+class TaskCancelRequest(Message, frozen=True):
     """Anyone to the planner: stop the task (set any held brick down, then rest)."""
 
-    reason: str = ""
+    reason: Text = ""
 
 
-@dataclass(frozen=True)
-class TaskCancelResponse:
+class TaskCancelResponse(Message, frozen=True):
     """The planner's answer: whether a task was running to cancel, and its state then."""
 
     accepted: bool
-    state: str
+    state: Text
 
 
-@dataclass(frozen=True)
-class LeaseRequest:
+class LeaseRequest(Message, frozen=True):
     """Planner to robot: take, renew (take again) or give back the lease."""
 
-    client_id: str
+    client_id: Text
     action: LeaseAction = LeaseAction.ACQUIRE
-    secret: str = ""  # proves `client_id`
+    secret: Text = ""  # proves `client_id`
 
 
-@dataclass(frozen=True)
-class LeaseResponse:
+class LeaseResponse(Message, frozen=True):
     """Whether the asker holds the lease now; `holder` is who does ("" for nobody)."""
 
     granted: bool
-    holder: str
+    holder: Text
     # [s] wall: the lease ends unless renewed within this (a day at most: a peer's 1e308
     # overflowed the renewal thread's wait)
-    term: float = bounded(MAX_LEASE_TERM, default=0.0)
-    reason: str = ""  # why not granted, when it is not someone else's
+    term: LeaseTerm = 0.0
+    reason: Text = ""  # why not granted, when it is not someone else's
     grant: int = 0  # this robot's count of leases granted, this one included (0: none)
-    instance: str = ""  # the robot process that granted it (JointState.instance)
+    instance: Text = ""  # the robot process that granted it (JointState.instance)
 
 
-@dataclass(frozen=True)
-class ErrorReply:
+class ErrorReply(Message, frozen=True):
     """Answer to a request that could not be decoded."""
 
-    message: str
+    message: Text
 
 
-MESSAGE_TYPES: dict[str, type] = {
+# every message type by its tag (its class name), the ones nested in others included
+MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
     cls.__name__: cls
     for cls in (
         JointState,

@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from typing import Annotated
 
+import msgspec
 import numpy as np
 
+from pickplace.text import MAX_TEXT
 
-@dataclass(frozen=True)
-class Brick:
-    """A cube of edge `size` at `position`, turned `yaw` about z."""
+# [m] (3,) x, y, z: decoding refuses any other length
+Position = Annotated[tuple[float, ...], msgspec.Meta(min_length=3, max_length=3)]
 
-    name: str
+
+class Brick(msgspec.Struct, frozen=True, tag=True, forbid_unknown_fields=True):
+    """A cube of edge `size` at `position`, turned `yaw` about z.
+
+    A frozen msgspec Struct because it travels in the world messages: on the wire it is an
+    object tagged `"type": "Brick"`, and decoding checks the constraints below (a change of
+    brick is `msgspec.structs.replace`).
+    """
+
+    name: Annotated[str, msgspec.Meta(max_length=MAX_TEXT)]  # at most MAX_TEXT characters
     size: float  # [m] edge
     yaw: float  # [rad] about z
-    position: tuple[float, ...] = field(metadata={"length": 3})  # [m] centre, base frame
+    position: Position  # [m] (3,) centre, base frame
 
 
 def cube_edges(size: float) -> np.ndarray:

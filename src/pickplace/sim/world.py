@@ -9,9 +9,10 @@ down onto whatever supports it (the table or a brick), keeping its x, y and the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
+from msgspec.structs import replace
 
 from pickplace.model.brick import Brick
 
