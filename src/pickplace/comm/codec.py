@@ -11,17 +11,20 @@ the bus passes the frozen message objects themselves and nothing is encoded.
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
 
-from pickplace.comm.messages import MESSAGE_TYPES, MessageError
+from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
+from pickplace.comm.messages import MESSAGE_TYPES, MessageError, WorldRequest, WorldState
+from pickplace.model.brick import Brick
 
 VERSION = 1
 MAX_BYTES = 65536  # larger packets are refused before parsing
+MAX_BRICKS = 100  # bricks in one world: what the robot takes, so that it fits one message
 
 M = TypeVar("M")
 
@@ -30,6 +33,9 @@ _TAGGED = b'{"type":'  # how msgspec starts a message (a tagged Struct): its tag
 # msgspec's words for a value outside a Meta range (every range of a message is +-bound)
 _RANGE = re.compile(r"Expected `float` [<>]=? (\S+)")
 _INDEX = re.compile(r"\[\d+\]$")  # a vector's element at the end of a path
+# The longest repr a float has (24 characters): where the robot reports a brick after moving
+# it, every coordinate can take that many, so world sizes are bounded with it.
+_LONGEST_FLOAT = -2.2250738585072014e-308
 
 
 def _plain(value: Any) -> Any:
@@ -102,6 +108,30 @@ def check(message: Any) -> None:
         sent, received = getattr(message, name), getattr(decoded, name)
         if sent != received:
             raise MessageError(f"{kind.__name__}.{name}: {sent!r} is read back as {received!r}")
+
+
+def world_size_problem(names: Sequence[str]) -> str | None:
+    """Why a world of bricks named `names` could not travel in one message (None if it can).
+
+    A planner sends every brick to the robot in one WorldRequest and reads them back in one
+    WorldState (then with full-precision positions and a held brick): there must be at most
+    MAX_BRICKS, and both messages must fit in MAX_BYTES. Their size is the encoded size with
+    every number at its longest, the longest client id a robot accepts and its secret.
+    """
+    if len(names) > MAX_BRICKS:  # what the robot takes in one world
+        return f"{len(names)} bricks, the robot takes at most {MAX_BRICKS}"
+    w = _LONGEST_FLOAT
+    worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
+    longest = max(names, key=len, default="")
+    request = WorldRequest(worst, "x" * MAX_ID_LENGTH, "0" * 2 * SECRET_BYTES)
+    size = max(len(encode(request)), len(encode(WorldState(worst, held=longest))))
+    if size <= MAX_BYTES:
+        return None
+    fit = int(len(names) * MAX_BYTES / size)
+    return (
+        f"{len(names)} bricks need a world message of up to {size} bytes, more than the "
+        f"{MAX_BYTES} one message carries (about {fit} bricks with these names fit)"
+    )
 
 
 def _members(data: bytes) -> dict[str, msgspec.Raw]:

@@ -14,6 +14,7 @@ from collections import deque
 
 import numpy as np
 
+from pickplace.comm.codec import MAX_BRICKS
 from pickplace.comm.messages import (
     GripAction,
     GripCommand,
@@ -34,7 +35,6 @@ from pickplace.text import printable
 
 log = logging.getLogger(__name__)
 MAX_REFUSALS = 100  # refused commands remembered (newest kept)
-MAX_BRICKS = 100  # bricks in one world
 MAX_BRICK_SIZE = 0.2  # [m] edge; the gripper takes 5 cm cubes
 MAX_REACH = 1.5  # [m] |x|, |y| and z of a brick centre (the arm spans under 1 m)
 ZEROS = (0.0,) * 6  # [rad] the ignored target of a HOLD

@@ -27,25 +27,19 @@ from typing import Any
 
 import numpy as np
 
-from pickplace.comm.codec import MAX_BYTES, encode
-from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
-from pickplace.comm.messages import WorldRequest, WorldState
+from pickplace.comm.codec import world_size_problem
 from pickplace.errors import ConfigError, UnreachableError
 from pickplace.files import load_toml, path_status
 from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.ik import tool_down_pose
 from pickplace.model.loader import load_arm
-from pickplace.nodes.robot import MAX_BRICKS
 from pickplace.sim.world import boxes_overlap, footprints_overlap, grasp_position
 from pickplace.text import printable
 
 SUPPORT_TOLERANCE = 1e-6  # [m] a face this close to another counts as resting on it
 CLEARANCE_MARGIN = 0.03  # [m] travel height above the tallest brick top plus a brick
 MAX_NAME = 64  # [characters] pattern and brick names: they go into messages and reports
-# The longest repr a float has (24 characters): where the robot reports a brick after moving
-# it, every coordinate can take that many, so message sizes are bounded with it.
-_LONGEST_FLOAT = -2.2250738585072014e-308
 _TOP_KEYS = ("name", "brick_size", "brick")
 _BRICK_KEYS = ("name", "from", "to")
 
@@ -196,7 +190,7 @@ def parse_pattern(
         starts[brick_name] = _pose(entry["from"], f"{where}: from")
         goals[brick_name] = _pose(entry["to"], f"{where}: to")
 
-    _check_message_size(names, source)  # before the replay, which is quadratic in bricks
+    _check_world_size(names, source)  # before the replay, which is quadratic in bricks
     depends = _replay(names, starts, goals, size, source)
     top = max(p[2] for p in (*starts.values(), *goals.values())) + 0.5 * size
     travel = top + size + CLEARANCE_MARGIN
@@ -207,28 +201,12 @@ def parse_pattern(
     return Pattern(name, size, bricks, travel, source)
 
 
-def _check_message_size(names: list[str], source: str) -> None:
-    """Refuse a pattern whose world request or world state could not travel in one message.
-
-    The planner sends every brick to the robot in one WorldRequest and reads them back in
-    one WorldState (then with full-precision positions and a held brick): both must fit in
-    MAX_BYTES, or the demo would fail only after its set-up. The size is the encoded size
-    of those messages with every number at its longest.
-    """
-    if len(names) > MAX_BRICKS:  # what the robot takes in one world: check and demo agree
-        raise PatternError(f"{source}: {len(names)} bricks, the robot takes at most {MAX_BRICKS}")
-    w = _LONGEST_FLOAT
-    worst = tuple(Brick(n, w, w, (w, w, w)) for n in names)
-    longest = max(names, key=len)
-    # the longest client id a robot accepts, then its secret
-    request = WorldRequest(worst, "x" * MAX_ID_LENGTH, "0" * 2 * SECRET_BYTES)
-    size = max(len(encode(request)), len(encode(WorldState(worst, held=longest))))
-    if size > MAX_BYTES:
-        fit = int(len(names) * MAX_BYTES / size)
-        raise PatternError(
-            f"{source}: {len(names)} bricks need a world message of up to {size} bytes, more "
-            f"than the {MAX_BYTES} one message carries (about {fit} bricks with these names fit)"
-        )
+def _check_world_size(names: list[str], source: str) -> None:
+    """Refuse a pattern whose world could not travel in one message: the demo would fail
+    only after its set-up."""
+    problem = world_size_problem(names)
+    if problem is not None:
+        raise PatternError(f"{source}: {problem}")
 
 
 def _start_world(
