@@ -12,11 +12,20 @@ import json
 import math
 
 import msgspec
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pickplace.comm.codec import MAX_BYTES, VERSION, decode, encode
+from pickplace.comm.codec import (
+    MAX_BRICKS,
+    MAX_BYTES,
+    VERSION,
+    check,
+    decode,
+    encode,
+    world_size_problem,
+)
 from pickplace.comm.messages import (
     MAX_TEXT,
     MESSAGE_TYPES,
@@ -29,6 +38,7 @@ from pickplace.comm.messages import (
     GoalStatus,
     GripAction,
     GripGoal,
+    JointCommand,
     JointState,
     Message,
     MessageError,
@@ -350,3 +360,51 @@ def test_messages_are_frozen() -> None:
     state = decode(encode(Feedback("g", 1.0, 0.0, (0.0,) * 6)), Feedback)
     with pytest.raises(AttributeError, match="immutable"):
         state.t = 2.0  # type: ignore[misc]
+
+
+# -- in process: check, numpy scalars; the world's size ---------------------------------
+
+
+ZERO = (0.0,) * 6
+
+
+@pytest.mark.parametrize(
+    ("message", "reason"),
+    [
+        (JointCommand("move", ReferenceKind.STEP, ZERO), r"JointCommand\.mode: 'move' is read"),
+        (MoveToGoal(0.01, 5.0, position=[0.4, 0.0, 0.05]), r"MoveToGoal\.position: \[0\.4"),
+        (MoveToGoal(0.01, math.nan, position=(0.4, 0.0, 0.05)), r"MoveToGoal\.timeout: "),
+        (Feedback("g", 1.0, 0.0, (0.0,) * 5), r"Feedback\.q: expected `array` of length >= 6"),
+        ({"t": 1.0}, "dict is not a message"),
+    ],
+    ids=["plain-enum-value", "list-for-tuple", "nan", "short-vector", "not-a-message"],
+)
+def test_check_refuses_what_decode_would_and_a_field_of_another_type(message, reason) -> None:
+    """In process a request is checked as if it had crossed the wire, and it must come back
+    equal: an enum field holding its plain value, or a list where a tuple belongs, would
+    reach the handler as no peer's request could."""
+    with pytest.raises(MessageError, match=reason):
+        check(message)
+
+
+def test_check_passes_valid_messages_of_any_message_type() -> None:
+    check(JointCommand(ReferenceMode.MOVE, ReferenceKind.STEP, ZERO))
+    check(Tick(1.0))  # a test's own message type, as any Message
+
+
+def test_numpy_scalars_travel_as_plain_numbers_and_arrays_not_at_all() -> None:
+    feedback = Feedback("g", np.float64(1.5), np.float64(0.25), (0.0,) * 6)  # type: ignore[arg-type]
+    assert decode(encode(feedback), Feedback) == Feedback("g", 1.5, 0.25, (0.0,) * 6)
+    with pytest.raises(MessageError, match="cannot encode Feedback"):
+        encode(Feedback("g", 1.0, 0.0, np.zeros(6)))  # type: ignore[arg-type]
+
+
+def test_world_size_problem_names_the_limit_a_world_breaks() -> None:
+    assert world_size_problem([f"b{i}" for i in range(MAX_BRICKS)]) is None
+    assert world_size_problem([f"b{i}" for i in range(MAX_BRICKS + 1)]) == (
+        f"{MAX_BRICKS + 1} bricks, the robot takes at most {MAX_BRICKS}"
+    )
+    long_names = [f"b{i}".rjust(MAX_TEXT, "x") for i in range(MAX_BRICKS)]
+    problem = world_size_problem(long_names)
+    assert problem is not None and problem.startswith(f"{MAX_BRICKS} bricks need a world message")
+    assert f"more than the {MAX_BYTES} one message carries" in problem
