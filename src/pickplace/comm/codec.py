@@ -18,7 +18,6 @@ from typing import Any, TypeVar
 import msgspec
 import numpy as np
 
-from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
 from pickplace.comm.messages import MESSAGE_TYPES, MessageError, WorldRequest, WorldState
 from pickplace.model.brick import Brick
 
@@ -118,6 +117,9 @@ def world_size_problem(names: Sequence[str]) -> str | None:
     MAX_BRICKS, and both messages must fit in MAX_BYTES. Their size is the encoded size with
     every number at its longest, the longest client id a robot accepts and its secret.
     """
+    # imported here: only this check needs them, and they bring hashlib, secrets and socket
+    from pickplace.comm.credential import MAX_ID_LENGTH, SECRET_BYTES
+
     if len(names) > MAX_BRICKS:  # what the robot takes in one world
         return f"{len(names)} bricks, the robot takes at most {MAX_BRICKS}"
     w = _LONGEST_FLOAT
