@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-HAND_WRITTEN_CODEC = "2be250e7b16c056d8443a4e2604289b8cb8751f9"  # main, before msgspec
+HAND_WRITTEN_CODEC = "70e8668cc3d0a69fa0c25b8ba467f174f66c4b24"  # main, before msgspec
 ROOT = Path(__file__).resolve().parents[1]  # the checkout: src/ holds the new codec
 ROUNDS = 3  # measuring processes of each codec, alternating
 REPEATS = 5  # timings of each figure in a process (the best is kept)
