@@ -5,7 +5,8 @@ this module adds the version. `decode` checks the size, the version and the type
 then has msgspec check every field (presence, type, length, bounds, text size, and that
 there is no other) against the message's Struct; anything wrong raises `MessageError` with
 one line naming it, so a malformed packet becomes an error reply, never a crash. In process,
-the bus passes the frozen message objects themselves and nothing is encoded.
+the bus passes the frozen message objects themselves; only `check` encodes a request there,
+to hold it to the same rules.
 """
 
 from __future__ import annotations
