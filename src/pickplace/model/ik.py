@@ -169,6 +169,17 @@ class CraneIK:
                 return None
         return min(max(angle, lo), hi)
 
+    def _fit_joints(self, first: int, angles: Sequence[float]) -> list[float] | None:
+        """`angles` as joints `first`, `first` + 1, ... take them (see `_fit`), else None
+        when any of them is outside its limits."""
+        fitted: list[float] = []
+        for i, angle in enumerate(angles, first):
+            f = self._fit(i, angle)
+            if f is None:
+                return None
+            fitted.append(f)
+        return fitted
+
     def position_solutions(self, p: np.ndarray, q1_hint: float = 0.0) -> list[np.ndarray]:
         """(q1, q2, q3) arrays within the limits that put the wrist centre at `p` [m] (3,).
 
@@ -187,8 +198,8 @@ class CraneIK:
         behind = [(heading + math.pi, q2, q3) for q2, q3 in self._planar(-rho - self.a1, h)]
         solutions = []
         for q in front + behind:
-            fitted = [self._fit(i, angle) for i, angle in enumerate(q)]
-            if all(f is not None for f in fitted):
+            fitted = self._fit_joints(0, q)
+            if fitted is not None:
                 solutions.append(np.array(fitted))
         if solutions:
             return solutions
@@ -303,8 +314,8 @@ class CraneIK:
         for q123 in arms:
             W = self.r03(*q123).T @ T[:3, :3] @ self.rx_alpha6_t
             for wrist in self._wrist(W, float(hint[3])):
-                fitted = [self._fit(3 + i, angle) for i, angle in enumerate(wrist)]
-                if any(f is None for f in fitted):
+                fitted = self._fit_joints(3, wrist)
+                if fitted is None:
                     continue
                 q = [*q123.tolist(), *fitted]
                 if not any(
