@@ -414,27 +414,41 @@ def test_a_token_alone_keeps_no_lease_and_the_holders_goal_is_aborted(tmp_path) 
                 KEYS.action("move_to", "result"), lambda s: results.append(s.payload.to_bytes())
             )
             ask = encode(LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret))
-            replies = list(raw.get(KEYS.lease, payload=ask, timeout=5))
-            granted = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+            no_token = f"client {holder.client_id} holds no liveliness token"
+            deadline = time.monotonic() + START_TIMEOUT
+            while True:  # asked again while the robot has not seen the new token, as a client is
+                asked = time.monotonic()  # the term starts after this, when the robot grants
+                replies = list(raw.get(KEYS.lease, payload=ask, timeout=5))
+                granted = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+                if not granted.reason.startswith(no_token):
+                    break
+                assert time.monotonic() < deadline, "the robot never saw the token"
+                time.sleep(0.05)
             assert granted.granted and granted.term == LEASE_TERM, granted
             # a ~4 s move at real time: still running when the term is over
             goal = MoveToGoal(0.01, 60.0, ReferenceKind.SMOOTH, position=FAR)
-            request = GoalRequest(uuid.uuid4().hex, holder.client_id, goal, holder.secret)
-            replies = list(
-                raw.get(KEYS.action("move_to", "send_goal"), payload=encode(request), timeout=5)
-            )
-            accepted = decode(replies[0].ok.payload.to_bytes(), GoalResponse)
+            while True:  # the motion server watches the tokens apart from the lease
+                request = GoalRequest(uuid.uuid4().hex, holder.client_id, goal, holder.secret)
+                replies = list(
+                    raw.get(KEYS.action("move_to", "send_goal"), payload=encode(request), timeout=5)
+                )
+                accepted = decode(replies[0].ok.payload.to_bytes(), GoalResponse)
+                if accepted.code is not ErrorCode.NOT_ALIVE:
+                    break
+                assert time.monotonic() < deadline, "the motion server never saw the token"
+                time.sleep(0.05)
             assert accepted.accepted, accepted.reason
-            taken = time.monotonic()
 
             def lease_free() -> bool:
-                return not list(raw.liveliness().get(KEYS.lease_holders, timeout=2))
+                return not list(raw.liveliness().get(KEYS.lease_holders, timeout=5))
 
-            deadline = taken + LEASE_TERM + WAIT
+            deadline = asked + LEASE_TERM + WAIT
             while not lease_free():
                 assert time.monotonic() < deadline, "the lease outlived its term"
                 time.sleep(0.1)
-            assert time.monotonic() - taken >= LEASE_TERM - 0.2
+            assert time.monotonic() - asked >= LEASE_TERM - 0.2
+            # the robot frees the lease, then aborts the goal and publishes its result
+            assert _eventually(lambda: bool(results), WAIT), "no result within the deadline"
             ended = [decode(r, Result) for r in results]
             assert [r.goal_id for r in ended] == [request.goal_id]
             assert ended[0].status is GoalStatus.ABORTED
