@@ -29,3 +29,19 @@ def test_bad_view_options(tmp_path: Path, capsys, args: list[str], says: str) ->
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0], err
     assert not (out / "report.json").exists()
+
+
+def test_the_slider_at_a_shown_time_finds_that_tick() -> None:
+    """Every tick's time as the page shows it (0.01 s), typed into the slider, is that tick
+    again, though the ticks' times carry rounding (50 Hz ticks summed in floats)."""
+    from pickplace.app.view import nearest_index
+
+    times, t = [], 0.0
+    for _ in range(3000):
+        times.append(t)
+        t += 0.02
+    assert any(float(f"{x:.2f}") < x for x in times)  # some lie just above their label
+    for i, x in enumerate(times):
+        assert nearest_index(times, float(f"{x:.2f}")) == i
+    assert nearest_index(times, -1.0) == 0
+    assert nearest_index(times, 1e9) == len(times) - 1

@@ -79,6 +79,16 @@ def pinocchio_q(model: Any, q: Sequence[float] | np.ndarray) -> np.ndarray:
     return out
 
 
+def nearest_index(times: Sequence[float], t: float) -> int:
+    """Index of the moment in `times` (sorted, not empty) nearest `t` [s]. Not the last at
+    or before `t`: the ticks' times carry rounding (2.5000000000000018 for 2.50), so that
+    one would be the tick before the time the page shows, typed back into the slider."""
+    i = bisect.bisect_left(times, t)
+    if i == len(times) or (i > 0 and t - times[i - 1] <= times[i] - t):
+        return max(0, i - 1)
+    return i
+
+
 def _wxyz(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
 
@@ -349,7 +359,7 @@ class LiveView:
                 index = n - 1
             else:
                 self._slider.max = max(t_last, 0.02)
-                index = max(0, min(n - 1, bisect.bisect_right(self._t, self._slider.value) - 1))
+                index = nearest_index(self._t, float(self._slider.value))
             t_show = self._t[index]
             q = self._q[index]
             k = max(0, bisect.bisect_right(self._bricks_t, t_show) - 1)
