@@ -48,6 +48,7 @@ VIEWPORT = {"width": 1200, "height": 800}
 SCENE = (slice(170, 780), slice(40, 840))  # rows, columns of the 3D scene (left of the panel)
 BLOCK = 8  # [px] squares compared
 THRESHOLD = 12.0  # [0-255] mean colour change of a square that counts
+WAIT = 30.0  # [s] wall, for the page to show a change
 STATE = re.compile(r"state: (SELECT|PICK|PLACE|PLACED|SETDOWN|REST|FINISHED)\b")
 TIME = re.compile(r"t = ([0-9.]+) s")
 
@@ -87,10 +88,13 @@ class Demo:
                 str(port),
                 "--view-for",
                 "3",
+                # a quarter of real time: the pyramid's 6 bricks take about 160 s, which the
+                # checks need on a loaded machine (Chromium draws the scene in software, and
+                # a screenshot can take seconds); they cancel the task when done
                 "--speed",
-                "1",
+                "0.25",
                 "--pattern",
-                "pyramid",  # 6 bricks, about 40 s: time for every check before it ends
+                "pyramid",
                 "--no-figures",
                 "--out",
                 str(out),
@@ -156,12 +160,13 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     port = free_port()
-    demo = Demo(tmp_path / "out", port)
-    try:
-        url = demo.wait_for(r"live view at (http://127\.0\.0\.1:\d+)", 60).group(1)
-        assert url == f"http://127.0.0.1:{port}"
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    with sync_playwright() as pw:
+        # the browser starts before the demo: its start-up is not on the task's clock
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        demo = Demo(tmp_path / "out", port)
+        try:
+            url = demo.wait_for(r"live view at (http://127\.0\.0\.1:\d+)", 60).group(1)
+            assert url == f"http://127.0.0.1:{port}"
             page = browser.new_page(viewport=VIEWPORT)
             page.goto(url)
             page.wait_for_selector("canvas", timeout=60_000)
@@ -169,66 +174,82 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
             def text() -> str:
                 return page.inner_text("body")
 
+            def shown_t() -> float:
+                match = TIME.search(text())
+                assert match is not None, text()
+                return float(match.group(1))
+
             def shot(name: str) -> np.ndarray:
                 data = page.screenshot(path=str(tmp_path / f"{name}.png"))
                 return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
-            def settle() -> None:  # a few render periods and frames
-                page.wait_for_timeout(700)
+            def still(name: str) -> np.ndarray:
+                """A screenshot of a view at rest, once two in a row agree: the browser has
+                drawn the last change it was sent, however slow its software WebGL is."""
+                last = shot(name)
+                deadline = time.monotonic() + WAIT
+                while True:
+                    page.wait_for_timeout(200)
+                    image = shot(name)
+                    if _difference(last, image) < 0.001:
+                        return image
+                    assert time.monotonic() < deadline, f"the view never came to rest: {name}"
+                    last = image
 
             _until(lambda: STATE.search(text()) is not None, 60, "a task state on the page")
-            settle()
             # the view changes while the arm moves (following live)
             first = shot("live-1")
-            page.wait_for_timeout(1500)
-            second = shot("live-2")
-            assert _difference(first, second) > 0.001, "the scene did not change"
+            _until(lambda: _difference(first, shot("live-2")) > 0.001, WAIT, "the scene moving")
 
             # pause: the page holds one moment; the arm drawn against the scene without it
             page.get_by_label("Follow live").click()
-            settle()
-            held = shot("paused")
-            t_held = float(TIME.search(text()).group(1))
-            assert "replaying" in text()
+            _until(lambda: "replaying" in text(), WAIT, "the view paused")
+            held = still("paused")
+            t_held = shown_t()
             page.get_by_label("Show arm").click()
-            settle()
-            no_arm = shot("paused-no-arm")
+            _until(
+                lambda: _difference(held, shot("paused-no-arm")) > 0.002,
+                WAIT,
+                "the arm gone from the scene",
+            )
             page.get_by_label("Show arm").click()
-            settle()
-            assert _difference(held, no_arm) > 0.002, "no arm in the scene"
             # the same moment drawn again: at most 0.1 % of the squares differ (a square or two
             # where the re-shown arm's edges land), against > 0.2 % for the arm itself
-            assert _difference(held, shot("paused-again")) < 0.001, "paused view moved"
+            _until(
+                lambda: _difference(held, shot("paused-again")) < 0.001,
+                WAIT,
+                "the paused view drawn again as it was",
+            )
 
-            # follow again, let the arm move on, then take the slider back to t_held
+            # follow again, let the arm move on 3 s, then take the slider back to t_held
             page.get_by_label("Follow live").click()
-            page.wait_for_timeout(3000)
+            _until(lambda: "(live)" in text() and shown_t() > t_held + 3.0, 4 * WAIT, "3 s on")
             later = shot("later")
-            assert float(TIME.search(text()).group(1)) > t_held + 1.0
             page.get_by_label("Follow live").click()  # pause, then take the slider back
-            settle()
+            _until(lambda: "replaying" in text(), WAIT, "the view paused")
             number = page.locator("input.mantine-NumberInput-input").first  # the slider's box
             number.fill(f"{t_held:.2f}")
             number.press("Enter")
-            settle()
-            back = shot("slider-back")
-            assert f"t = {t_held:.2f} s" in text()
+            _until(lambda: f"t = {t_held:.2f} s" in text(), WAIT, f"the page at {t_held:.2f} s")
+            back = still("slider-back")
             assert _difference(back, held) < 0.25 * _difference(later, held), (
                 "the slider back does not show the earlier pose"
             )
             assert STATE.search(text()) is not None
 
             # Cancel cancels the task as Ctrl-C does: a held brick is set down, the arm rests
-            page.get_by_role("button", name="Cancel task").click()
-            demo.wait_for(r"-> REST", 60)
+            cancel = page.get_by_role("button", name="Cancel task")
+            assert cancel.is_enabled(), "the task ended before the checks reached Cancel"
+            cancel.click()
+            demo.wait_for(r"-> REST", 120)
             demo.wait_for(r"the view keeps serving", 60)
+            assert demo.proc.wait(30) == 1  # not every brick was placed
+        finally:
+            demo.close()
             browser.close()
-        assert demo.proc.wait(30) in (0, 1)  # 1: not every brick was placed
-        report = json.loads((tmp_path / "out" / "report.json").read_text())
-        assert report["canceled"] is True
-        assert any(b["status"] == "skipped" for b in report["bricks"])
-    finally:
-        demo.close()
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["canceled"] is True
+    assert any(b["status"] == "skipped" for b in report["bricks"])
 
 
 def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> None:
@@ -272,7 +293,7 @@ def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> 
             page.get_by_label("Play").click()
             _until(lambda: float(TIME.search(text()).group(1)) > 2.0, 30, "the replay playing")
             page.get_by_label("Play").click()  # pause
-            page.wait_for_timeout(700)
+            _until(lambda: "(paused)" in text(), WAIT, "the replay paused")
             t_paused = float(TIME.search(text()).group(1))
             paused = shot("replay-paused")
             page.wait_for_timeout(1000)
@@ -305,11 +326,6 @@ def test_robot_view_shows_the_robots_own_ticks(chromium_ready: None, tmp_path: P
         while "Ctrl-C stops" not in line and time.monotonic() < deadline:
             line = robot.stdout.readline()
             assert line or robot.poll() is None, "the robot ended at start-up"
-        demo = subprocess.Popen(
-            [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--no-figures",
-             "--out", str(tmp_path / "out")],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport=VIEWPORT)
@@ -321,10 +337,18 @@ def test_robot_view_shows_the_robots_own_ticks(chromium_ready: None, tmp_path: P
                 return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
             _until(lambda: "ROBOT (no task here)" in page.inner_text("body"), 60, "the robot")
-            page.wait_for_timeout(3000)  # the demo's first goal is under way by then
             first = shot("robot-1")
-            page.wait_for_timeout(1500)
-            assert _difference(first, shot("robot-2")) > 0.001, "the robot's arm did not move"
+            # the task starts once the page shows the robot, so the page sees it move
+            demo = subprocess.Popen(
+                [sys.executable, "-m", "pickplace", "demo", "--connect", endpoint, "--no-figures",
+                 "--out", str(tmp_path / "out")],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
+            _until(
+                lambda: _difference(first, shot("robot-2")) > 0.001,
+                60,
+                "the robot's arm moving on the page",
+            )
             assert page.get_by_role("button", name="Cancel task").count() == 0 or not (
                 page.get_by_role("button", name="Cancel task").is_visible()
             )  # no task on the robot's side to cancel
