@@ -235,14 +235,10 @@ def test_planner_stopped_past_the_liveness_timeout_robot_aborts_planner_recovers
         assert observer.wait_until(holding, 30.0), "the robot did not brake and hold"
         demo.popen.send_signal(signal.SIGCONT)
         code, report = finish(demo)
-    assert code in (0, 1)
-    placed = [b for b in report["bricks"] if b["status"] == "placed"]
-    assert len(placed) >= 1, report["bricks"]
-    if code == 0:  # it recovered: every brick placed
-        assert len(placed) == 1
-        assert report["interruptions"]  # and the report says it was interrupted
-    else:  # or it reports why, per brick
-        assert all(b["reason"] for b in report["bricks"] if b["status"] != "placed")
+    # nobody took the robot meanwhile: it recovered, its one brick placed
+    assert code == 0, (demo.output(), demo.errors(), report)
+    assert [b["status"] for b in report["bricks"]] == ["placed"], report["bricks"]
+    assert report["interruptions"], report  # and the report says it was interrupted
 
 
 @pytest.mark.parametrize("meanwhile", ["nobody", "another holds it", "another had it"])
