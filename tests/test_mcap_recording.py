@@ -545,7 +545,7 @@ def test_robot_lost_mid_run_still_leaves_a_complete_recording(tmp_path: Path) ->
     finally:
         robot.kill()
         demo.kill()
-    assert demo.returncode in (1, 2), err  # bricks failed, or the robot stopped answering
+    assert demo.returncode == 1, err  # ran: the bricks not placed end 'robot lost'
     assert "Traceback" not in err
     messages, _, _ = read_mcap(record)  # complete: the reader needs its summary and footer
     assert len(messages["/robot_description"]) == 1
