@@ -181,7 +181,10 @@ def test_run_demo_returns_a_frozen_report_and_writes_nothing_by_default(
     monkeypatch.chdir(tmp_path)
     before = signal.getsignal(signal.SIGINT)
     report = run_demo(load_pattern("tower", arm))
-    assert isinstance(report, Report)
+    # the tower's three bricks in its order, the run neither canceled nor interrupted
+    assert report.pattern == "tower"
+    assert [b.name for b in report.bricks] == ["base", "middle", "top"]
+    assert not report.canceled and report.interruptions == ()
     assert list(tmp_path.iterdir()) == []  # nothing written
     assert capsys.readouterr() == ("", "")  # nothing printed
     assert signal.getsignal(signal.SIGINT) is before  # no handler left behind

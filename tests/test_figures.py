@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.figure import Figure
 
 from pickplace.app.figures import joint_figure, torque_figure
 from pickplace.app.output import write_png
@@ -48,7 +47,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 
 def test_joint_figure_plots_joints_1_to_3_against_their_reference(log: SimulationLog) -> None:
     fig = joint_figure(log)
-    assert isinstance(fig, Figure)
+    assert fig.get_suptitle() == "Joint angles: actual and reference"  # the seed's Fig. 5
     assert len(fig.axes) == 3
     for j, ax in enumerate(fig.axes):
         actual, reference = ax.lines[0], ax.lines[1]

@@ -238,7 +238,8 @@ def test_a_joint_state_beyond_any_arm_is_refused_as_it_is_decoded(field: str, va
         decode(json.dumps(body).encode(), JointState)
     edge = {"t": 1e9, "q": 1e3, "qd": -1e4, "q_ref": -1e3, "tau": 1e6}[field]
     body[field] = edge if field == "t" else [edge] + [0.0] * 5
-    assert decode(json.dumps(body).encode(), JointState) is not None
+    decoded = decode(json.dumps(body).encode(), JointState)
+    assert getattr(decoded, field) == (edge if field == "t" else (edge, *zero[1:]))  # exactly
 
 
 def test_message_error_is_the_project_error() -> None:
