@@ -102,15 +102,15 @@ def test_robot_killed_mid_demo_is_reported_lost_per_brick(spawn, tmp_path: Path)
     assert "task ended early: robot lost" in demo.output()
 
 
-@pytest.mark.parametrize("fault", ["killed", "stopped for 6 s"])
+@pytest.mark.parametrize("fault", ["killed", "stopped"])
 def test_a_robot_lost_while_the_demo_takes_it_is_a_fault_not_bad_input(
     spawn, tmp_path: Path, fault: str
 ) -> None:
     """The robot goes the moment it grants the demo its lease, before the bricks are set
     up. Killed: the demo waits out `--reconnect`, every brick is skipped `robot lost`,
     report.json is written, exit 1 (not 2: nothing the user gave was wrong). Stopped past
-    the world request's 5 s deadline and continued within the 10 s window: the demo takes
-    it again and the whole task runs."""
+    the world request's 5 s deadline (the demo says the robot is gone) and continued within
+    the 10 s window: the demo takes it again and the whole task runs."""
     endpoint = loopback_endpoint()
     robot = start_robot(spawn, endpoint)
     keys = Keys("crane")
@@ -135,7 +135,7 @@ def test_a_robot_lost_while_the_demo_takes_it_is_a_fault_not_bad_input(
         assert any("while being taken" in line for line in report["interruptions"])
         assert "task ended early: robot lost" in demo.output()
         return
-    time.sleep(6.0)
+    demo.wait_for_output("robot gone while being taken")  # its world request timed out
     robot.popen.send_signal(signal.SIGCONT)
     code, report = finish(demo)
     assert code == 0, (demo.output(), demo.errors())
@@ -259,7 +259,7 @@ def test_a_planner_stopped_past_its_lease_term(spawn, tmp_path: Path, meanwhile:
         assert other.wait_for_server(30.0)
         deadline = time.monotonic() + LEASE_TERM + 30.0
         if meanwhile == "nobody":  # wait until the robot shows no lease holder
-            while bus.live_tokens(keys.lease_holders, 1.0):
+            while bus.live_tokens(keys.lease_holders, 5.0):
                 assert time.monotonic() < deadline, "the stopped planner kept its lease"
                 time.sleep(0.2)
         else:
