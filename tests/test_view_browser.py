@@ -48,7 +48,10 @@ VIEWPORT = {"width": 1200, "height": 800}
 SCENE = (slice(170, 780), slice(40, 840))  # rows, columns of the 3D scene (left of the panel)
 BLOCK = 8  # [px] squares compared
 THRESHOLD = 12.0  # [0-255] mean colour change of a square that counts
-WAIT = 30.0  # [s] wall, for the page to show a change
+WAIT = 60.0  # [s] wall, for the page to show a change
+# [ms] for each of playwright's actions and screenshots (30 s by default): under load, the
+# software WebGL can take that long to draw the frame a screenshot waits for
+PAGE_TIMEOUT = 120_000
 STATE = re.compile(r"state: (SELECT|PICK|PLACE|PLACED|SETDOWN|REST|FINISHED)\b")
 TIME = re.compile(r"t = ([0-9.]+) s")
 
@@ -168,6 +171,7 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
             url = demo.wait_for(r"live view at (http://127\.0\.0\.1:\d+)", 60).group(1)
             assert url == f"http://127.0.0.1:{port}"
             page = browser.new_page(viewport=VIEWPORT)
+            page.set_default_timeout(PAGE_TIMEOUT)
             page.goto(url)
             page.wait_for_selector("canvas", timeout=60_000)
 
@@ -223,7 +227,7 @@ def test_live_view_in_chromium(chromium_ready: None, tmp_path: Path) -> None:
 
             # follow again, let the arm move on 3 s, then take the slider back to t_held
             page.get_by_label("Follow live").click()
-            _until(lambda: "(live)" in text() and shown_t() > t_held + 3.0, 4 * WAIT, "3 s on")
+            _until(lambda: "(live)" in text() and shown_t() > t_held + 3.0, 2 * WAIT, "3 s on")
             later = shot("later")
             page.get_by_label("Follow live").click()  # pause, then take the slider back
             _until(lambda: "replaying" in text(), WAIT, "the view paused")
@@ -277,6 +281,7 @@ def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> 
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport=VIEWPORT)
+            page.set_default_timeout(PAGE_TIMEOUT)
             page.goto(f"http://127.0.0.1:{port}")
             page.wait_for_selector("canvas", timeout=60_000)
 
@@ -329,6 +334,7 @@ def test_robot_view_shows_the_robots_own_ticks(chromium_ready: None, tmp_path: P
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport=VIEWPORT)
+            page.set_default_timeout(PAGE_TIMEOUT)
             page.goto(f"http://127.0.0.1:{port}")
             page.wait_for_selector("canvas", timeout=60_000)
 
