@@ -452,9 +452,14 @@ def test_rest_returns_to_the_rest_pose(harness: Harness) -> None:
     rest_ee = h.arm.ee_position(desc.rest_q)
     assert float(np.linalg.norm(h.ee(h.client.last_state) - rest_ee)) > 0.3
 
-    result = h.result(h.client.send(ActionName.REST, RestGoal()))
+    handle = h.client.send(ActionName.REST, RestGoal())
+    result = h.result(handle)
     assert result.status is GoalStatus.SUCCEEDED
     assert result.final_error < desc.reach_threshold
+    # the goal ended on its last feedback's tick; the server answers as it receives that
+    # tick's state, so over Zenoh the state may reach this client after the result
+    end = handle.feedback[-1].t
+    h.wait(lambda: h.now() >= end, f"the state of the goal's end, t = {end:.2f} s")
     assert float(np.linalg.norm(h.ee(h.client.last_state) - rest_ee)) < desc.reach_threshold
     state = settle(h, "the arm to settle at rest")
     error = wrap_to_pi(np.array(state.q) - desc.rest_q)
