@@ -50,7 +50,10 @@ from pickplace.task.runner import BrickStatus
 from pickplace.task.statechart import TaskState
 
 REACH = load_description().reach_threshold  # [m] the placement bound of the demo
-ROBOT_SPEED = 4  # simulated seconds per wall second of the robot subprocess
+# simulated seconds per wall second of the robot subprocess: real time, since over Zenoh the
+# robot ticks on while the planner's next goal travels, and at N times real time that
+# latency costs N times as much of the task's simulated time (compared with in process)
+ROBOT_SPEED = 1
 ROBOT_START_TIMEOUT = 60.0  # [s] wall for the subprocess to import, open Zenoh and say so
 ROBOT_STOP_TIMEOUT = 10.0  # [s] wall for it to stop cleanly after SIGTERM
 FIGURE_SIZES = {  # [px] (width, height)
