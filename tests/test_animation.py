@@ -23,6 +23,7 @@ def demo_with_figures(tmp_path_factory: pytest.TempPathFactory):
     return out, frames, report
 
 
+@pytest.mark.slow  # the run with figures behind demo_with_figures takes over 10 s
 def test_frames_follow_the_run(demo_with_figures) -> None:
     _, frames, report = demo_with_figures
     log = report.log
@@ -39,6 +40,7 @@ def test_frames_follow_the_run(demo_with_figures) -> None:
     assert any("held" in f.statuses for f in kept)
 
 
+@pytest.mark.slow
 def test_gif_is_written_and_moves(demo_with_figures) -> None:
     out, _, _ = demo_with_figures
     gif = Image.open(out / "task.gif")

@@ -358,6 +358,7 @@ def test_the_schema_and_the_report_dataclass_agree(schema) -> None:
     assert set(hop["from"]["enum"]) == leaves - {TaskState.FINISHED.value}
 
 
+@pytest.mark.slow  # the run with figures behind with_figures takes over 10 s
 def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
     out, report = with_figures
     document = strict_json((out / "report.json").read_text(encoding="utf-8"))
@@ -382,6 +383,7 @@ def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
         pytest.param(lambda r: r["peak_torque_nm"].pop(), id="five-torques"),
     ],
 )
+@pytest.mark.slow
 def test_a_spoiled_report_fails_validation(with_figures, schema, spoil) -> None:
     _, report = with_figures
     bad = copy.deepcopy(report)
@@ -390,6 +392,7 @@ def test_a_spoiled_report_fails_validation(with_figures, schema, spoil) -> None:
         validate(bad, schema)
 
 
+@pytest.mark.slow
 def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
     _, report = with_figures
     bad = copy.deepcopy(report)
@@ -402,6 +405,7 @@ def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
         strict_json(json.dumps(bad))
 
 
+@pytest.mark.slow
 def test_the_figures_are_pngs_of_the_stated_size(with_figures) -> None:
     out, _ = with_figures
     # and task.gif, checked in test_animation.py

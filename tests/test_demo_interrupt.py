@@ -63,7 +63,9 @@ def test_kill_or_hangup_stops_at_once_and_still_writes_report_and_recording(
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("moment", ["task ended", "task.gif begun", "twice"])
+@pytest.mark.parametrize(
+    "moment", ["task ended", pytest.param("task.gif begun", marks=pytest.mark.slow), "twice"]
+)
 def test_a_signal_while_the_figures_are_drawn_leaves_the_report_and_no_temp_file(
     spawn, tmp_path: Path, signum: int, moment: str
 ) -> None:

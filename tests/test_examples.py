@@ -65,6 +65,7 @@ def test_robust_controller_places_what_the_seed_drops(tmp_path: Path) -> None:
     assert robust.group(1) == "4" and robust.group(2) == "0"
 
 
+@pytest.mark.slow
 def test_custom_pattern_places_both_bricks(tmp_path: Path) -> None:
     out = run("custom_pattern.py", "--out", str(tmp_path / "custom"), cwd=tmp_path)
     assert "exit code 0" in out

@@ -160,6 +160,7 @@ def test_chunks_span_at_most_a_second_of_log_time(finished) -> None:
     assert data.endswith(MAGIC)
 
 
+@pytest.mark.slow
 def test_a_cut_at_any_byte_replays_up_to_the_last_whole_chunk_or_is_refused(
     finished, tmp_path: Path
 ) -> None:

@@ -242,6 +242,7 @@ def test_summary_matches_its_runs_csv(tmp_path: Path) -> None:
     }
 
 
+@pytest.mark.slow
 def test_parameters_depend_on_seed_and_index_only(tmp_path: Path) -> None:
     """Run i's draws are the same in a 3-run and a 6-run sweep; another seed changes them."""
     _sweep(tmp_path / "a", "--jobs", "1", runs=3)
