@@ -243,8 +243,7 @@ def _eventually(predicate, timeout: float = 5.0) -> bool:
 
 
 def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
-    """The lease ends one term after the last renewal (on the local bus, a 0.3 s term),
-    and renewing keeps it."""
+    """The lease ends one term after the last renewal (on the local bus, a 0.3 s term)."""
     bus = LocalBus()
     keeper = LeaseKeeper(bus, KEYS, term=0.3)
     ended: list[tuple[str, LeaseEnd]] = []
@@ -265,13 +264,46 @@ def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
         assert not refused.granted and refused.reason == LEASE_ENDED_MESSAGE
         again = bus.request(KEYS.lease, ask, LeaseResponse, 1.0)
         assert again.granted and (granted.grant, again.grant) == (1, 2)
-        # renewing keeps it: ask every 0.1 s for 1 s (three terms)
         assert bus.request(KEYS.lease, renew, LeaseResponse, 1.0).grant == 2
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).holder == holder.client_id
-            time.sleep(0.1)
         assert len(ended) == 1
+        token.close()
+    finally:
+        keeper.close()
+        bus.close()
+
+
+def test_renewing_within_the_term_keeps_the_lease() -> None:
+    """Renewed 0.25 s after each renewal, a 0.3 s lease holds over four terms, and ends
+    one term after the last. On a clock of the test's own: a pause of this process between
+    two renewals would otherwise count against the holder."""
+    now = [0.0]
+    looks = [0]
+
+    def clock() -> float:
+        looks[0] += 1
+        return now[0]
+
+    def watcher_looked() -> bool:  # three looks at the term since the clock moved
+        seen = looks[0]
+        return _eventually(lambda: looks[0] >= seen + 3, WAIT)
+
+    bus = LocalBus()
+    keeper = LeaseKeeper(bus, KEYS, term=0.3, clock=clock)
+    try:
+        holder = ClientCredential.new("renewing")
+        token = bus.declare_token(KEYS.client_alive(holder.client_id))
+        ask = LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret)
+        renew = LeaseRequest(holder.client_id, LeaseAction.RENEW, holder.secret)
+        assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).grant == 1
+        for _ in range(5):  # 1.25 s: four terms
+            now[0] += 0.25
+            assert watcher_looked()
+            assert keeper.holder == holder.client_id
+            assert bus.request(KEYS.lease, renew, LeaseResponse, 1.0).grant == 1
+        now[0] += 0.25  # within the term: still held
+        assert watcher_looked() and keeper.holder == holder.client_id
+        now[0] += 0.1  # 0.35 s since the last renewal
+        assert _eventually(lambda: keeper.holder == "", WAIT)
         token.close()
     finally:
         keeper.close()
