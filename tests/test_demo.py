@@ -50,7 +50,10 @@ from pickplace.task.runner import BrickStatus
 from pickplace.task.statechart import TaskState
 
 REACH = load_description().reach_threshold  # [m] the placement bound of the demo
-ROBOT_SPEED = 4  # simulated seconds per wall second of the robot subprocess
+# simulated seconds per wall second of the robot subprocess: real time, since over Zenoh the
+# robot ticks on while the planner's next goal travels, and at N times real time that
+# latency costs N times as much of the task's simulated time (compared with in process)
+ROBOT_SPEED = 1
 ROBOT_START_TIMEOUT = 60.0  # [s] wall for the subprocess to import, open Zenoh and say so
 ROBOT_STOP_TIMEOUT = 10.0  # [s] wall for it to stop cleanly after SIGTERM
 FIGURE_SIZES = {  # [px] (width, height)
@@ -181,7 +184,10 @@ def test_run_demo_returns_a_frozen_report_and_writes_nothing_by_default(
     monkeypatch.chdir(tmp_path)
     before = signal.getsignal(signal.SIGINT)
     report = run_demo(load_pattern("tower", arm))
-    assert isinstance(report, Report)
+    # the tower's three bricks in its order, the run neither canceled nor interrupted
+    assert report.pattern == "tower"
+    assert [b.name for b in report.bricks] == ["base", "middle", "top"]
+    assert not report.canceled and report.interruptions == ()
     assert list(tmp_path.iterdir()) == []  # nothing written
     assert capsys.readouterr() == ("", "")  # nothing printed
     assert signal.getsignal(signal.SIGINT) is before  # no handler left behind
@@ -352,6 +358,7 @@ def test_the_schema_and_the_report_dataclass_agree(schema) -> None:
     assert set(hop["from"]["enum"]) == leaves - {TaskState.FINISHED.value}
 
 
+@pytest.mark.slow  # the run with figures behind with_figures takes over 10 s
 def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
     out, report = with_figures
     document = strict_json((out / "report.json").read_text(encoding="utf-8"))
@@ -376,6 +383,7 @@ def test_report_json_validates_against_the_schema(with_figures, schema) -> None:
         pytest.param(lambda r: r["peak_torque_nm"].pop(), id="five-torques"),
     ],
 )
+@pytest.mark.slow
 def test_a_spoiled_report_fails_validation(with_figures, schema, spoil) -> None:
     _, report = with_figures
     bad = copy.deepcopy(report)
@@ -384,6 +392,7 @@ def test_a_spoiled_report_fails_validation(with_figures, schema, spoil) -> None:
         validate(bad, schema)
 
 
+@pytest.mark.slow
 def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
     _, report = with_figures
     bad = copy.deepcopy(report)
@@ -396,6 +405,7 @@ def test_a_nan_cannot_reach_report_json(tmp_path: Path, with_figures) -> None:
         strict_json(json.dumps(bad))
 
 
+@pytest.mark.slow
 def test_the_figures_are_pngs_of_the_stated_size(with_figures) -> None:
     out, _ = with_figures
     # and task.gif, checked in test_animation.py

@@ -243,8 +243,7 @@ def _eventually(predicate, timeout: float = 5.0) -> bool:
 
 
 def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
-    """The lease ends one term after the last renewal (on the local bus, a 0.3 s term),
-    and renewing keeps it."""
+    """The lease ends one term after the last renewal (on the local bus, a 0.3 s term)."""
     bus = LocalBus()
     keeper = LeaseKeeper(bus, KEYS, term=0.3)
     ended: list[tuple[str, LeaseEnd]] = []
@@ -265,13 +264,46 @@ def test_a_lease_not_renewed_ends_though_its_token_stays() -> None:
         assert not refused.granted and refused.reason == LEASE_ENDED_MESSAGE
         again = bus.request(KEYS.lease, ask, LeaseResponse, 1.0)
         assert again.granted and (granted.grant, again.grant) == (1, 2)
-        # renewing keeps it: ask every 0.1 s for 1 s (three terms)
         assert bus.request(KEYS.lease, renew, LeaseResponse, 1.0).grant == 2
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).holder == holder.client_id
-            time.sleep(0.1)
         assert len(ended) == 1
+        token.close()
+    finally:
+        keeper.close()
+        bus.close()
+
+
+def test_renewing_within_the_term_keeps_the_lease() -> None:
+    """Renewed 0.25 s after each renewal, a 0.3 s lease holds over four terms, and ends
+    one term after the last. On a clock of the test's own: a pause of this process between
+    two renewals would otherwise count against the holder."""
+    now = [0.0]
+    looks = [0]
+
+    def clock() -> float:
+        looks[0] += 1
+        return now[0]
+
+    def watcher_looked() -> bool:  # three looks at the term since the clock moved
+        seen = looks[0]
+        return _eventually(lambda: looks[0] >= seen + 3, WAIT)
+
+    bus = LocalBus()
+    keeper = LeaseKeeper(bus, KEYS, term=0.3, clock=clock)
+    try:
+        holder = ClientCredential.new("renewing")
+        token = bus.declare_token(KEYS.client_alive(holder.client_id))
+        ask = LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret)
+        renew = LeaseRequest(holder.client_id, LeaseAction.RENEW, holder.secret)
+        assert bus.request(KEYS.lease, ask, LeaseResponse, 1.0).grant == 1
+        for _ in range(5):  # 1.25 s: four terms
+            now[0] += 0.25
+            assert watcher_looked()
+            assert keeper.holder == holder.client_id
+            assert bus.request(KEYS.lease, renew, LeaseResponse, 1.0).grant == 1
+        now[0] += 0.25  # within the term: still held
+        assert watcher_looked() and keeper.holder == holder.client_id
+        now[0] += 0.1  # 0.35 s since the last renewal
+        assert _eventually(lambda: keeper.holder == "", WAIT)
         token.close()
     finally:
         keeper.close()
@@ -414,27 +446,41 @@ def test_a_token_alone_keeps_no_lease_and_the_holders_goal_is_aborted(tmp_path) 
                 KEYS.action("move_to", "result"), lambda s: results.append(s.payload.to_bytes())
             )
             ask = encode(LeaseRequest(holder.client_id, LeaseAction.ACQUIRE, holder.secret))
-            replies = list(raw.get(KEYS.lease, payload=ask, timeout=5))
-            granted = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+            no_token = f"client {holder.client_id} holds no liveliness token"
+            deadline = time.monotonic() + START_TIMEOUT
+            while True:  # asked again while the robot has not seen the new token, as a client is
+                asked = time.monotonic()  # the term starts after this, when the robot grants
+                replies = list(raw.get(KEYS.lease, payload=ask, timeout=5))
+                granted = decode(replies[0].ok.payload.to_bytes(), LeaseResponse)
+                if not granted.reason.startswith(no_token):
+                    break
+                assert time.monotonic() < deadline, "the robot never saw the token"
+                time.sleep(0.05)
             assert granted.granted and granted.term == LEASE_TERM, granted
             # a ~4 s move at real time: still running when the term is over
             goal = MoveToGoal(0.01, 60.0, ReferenceKind.SMOOTH, position=FAR)
-            request = GoalRequest(uuid.uuid4().hex, holder.client_id, goal, holder.secret)
-            replies = list(
-                raw.get(KEYS.action("move_to", "send_goal"), payload=encode(request), timeout=5)
-            )
-            accepted = decode(replies[0].ok.payload.to_bytes(), GoalResponse)
+            while True:  # the motion server watches the tokens apart from the lease
+                request = GoalRequest(uuid.uuid4().hex, holder.client_id, goal, holder.secret)
+                replies = list(
+                    raw.get(KEYS.action("move_to", "send_goal"), payload=encode(request), timeout=5)
+                )
+                accepted = decode(replies[0].ok.payload.to_bytes(), GoalResponse)
+                if accepted.code is not ErrorCode.NOT_ALIVE:
+                    break
+                assert time.monotonic() < deadline, "the motion server never saw the token"
+                time.sleep(0.05)
             assert accepted.accepted, accepted.reason
-            taken = time.monotonic()
 
             def lease_free() -> bool:
-                return not list(raw.liveliness().get(KEYS.lease_holders, timeout=2))
+                return not list(raw.liveliness().get(KEYS.lease_holders, timeout=5))
 
-            deadline = taken + LEASE_TERM + WAIT
+            deadline = asked + LEASE_TERM + WAIT
             while not lease_free():
                 assert time.monotonic() < deadline, "the lease outlived its term"
                 time.sleep(0.1)
-            assert time.monotonic() - taken >= LEASE_TERM - 0.2
+            assert time.monotonic() - asked >= LEASE_TERM - 0.2
+            # the robot frees the lease, then aborts the goal and publishes its result
+            assert _eventually(lambda: bool(results), WAIT), "no result within the deadline"
             ended = [decode(r, Result) for r in results]
             assert [r.goal_id for r in ended] == [request.goal_id]
             assert ended[0].status is GoalStatus.ABORTED
