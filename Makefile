@@ -72,6 +72,7 @@ test-fast: $(STAMP)
 bench: $(BENCH_STAMP)
 	-$(BIN)/python benchmarks/bench_simulation.py
 	-$(BIN)/python benchmarks/bench_actions.py
+	-$(BIN)/python benchmarks/bench_codec.py
 	-$(BIN)/python benchmarks/bench_demo.py
 	-$(BIN)/python benchmarks/bench_recording.py
 	-$(BIN)/python benchmarks/bench_view.py
