@@ -1,9 +1,8 @@
 """A small CDR encoder (little endian, plain CDR as ROS 2 writes it) for the recording's types.
 
-Why not rosbags' generic serializer: it builds a message object tree and walks its
-definition each call, several times the cost of packing the fields directly, and the
-recording writes four messages a tick. The tests check these bytes against rosbags'
-serializer and decode them with an independent reader.
+Why not rosbags' serializer: the MCAP writer's docstring (`pickplace.recording.mcap_file`)
+gives the measured reason. The tests check these bytes against rosbags' serializer and
+decode them with an independent reader.
 
 Alignment is relative to the start of the payload (after the 4-byte encapsulation header);
 a primitive of size n sits at a multiple of n, as CDR requires.

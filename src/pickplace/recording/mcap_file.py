@@ -1,8 +1,12 @@
 """A minimal MCAP writer (format version 0): chunked, indexed, with a summary section.
 
-Why our own: rosbags' and the mcap package's writers cost 7-12 us a message in Python, and
-rosbags' import alone 0.1 s; the recording writes four messages a tick and may add at most
-15 % to a run. This one appends each message to an uncompressed chunk (about 1 us), and
+Why our own writer, and our own CDR encoder (`pickplace.recording.cdr`): the recording
+writes four messages a tick and may add at most 15 % to a run (`benchmarks/bench_recording.py`).
+Measured in one run, in Python: rosbags' and the mcap package's writers cost 7-12 us a
+message, and rosbags' import alone 0.1 s; rosbags' CDR serializer, with the message objects
+it needs built, 13 us for the robot's JointState and 107 us for its seven-frame TFMessage,
+where our fixed templates fill them in 10 and 8 us. This writer appends each message to an
+uncompressed chunk (about 1 us), and
 writes what readers need to seek: per chunk the message indexes, and at the end a summary
 (schemas, channels, statistics, chunk indexes) with summary offsets and the footer. Every
 CRC the format has is computed (each chunk's records, the data section, the summary), so a
