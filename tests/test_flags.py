@@ -41,7 +41,7 @@ def assert_usage_error(result: subprocess.CompletedProcess[str], *needles: str) 
 
 # -- bad flags, as subprocesses --------------------------------------------------------------
 
-ISSUE_CASES = [
+ABSURD_FLAGS = [
     (("demo", "--speed", "1e-300"), "argument --speed: must be 0.1 to 1000"),
     (("robot", "--speed", "1e-300", "--listen", "tcp/127.0.0.1:0"), "argument --speed"),
     (("cancel", "--wait", "1e300", "--connect", NOWHERE), "argument --wait: must be > 0"),
@@ -52,8 +52,8 @@ ISSUE_CASES = [
 ]
 
 
-@pytest.mark.parametrize(("args", "needle"), ISSUE_CASES, ids=[c[0][0] for c in ISSUE_CASES])
-def test_issue_flag_cases_are_one_line_usage_errors(args: tuple[str, ...], needle: str) -> None:
+@pytest.mark.parametrize(("args", "needle"), ABSURD_FLAGS, ids=[c[0][0] for c in ABSURD_FLAGS])
+def test_absurd_flag_values_are_one_line_usage_errors(args: tuple[str, ...], needle: str) -> None:
     assert_usage_error(run_cli(*args), needle)
 
 

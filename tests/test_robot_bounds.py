@@ -122,7 +122,7 @@ def test_discrete_model_predicts_the_real_loop(kp: float, kd: float, ki: float) 
 
 # -- absurd files, through the command line -------------------------------------------------
 
-ISSUE_FILES = [
+ABSURD_FILES = [
     ("kd-1e6", {"joint0__kd": 1e6}, "joint[0].kd", "outside [0, 100000]"),
     ("rate-2", {"control__rate_hz": 2.0}, "control.rate_hz", "outside [10, 1000] Hz"),
     ("a3-1e300", {"joint2__a": 1e300}, "joint[2].a", "outside [-5, 5] m"),
@@ -133,7 +133,7 @@ ISSUE_FILES = [
 
 
 @pytest.mark.parametrize(
-    ("changes", "field", "problem"), [c[1:] for c in ISSUE_FILES], ids=[c[0] for c in ISSUE_FILES]
+    ("changes", "field", "problem"), [c[1:] for c in ABSURD_FILES], ids=[c[0] for c in ABSURD_FILES]
 )
 @pytest.mark.parametrize(
     "command",
@@ -907,7 +907,7 @@ LIGHT_FOREARM = {  # a 9 g forearm under a 24 kg link 5 and a 3.4 kg tool, at 1 
     ],
     ids=["aligned-wrist-at-pi", "fast-smooth-reference", "light-wrist-1kHz", "light-forearm"],
 )  # fmt: skip
-def test_the_second_attacks_arms_are_refused(
+def test_arms_one_rule_refuses_would_diverge(
     changes: dict, start: str, reference: ReferenceKind, why: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Each is refused by one rule (`why`): the grid's q5 = pi, the kick rule's smooth-
