@@ -31,7 +31,8 @@ import pinocchio as pin
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import RobotOptions, run_demo
+from pickplace.run.demo import run_demo
+from pickplace.run.options import RobotOptions
 from pickplace.sim.plant import PlantOptions
 from pickplace.sweep.backends import ProcessPool
 from pickplace.sweep.runs import SweepConfig, parse_vary, run_chunk, run_sweep

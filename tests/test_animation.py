@@ -10,7 +10,8 @@ import pytest
 from PIL import Image
 
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import OutputOptions, TaskOptions, run_demo
+from pickplace.run.demo import run_demo
+from pickplace.run.options import OutputOptions, TaskOptions
 from pickplace.task.pattern import load_pattern
 from pickplace.view.animation import FRAME_PERIOD, MAX_FRAMES, AnimationFrames
 

@@ -41,7 +41,8 @@ from pickplace.model.loader import load_arm, load_description
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.output import write_json
 from pickplace.recording.outcome import RecordingOutcome
-from pickplace.run.demo import OutputOptions, RobotOptions, TaskOptions, run_demo
+from pickplace.run.demo import run_demo
+from pickplace.run.options import OutputOptions, RobotOptions, TaskOptions
 from pickplace.run.report import BrickResult, Report
 from pickplace.sim.log import SimulationLog
 from pickplace.task.clearance import clearance_violations, joint_limit_violations
@@ -515,7 +516,7 @@ def test_a_cancel_request_over_the_bus_sets_down_and_rests(tmp_path: Path) -> No
         WorldState,
     )
     from pickplace.nodes.system import InProcessSystem
-    from pickplace.run.demo import run_task
+    from pickplace.run.task_run import run_task
 
     arm = load_arm()
     options = TaskOptions()

@@ -11,12 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import pickplace.run.demo as demo_module
+import pickplace.run.task_run as task_run_module
 from pickplace.model.arm import Arm
 from pickplace.model.controller_kind import ControllerKind
 from pickplace.model.description import RobotDescription
-from pickplace.run.demo import RobotOptions, run_demo
+from pickplace.run.demo import run_demo
 from pickplace.run.direct_run import DirectRun, RunSpec
+from pickplace.run.options import RobotOptions
 from pickplace.run.report import Report
 from pickplace.run.state_recorder import Recorder
 from pickplace.sim.plant import PlantOptions
@@ -55,7 +56,7 @@ def _demo_states(monkeypatch, pattern: Pattern, robot: RobotOptions) -> tuple[Re
             super().__init__()
             recorders.append(self)
 
-    monkeypatch.setattr(demo_module, "Recorder", KeptRecorder)
+    monkeypatch.setattr(task_run_module, "Recorder", KeptRecorder)
     report = run_demo(pattern, robot=robot)
     assert len(recorders) == 1
     return report, recorders[0]

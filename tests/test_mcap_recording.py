@@ -47,7 +47,8 @@ from pickplace.recording.mcap_recording import (
     goal_marker,
     type_definitions,
 )
-from pickplace.run.demo import TaskOptions, run_task
+from pickplace.run.options import TaskOptions
+from pickplace.run.task_run import run_task
 from pickplace.task.pattern import load_pattern
 
 STORE = get_typestore(Stores.ROS2_JAZZY)

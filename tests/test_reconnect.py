@@ -13,7 +13,7 @@ from pickplace.cli.main import build_parser
 from pickplace.comm.messages import ErrorCode
 from pickplace.errors import ConfigError
 from pickplace.model.loader import load_arm
-from pickplace.run.demo import TaskOptions
+from pickplace.run.options import TaskOptions
 from pickplace.task.client_port import (
     FIRST_BACKOFF,
     MAX_BACKOFF,

@@ -15,8 +15,9 @@ from pickplace.model.loader import load_arm
 from pickplace.nodes.system import InProcessSystem
 from pickplace.recording.mcap_recording import DemoRecorder, McapRecording
 from pickplace.recording.replay import load_recording
-from pickplace.run.demo import TaskOptions, run_task
+from pickplace.run.options import TaskOptions
 from pickplace.run.state_recorder import Recorder
+from pickplace.run.task_run import run_task
 from pickplace.task.pattern import load_pattern
 from pickplace.view.figures import joint_figure, torque_figure
 

@@ -12,7 +12,8 @@ import pytest
 
 from pickplace.cli.signals import STOP_SIGNALS, StopSignals
 from pickplace.model.brick import Brick
-from pickplace.run.demo import OutputOptions, TaskOptions, run_demo
+from pickplace.run.demo import run_demo
+from pickplace.run.options import OutputOptions, TaskOptions
 from pickplace.stop_request import Phase, Stopped, StopRequest
 from pickplace.task.pattern import load_pattern
 from pickplace.task.statechart import TaskState

@@ -317,7 +317,8 @@ def test_a_sweep_run_is_the_run_demo_run(tmp_path: Path) -> None:
     import tomllib
 
     from pickplace.model.controller_kind import ControllerKind
-    from pickplace.run.demo import RobotOptions, run_demo
+    from pickplace.run.demo import run_demo
+    from pickplace.run.options import RobotOptions
     from pickplace.sweep.runs import SweepConfig, draw_parameters, parse_vary, run_chunk, run_row
     from pickplace.sweep.runs import run_spec as make_spec
     from pickplace.task.pattern import resolve_pattern

@@ -260,7 +260,8 @@ def test_replay_view_plays_a_recording(chromium_ready: None, tmp_path: Path) -> 
     from PIL import Image
     from playwright.sync_api import sync_playwright
 
-    from pickplace.run.demo import OutputOptions, run_demo
+    from pickplace.run.demo import run_demo
+    from pickplace.run.options import OutputOptions
     from pickplace.task.pattern import load_pattern
 
     record = tmp_path / "row.mcap"

@@ -34,7 +34,7 @@ def test_bad_view_options(tmp_path: Path, capsys, args: list[str], says: str) ->
 def test_the_slider_at_a_shown_time_finds_that_tick() -> None:
     """Every tick's time as the page shows it (0.01 s), typed into the slider, is that tick
     again, though the ticks' times carry rounding (50 Hz ticks summed in floats)."""
-    from pickplace.app.view import nearest_index
+    from pickplace.view.live import nearest_index
 
     times, t = [], 0.0
     for _ in range(3000):

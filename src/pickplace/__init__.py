@@ -48,14 +48,10 @@ if TYPE_CHECKING:  # what type checkers and editors see
     from pickplace.model.reference_kind import ReferenceKind
     from pickplace.nodes.motion_client import GoalHandle, MotionClient
     from pickplace.nodes.system import InProcessSystem
-    from pickplace.run.demo import (
-        OutputOptions,
-        RobotOptions,
-        TaskOptions,
-        run_demo,
-        write_outputs,
-    )
+    from pickplace.run.demo import run_demo
     from pickplace.run.direct_run import RunSpec, run_direct
+    from pickplace.run.options import OutputOptions, RobotOptions, TaskOptions
+    from pickplace.run.outputs import write_outputs
     from pickplace.run.report import BrickResult, Report
     from pickplace.sim.closed_loop import ClosedLoop, simulate
     from pickplace.sim.log import SimulationLog
@@ -67,11 +63,11 @@ if TYPE_CHECKING:  # what type checkers and editors see
     from pickplace.task.statechart import TaskState
 
 _WHERE = {  # name -> the module that defines it (imported on first use)
-    "TaskOptions": "pickplace.run.demo",
-    "RobotOptions": "pickplace.run.demo",
-    "OutputOptions": "pickplace.run.demo",
+    "TaskOptions": "pickplace.run.options",
+    "RobotOptions": "pickplace.run.options",
+    "OutputOptions": "pickplace.run.options",
     "run_demo": "pickplace.run.demo",
-    "write_outputs": "pickplace.run.demo",
+    "write_outputs": "pickplace.run.outputs",
     "RunSpec": "pickplace.run.direct_run",
     "run_direct": "pickplace.run.direct_run",
     "BrickResult": "pickplace.run.report",

@@ -79,7 +79,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _run_with_view(args: argparse.Namespace, arm: Arm, pattern: Pattern, out: Path) -> int:
     if args.record is not None:
-        from pickplace.run.demo import FIGURES
+        from pickplace.run.outputs import FIGURES
 
         own = {(out / name).resolve() for name in ("report.json", *FIGURES)}
         if Path(args.record).resolve() in own:
@@ -114,7 +114,9 @@ def _run(
 ) -> int:
     import sys
 
-    from pickplace.run.demo import FIGURES, OutputOptions, RobotOptions, TaskOptions, run_demo
+    from pickplace.run.demo import run_demo
+    from pickplace.run.options import OutputOptions, RobotOptions, TaskOptions
+    from pickplace.run.outputs import FIGURES
 
     speed = args.speed
     if view is not None and speed is None and not networked(args):

@@ -16,8 +16,7 @@ from pickplace.model.description import RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.nodes.motion_server import GoalPlanner
 from pickplace.nodes.robot import Robot
-from pickplace.run.demo import build_report
-from pickplace.run.report import Report
+from pickplace.run.report import Report, build_report
 from pickplace.run.state_recorder import Recorder
 from pickplace.sim.plant import PlantOptions
 from pickplace.task.direct_port import DirectPort

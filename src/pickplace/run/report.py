@@ -12,14 +12,20 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from pickplace.errors import ExitCode
+from pickplace.model.arm import Arm
 from pickplace.model.brick import Brick
 from pickplace.model.description import RobotDescription
 from pickplace.model.reference_kind import ReferenceKind
 from pickplace.recording.outcome import RecordingOutcome
+from pickplace.run.state_recorder import Recorder
 from pickplace.sim.log import SimulationLog
-from pickplace.task.clearance import Violation
-from pickplace.task.runner import BrickStatus, Transition
+from pickplace.task.clearance import Violation, clearance_violations, joint_limit_violations
+from pickplace.task.pattern import Pattern
+from pickplace.task.runner import BrickStatus, TaskRunner, Transition
+from pickplace.version import __version__
 
 REPORT_SCHEMA_VERSION = 2  # 2: `recording`
 
@@ -142,3 +148,57 @@ class Report:
             f"{self.joint_limit_violations}, clearance violations {self.clearance_violations}"
         )
         return "\n".join(lines)
+
+
+def build_report(
+    pattern: Pattern,
+    description: RobotDescription,
+    reference: ReferenceKind,
+    runner: TaskRunner,
+    recorder: Recorder,
+    final: tuple[Brick, ...] | None,  # where the robot says they ended; None: no world
+    task_time: float,
+    wall: float,
+    interruptions: tuple[str, ...] = (),
+) -> Report:
+    """The report of a finished task from its runner and recording; `final` is where the
+    bricks ended (the bus path and the direct port both build it here)."""
+    arm = Arm(description)
+    log = recorder.log(arm)
+    # without any world from the robot, placed bricks have no measured error
+    final_bricks = {b.name: b for b in final} if final is not None else {}
+    bricks = []
+    for task in pattern.bricks:
+        record = runner.records[task.name]
+        error = None
+        if record.status is BrickStatus.PLACED and task.name in final_bricks:
+            where = np.array(final_bricks[task.name].position)
+            error = float(np.linalg.norm(where - np.array(task.goal[:3])))
+        bricks.append(BrickResult(task.name, record.status, error, record.attempts, record.reason))
+    violations = clearance_violations(
+        log, recorder.held(), pattern.start_bricks(), runner.handling, arm
+    )
+    peak = np.abs(log.tau).max(axis=0) if len(log.t) else np.zeros(6)
+    return Report(
+        schema_version=REPORT_SCHEMA_VERSION,
+        pickplace_version=__version__,
+        pattern=pattern.name,
+        reference=reference,
+        task_time_s=float(task_time),
+        wall_time_s=float(wall),
+        bricks=tuple(bricks),
+        peak_torque_nm=tuple(float(v) for v in peak),
+        saturated_ticks=int(np.count_nonzero(log.saturated.any(axis=1))),
+        joint_limit_violations=joint_limit_violations(log, description),
+        clearance_violations=len(violations),
+        canceled=runner.canceled,
+        rest_error=runner.rest_failed,
+        transitions=tuple(runner.transitions),
+        interruptions=interruptions,
+        reach_threshold_m=description.reach_threshold,
+        log=log,
+        final_bricks=tuple(final) if final is not None else (),
+        goal_bricks=tuple(task.brick_at(task.goal, pattern.brick_size) for task in pattern.bricks),
+        violations=tuple(violations),
+        description=description,
+    )
