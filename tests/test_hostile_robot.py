@@ -86,11 +86,17 @@ def _silent(query: zenoh.Query) -> None:
     pass
 
 
+def _lease_not_utf8(query: zenoh.Query) -> None:
+    """A lease reply that is JSON but for one byte of its holder, which is not UTF-8."""
+    query.reply(query.key_expr, b'{"v":1,"type":"LeaseResponse","granted":true,"holder":"\xff"}')
+
+
 @pytest.mark.parametrize(
     ("case", "on_lease", "on_world"),
     [
         ("serves no goal", _lease_granted, _world_echoed),
         ("garbage world reply", _lease_granted, _garbage),
+        ("lease reply not UTF-8", _lease_not_utf8, _world_echoed),
         ("silent world", _lease_granted, _silent),
         ("lease term 1e308", lambda q: _lease_granted(q, term=1e308), _world_echoed),
     ],

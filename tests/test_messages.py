@@ -40,11 +40,13 @@ from pickplace.comm.messages import (
     GripGoal,
     JointCommand,
     JointState,
+    LeaseResponse,
     Message,
     MessageError,
     MoveToGoal,
     ReferenceMode,
     ResultResponse,
+    TaskCancelRequest,
     WorldState,
     as_vector,
 )
@@ -169,6 +171,23 @@ def decode_or_refuse(packet: bytes, cls: type):
 def test_random_bytes_raise_only_message_error(data: bytes) -> None:
     for cls in TYPES:
         decode_or_refuse(data, cls)
+
+
+@pytest.mark.parametrize(
+    ("packet", "cls"),
+    [
+        (b'{"v": 1, "type": "\xff"}', TaskCancelRequest),  # in the type
+        (b'{"v": 1, "type": "TaskCancelRequest", "reason": "\xff"}', TaskCancelRequest),
+        (b'{"v": 1, "type": "LeaseResponse", "granted": true, "holder": "\xc3"}', LeaseResponse),
+        (b'{"v": 1, "type": "TaskCancelRequest", "\xff": 1}', TaskCancelRequest),  # a key
+        (b'{"v": 1, "type": "WorldState", "bricks": [{"name": "\xe2\x82"}]}', WorldState),
+    ],
+    ids=["type", "field", "held text", "key", "nested"],
+)
+def test_bytes_that_are_not_utf8_raise_message_error(packet: bytes, cls: type) -> None:
+    """JSON is UTF-8 text: one bad byte anywhere is a malformed packet, not a crash."""
+    with pytest.raises(MessageError, match="UTF-8"):
+        decode(packet, cls)
 
 
 @FUZZ

@@ -87,6 +87,8 @@ def decode(data: bytes, expected: type[M]) -> M:
         return decoder.decode(body)
     except msgspec.ValidationError as exc:
         raise MessageError(_reason(str(exc), name)) from None
+    except msgspec.DecodeError as exc:  # JSON msgspec wrote itself: a check of ours missed
+        raise MessageError(f"{name}: not JSON: {exc}") from None
     except RecursionError:
         raise MessageError(f"{name}: nested too deeply") from None
 
@@ -138,7 +140,12 @@ def world_size_problem(names: Sequence[str]) -> str | None:
 
 
 def _members(data: bytes) -> dict[str, msgspec.Raw]:
-    """The packet's top-level members, their values still JSON text."""
+    """The packet's top-level members, their values still JSON text (checked to be UTF-8
+    here: msgspec checks the encoding only of what it decodes, not of a `Raw` value)."""
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MessageError(f"not JSON: byte {exc.start} is not UTF-8") from None
     try:
         return _MEMBERS.decode(data)
     except msgspec.ValidationError:  # JSON, but not an object (a DecodeError too: first)
@@ -155,6 +162,8 @@ def _value(raw: msgspec.Raw | None) -> Any:
         return None
     try:
         return msgspec.json.decode(raw)
+    except msgspec.DecodeError as exc:
+        raise MessageError(f"not JSON: {exc}") from None
     except RecursionError:
         raise MessageError("not JSON: nested too deeply") from None
 
