@@ -123,3 +123,43 @@ def test_the_handlers_are_put_back_as_they_were() -> None:
     with signals.installed():
         assert all(signal.getsignal(s) == signals.handle for s in STOP_SIGNALS)
     assert {s: signal.getsignal(s) for s in STOP_SIGNALS} == before
+
+
+# the command's modules arrive here: a stop signal is sent to the process as they start to load
+_SIGNAL_WHILE_LOADING = """
+import os, signal, sys
+from pickplace.cli.entry import entry
+
+STOP = getattr(signal, sys.argv[1])
+
+class SignalOnImport:
+    def find_spec(self, name, path, target=None):
+        if name == "pickplace.cli.main":
+            os.kill(os.getpid(), STOP)
+        return None
+
+sys.meta_path.insert(0, SignalOnImport())
+sys.argv = ["pickplace", "demo", "--no-figures", "--out", sys.argv[2]]
+entry()
+"""
+
+
+@pytest.mark.parametrize("name", [s.name for s in STOP_SIGNALS])
+def test_a_stop_signal_while_the_command_loads_ends_it_as_interrupted(
+    name: str, tmp_path: Path
+) -> None:
+    """The handlers are in before numpy, Pinocchio and the commands load: a signal then is
+    `pickplace: interrupted`, exit 130, nothing written (no traceback, no default death)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_WHILE_LOADING, name, str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 130, done.stderr
+    assert done.stderr == "pickplace: interrupted\n"
+    assert not out.exists()

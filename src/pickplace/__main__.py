@@ -1,5 +1,5 @@
 """`python -m pickplace`: the same as the `pickplace` command."""
 
-from pickplace.cli.main import entry
+from pickplace.cli.entry import entry
 
 entry()

@@ -1,5 +1,5 @@
-"""The `pickplace` command line, a thin shell over the library."""
+"""The `pickplace` command line, a thin shell over the library.
 
-from pickplace.cli.main import build_parser, main
-
-__all__ = ["build_parser", "main"]
+`pickplace.cli.entry` is the command; `pickplace.cli.main` builds the parser and runs one
+command (`main(argv)` runs it in process, as the tests do).
+"""

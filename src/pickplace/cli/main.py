@@ -112,28 +112,17 @@ def user_path_error(exc: OSError, args: argparse.Namespace) -> str | None:
     return None
 
 
-def entry() -> NoReturn:
-    """The `pickplace` command (and `python -m pickplace`): `main` for the whole process.
-    Ctrl-C, SIGTERM and SIGHUP take one path for every command (`pickplace.cli.signals`):
-    its clean-up runs (no folder of its own or temporary file is left; `pickplace:
-    interrupted`, exit 130), and once it is done no stop signal cuts its exit short."""
-    signals = StopSignals()
-    signals.install()  # to the process's end: the default handlers would come back for its exit
-    code = _main(None, signals)
-    ignore_stop_signals()
-    sys.exit(code)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse `argv` (None: the process's arguments), run, and turn a `PickPlaceError` (or an
     OSError a path the user gave caused) into one line and exit code 2; the exit code. The
-    stop signals are handled as the command handles them (`entry`); the signal handlers
+    stop signals are handled as the command handles them (`pickplace.cli.entry`); the handlers
     there were before are put back on return."""
     with StopSignals().installed() as signals:
-        return _main(argv, signals)
+        return run_command(argv, signals)
 
 
-def _main(argv: Sequence[str] | None, signals: StopSignals) -> int:
+def run_command(argv: Sequence[str] | None, signals: StopSignals) -> int:
+    """`main` with the stop signals' handler already installed by the caller (`signals`)."""
     args = build_parser().parse_args(_attach_negative_lists(sys.argv[1:] if argv is None else argv))
     args.signals = signals  # the commands that stop gracefully (demo, robot) read its request
     np.set_printoptions(precision=4, suppress=True)
@@ -165,7 +154,3 @@ def _main(argv: Sequence[str] | None, signals: StopSignals) -> int:
             raise  # a fault of the machine or of the program: its traceback is the report
         print(f"pickplace: error: {one_line(message)}", file=sys.stderr)
         return ExitCode.BAD_INPUT
-
-
-if __name__ == "__main__":
-    entry()
