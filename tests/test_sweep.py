@@ -23,8 +23,7 @@ from pathlib import Path
 import pytest
 from process_helpers import as_from_a_terminal
 
-from pickplace.cli import main
-from pickplace.cli.main import build_parser
+from pickplace.cli.main import build_parser, main
 from pickplace.errors import ExitCode
 from pickplace.model.loader import load_arm
 from pickplace.sweep.runs import Variation
@@ -491,3 +490,18 @@ def test_a_worker_killed_fails_the_sweep_and_leaves_nothing_behind(tmp_path: Pat
     (line,) = stderr.splitlines()
     assert line.startswith("pickplace: sweep failed, nothing written: a worker process died")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads processes from /proc")
+def test_workers_of_a_sweep_killed_outright_end_soon_after_it(tmp_path: Path) -> None:
+    """The sweep SIGKILLed (no clean-up of its own can run): its workers, which ignore the
+    stop signals, notice that their parent is gone and end; nothing of its session is left
+    running within the deadline."""
+    with _running_sweep(tmp_path / "out") as (sweep, workers):
+        os.kill(sweep.pid, signal.SIGKILL)
+        sweep.wait(timeout=STOP_DEADLINE)
+        deadline = time.monotonic() + STOP_DEADLINE
+        while any(pid in _session(sweep.pid) for pid in workers):
+            assert time.monotonic() < deadline, f"still running: {_session(sweep.pid)}"
+            time.sleep(0.05)  # a bounded poll of /proc: no event says a process is gone

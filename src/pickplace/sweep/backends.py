@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import concurrent.futures
 import multiprocessing
+import os
 import signal
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -152,8 +155,23 @@ def _leave_stop_signals_to_parent() -> None:
     """A worker's first act: ignore the stop signals, then let them through again. The
     parent stops its workers itself (`_stop`), also when a signal reaches the whole group;
     a worker that died of one would break the pool and print a traceback. This is the
-    worker's own process, which the sweep started: the caller's handlers are not touched."""
+    worker's own process, which the sweep started: the caller's handlers are not touched.
+    Since no signal ends it, it watches its parent, and exits once the parent is gone."""
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+    parent = os.getppid()
+    threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
+
+
+PARENT_CHECK = 0.5  # [s] wall between a worker's looks at its parent
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    """End this worker once its parent has died (killed outright, SIGKILL: nobody stops
+    the pool then): it is handed to another parent, and `getppid` changes. Polled, since a
+    process gets no event of its parent's death on every platform."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_CHECK)
+    os._exit(1)
