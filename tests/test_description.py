@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import pickplace
-from pickplace import cli
+from pickplace.cli.main import main
 from pickplace.errors import DescriptionError
 from pickplace.model.description import default_description_path
 from pickplace.model.loader import description_from, load_description
@@ -300,7 +300,7 @@ def test_not_utf8(tmp_path):
 
 
 def test_cli_arm_prints_the_joints_and_the_rest_pose(capsys):
-    assert cli.main(["arm"]) == 0
+    assert main(["arm"]) == 0
     out = capsys.readouterr().out
     lines = out.splitlines()
     joint_rows = [
@@ -324,7 +324,7 @@ def test_cli_arm_prints_the_joints_and_the_rest_pose(capsys):
 
 def test_cli_bad_robot_file_is_one_line_and_exit_2(shipped_raw, write, capsys):
     path = write(_mutated(shipped_raw, _set(("joint", 3, "mass"), -1.0)), "bad.toml")
-    assert cli.main(["arm", "--robot", str(path)]) == 2
+    assert main(["arm", "--robot", str(path)]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
     err_lines = captured.err.splitlines()
@@ -335,14 +335,14 @@ def test_cli_bad_robot_file_is_one_line_and_exit_2(shipped_raw, write, capsys):
 
 
 def test_cli_missing_robot_file_exit_2(tmp_path, capsys):
-    assert cli.main(["arm", "--robot", str(tmp_path / "none.toml")]) == 2
+    assert main(["arm", "--robot", str(tmp_path / "none.toml")]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "cannot read robot description" in err
 
 
 def test_cli_version(capsys):
     with pytest.raises(SystemExit) as info:
-        cli.main(["--version"])
+        main(["--version"])
     assert info.value.code == 0
     assert capsys.readouterr().out == f"pickplace {pickplace.__version__}\n"
 
@@ -350,6 +350,6 @@ def test_cli_version(capsys):
 def test_cli_file_that_is_not_utf8_exit_2(tmp_path, capsys):
     path = tmp_path / "latin1.toml"
     path.write_bytes(b'name = "cr\xe2ne"\n')
-    assert cli.main(["arm", "--robot", str(path)]) == 2
+    assert main(["arm", "--robot", str(path)]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "not UTF-8" in err and "Traceback" not in err

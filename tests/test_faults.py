@@ -11,10 +11,8 @@ clock. Every process is killed at teardown.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -41,6 +39,7 @@ pytestmark = [
 
 ROBOT_SPEED = 5.0  # the `row` task (25 s simulated) takes ~5 s wall: time to inject a fault
 DEMO_TIMEOUT = 180.0  # [s] wall, for a demo to end whatever happens
+ZENOH_LEASE = 10.0  # [s] Zenoh's default: a peer silent this long has its session closed
 
 
 @pytest.fixture
@@ -168,13 +167,12 @@ def test_robot_stopped_and_continued_within_the_window_finishes(spawn, tmp_path:
     demo = start_demo(spawn, endpoint, tmp_path / "out", reconnect=20.0)
     demo.wait_for_output("brick 2 of 4")
     robot.popen.send_signal(signal.SIGSTOP)
-    stopped = time.monotonic()
-    # the fault: the robot frozen for 3 s, past the client's 2 s silence timeout (its goal
-    # ends LOST) but within Zenoh's 10 s lease (the session survives); the demo keeps running
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        demo.popen.wait(timeout=3.0)
+    # the fault: the robot frozen past the client's 2 s silence timeout (its goal ends LOST)
+    # but within Zenoh's 10 s lease (the session survives); the demo keeps running. It is
+    # continued once the demo says it is gone: a fixed pause leaves a busy demo, woken late,
+    # too short a window to see the silence
+    demo.wait_for_output("robot gone: waiting up to 20 s", timeout=ZENOH_LEASE - 2.0)
     assert demo.popen.poll() is None, demo.errors()
-    assert time.monotonic() - stopped >= 3.0
     robot.popen.send_signal(signal.SIGCONT)
     code, report = finish(demo)
     assert code == 0, (demo.output(), report["bricks"])

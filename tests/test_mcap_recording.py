@@ -424,7 +424,7 @@ def _demo(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
         [
             sys.executable,
             "-m",
-            "pickplace.cli.main",
+            "pickplace",
             "demo",
             "--no-figures",
             "--out",

@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pickplace import cli
+from pickplace.cli.main import main
 from pickplace.errors import DescriptionError, ExitCode
 from pickplace.model.arm import EE_FRAME, Arm, build_model
 from pickplace.model.description import RobotDescription
@@ -165,7 +165,7 @@ def test_rotation_to_rpy_round_trips() -> None:
 
 
 def test_cli_prints_the_urdf(arm: Arm, text: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(["urdf"]) == ExitCode.OK
+    assert main(["urdf"]) == ExitCode.OK
     assert capsys.readouterr().out == text
 
 
