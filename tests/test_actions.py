@@ -223,13 +223,19 @@ def test_feedback_comes_in_order_and_the_goal_succeeds(harness: Harness) -> None
     assert result.duration == pytest.approx(times[-1] - times[0] + harness.description.dt, abs=1e-9)
 
 
+# [s] simulated: the step to FAR is near its fastest then (3.3 rad/s; above 1 rad/s from 0.04
+# to 0.9 s), so the goal still brakes from speed when the paced Zenoh robot ticked on for a
+# while (up to about 0.45 s, 45 ms wall) before the goal's command reached it
+TIMEOUT_MID_MOVE = 0.5
+
+
 def test_a_goal_past_its_timeout_aborts_and_the_arm_holds(harness: Harness) -> None:
     n_before = len(harness.states)
-    handle = harness.client.send(ActionName.MOVE_TO, move(position=FAR, timeout=0.1))
+    handle = harness.client.send(ActionName.MOVE_TO, move(position=FAR, timeout=TIMEOUT_MID_MOVE))
     result = harness.result(handle)
     assert result.status is GoalStatus.ABORTED
     assert result.code is ErrorCode.TIMEOUT
-    assert 0.1 < result.duration <= 0.1 + 2 * harness.description.dt
+    assert TIMEOUT_MID_MOVE < result.duration <= TIMEOUT_MID_MOVE + 2 * harness.description.dt
     assert result.final_error > 0.1  # far from the target still
 
     start = brake_start(harness)
