@@ -224,8 +224,8 @@ def test_feedback_comes_in_order_and_the_goal_succeeds(harness: Harness) -> None
 
 
 # [s] simulated: the step to FAR is near its fastest then (3.3 rad/s; above 1 rad/s from 0.04
-# to 0.9 s), so the goal still brakes from speed when the paced Zenoh robot ticked on for a
-# while (up to about 0.45 s, 45 ms wall) before the goal's command reached it
+# to 0.9 s). The goal's clock starts at its acceptance, and the paced Zenoh robot ticks on
+# until the command reaches it: the goal brakes from speed unless that took over 0.45 s
 TIMEOUT_MID_MOVE = 0.5
 
 

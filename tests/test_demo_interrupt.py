@@ -67,18 +67,24 @@ def test_kill_or_hangup_cancels_as_ctrl_c_does_and_writes_report_and_recording(
         "demo",
         *("demo", "--speed", "1", "--no-figures", "--out", str(out), "--record", str(recording)),
     )
-    demo.wait_for_output("PICK -> PLACE")  # the first brick is in hand
-    demo.popen.send_signal(signum)
-    code, report = finish(demo)
-    assert code == 130, demo.errors()
-    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
-    assert_set_down_and_rested(report)
+    _stop_with_a_brick_in_hand(demo, signum)
     data = recording.read_bytes()
     assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"  # the file's magic at both ends: closed
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file
     # it says what it got: this was the only signal, not a second Ctrl-C
     assert f"{signal.Signals(signum).name} received: canceling" in demo.output()
     assert "again" not in demo.output() and "stopping now" not in demo.output()
+
+
+def _stop_with_a_brick_in_hand(demo, signum: int) -> None:
+    """Send `signum` once the first brick is in hand; the demo must end as Ctrl-C ends it:
+    the brick set down, the arm rested, exit 130 with `pickplace: interrupted`."""
+    demo.wait_for_output("PICK -> PLACE")
+    demo.popen.send_signal(signum)
+    code, report = finish(demo)
+    assert code == 130, demo.errors()
+    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
+    assert_set_down_and_rested(report)
 
 
 @pytest.mark.zenoh
@@ -96,12 +102,7 @@ def test_a_stop_signal_to_a_connected_demo_leaves_the_robot_holding_nothing(
     robot = start_robot(spawn, endpoint)
     out = tmp_path / "out"
     demo = spawn("demo", "demo", "--connect", endpoint, "--no-figures", "--out", str(out))
-    demo.wait_for_output("PICK -> PLACE")  # the first brick is in hand
-    demo.popen.send_signal(signum)
-    code, report = finish(demo)
-    assert code == 130, demo.errors()
-    assert demo.errors().splitlines()[-1] == "pickplace: interrupted"
-    assert_set_down_and_rested(report)
+    _stop_with_a_brick_in_hand(demo, signum)
     status = spawn("status", "status", "--connect", endpoint)
     assert status.popen.wait(timeout=60.0) == 0, status.errors()
     assert "holding brick: none" in status.output(), status.output()
