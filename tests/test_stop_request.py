@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from pickplace.cli.signals import STOP_SIGNALS, StopSignals
+from pickplace.cli.signals import StopSignals
 from pickplace.model.brick import Brick
 from pickplace.run.demo import run_demo
 from pickplace.run.options import OutputOptions, TaskOptions
-from pickplace.stop_request import Phase, Stopped, StopRequest
+from pickplace.stop_request import STOP_SIGNALS, Phase, Stopped, StopRequest
 from pickplace.task.pattern import load_pattern
 from pickplace.task.statechart import TaskState
 

@@ -12,8 +12,12 @@ lands as a figure is being drawn breaks matplotlib's state).
 
 from __future__ import annotations
 
+import signal
 import threading
 from enum import Enum
+
+# all that a user stops a command with: Ctrl-C, `kill`, a closed terminal
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class Phase(Enum):

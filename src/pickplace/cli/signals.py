@@ -25,9 +25,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from pickplace.stop_request import Phase, StopRequest
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # all a user stops a command with
+from pickplace.stop_request import STOP_SIGNALS, Phase, StopRequest
 
 
 class StopSignals:

@@ -19,6 +19,7 @@ from typing import Any
 
 from pickplace.comm.endpoint import check_scheduler
 from pickplace.errors import ConfigError, PickPlaceError
+from pickplace.stop_request import STOP_SIGNALS
 from pickplace.sweep.runs import Progress, SweepConfig, run_chunk
 
 Rows = list[dict[str, Any]]
@@ -29,7 +30,6 @@ class SweepFailedError(PickPlaceError):
 
 
 DASK_CONNECT_TIMEOUT = 10.0  # [s] wall to reach the scheduler
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # all a user stops a sweep with
 
 
 def serial(config: SweepConfig, chunks: list[tuple[int, ...]], progress: Progress) -> Rows:
